@@ -1,0 +1,1 @@
+"""Motion-capture sources and the pose injector (no control, no global state reaches agents)."""

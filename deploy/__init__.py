@@ -1,0 +1,1 @@
+"""Launcher, process supervision, fault plans, onboard bundles and the `zenswarm` CLI."""

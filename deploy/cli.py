@@ -1,0 +1,183 @@
+"""The `zenswarm` command line. Parses flags, calls into the packages, prints one-line errors.
+
+Examples:
+    zenswarm sim --controller centralized --robots 50 --groups 5 --steps 1500 --out runs/sim
+    zenswarm sim --controller local --inits Testsegregate_initPos_Agent20_GR5_CR12_Samples42.npy \\
+        --groups 5 --trials 40 --steps 6000
+    zenswarm demo
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from agent.errors import ConfigError
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, naming the flag and the value."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", choices=["segregation", "aggregation"], default="segregation")
+    p.add_argument("--dim", type=int, choices=[2, 3], default=2)
+    p.add_argument("--robots", type=_positive_int, help="N (default: from --inits, else 20)")
+    p.add_argument("--groups", type=_positive_int, default=5, help="W, number of robot types")
+    p.add_argument("--radius", type=float, default=12.0, help="communication radius R [m]")
+    p.add_argument("--d-same", type=float, help="d_AA [m] (segregation 5, aggregation 10)")
+    p.add_argument("--d-diff", type=float, help="d_AB [m] (segregation 10, aggregation 5)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--seed", type=int, default=0, help="seed of the initial conditions")
+    src.add_argument("--inits", type=Path, help="paper-format .npy of shape (S, D, N)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="zenswarm", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
+    p.add_argument("--controller", choices=["centralized", "local"], default="centralized")
+    _add_scenario_flags(p)
+    p.add_argument("--trials", type=_positive_int, default=10, help="B, number of trials")
+    p.add_argument("--steps", type=_positive_int, default=1000, help="T, control steps of 0.05 s")
+    p.add_argument("--every", type=_positive_int, default=10, help="metrics every K steps")
+    p.add_argument("--out", type=Path, help="run directory (default runs/sim-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    d = sub.add_parser("demo", help="the quick-start demo: 50 robots, 5 groups, 2D segregation")
+    d.add_argument("--out", type=Path, default=Path("runs/demo"))
+    d.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    # Heavy imports only once the flags are known to be good.
+    from sim import controllers
+    from sim.report import plot_metrics, plot_snapshots, write_result
+    from sim.rollout import rollout
+    from sim.scenario import (
+        DEFAULT_DISTANCES_M,
+        Scenario,
+        Task,
+        draw_initial_positions,
+        infer_shape_from_file,
+        load_initial_positions,
+    )
+
+    task = Task(args.task)
+    n_robots = args.robots
+    if args.inits is not None:
+        file_dim, file_n = infer_shape_from_file(args.inits)
+        if file_dim != args.dim:
+            raise ConfigError(
+                f"inits: {str(args.inits)!r} holds {file_dim}D positions but --dim is {args.dim}"
+            )
+        if n_robots is not None and n_robots != file_n:
+            raise ConfigError(f"robots: {n_robots} but {str(args.inits)!r} holds {file_n} robots")
+        n_robots = file_n
+    d_same, d_diff = DEFAULT_DISTANCES_M[task]
+    scenario = Scenario(
+        n_robots=n_robots or 20,
+        n_groups=args.groups,
+        dim=args.dim,
+        task=task,
+        d_same_m=d_same if args.d_same is None else args.d_same,
+        d_diff_m=d_diff if args.d_diff is None else args.d_diff,
+        radius_m=args.radius,
+    )
+    if args.inits is not None:
+        pos0 = load_initial_positions(args.inits, scenario, args.trials)
+    else:
+        pos0 = draw_initial_positions(scenario, args.trials, args.seed)
+    name = controllers.ControllerName(args.controller)
+    law = controllers.CONTROLLERS[name]
+
+    out = args.out or Path("runs") / f"sim-{name.value}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    run = rollout(
+        scenario,
+        lambda p, v: law(p, v, scenario),
+        pos0,
+        n_steps=args.steps,
+        every=args.every,
+        progress=not args.quiet,
+        desc=f"{name.value} {scenario.dim}D N={scenario.n_robots} W={scenario.n_groups}",
+    )
+    wall_s = time.perf_counter() - started
+    config = {
+        "command": "sim",
+        "trials": args.trials,
+        "steps": args.steps,
+        "every": args.every,
+        "seed": None if args.inits else args.seed,
+        "inits": str(args.inits) if args.inits else None,
+        "wall_s": round(wall_s, 3),
+    }
+    title = f"{name.value}, {scenario.label}"
+    path = write_result(run, name.value, config, out)
+    plot_metrics(run, title, out / "metrics.png")
+    plot_snapshots(run, title, out / "snapshots.png")
+    _print_summary(run, path, wall_s)
+    return 0
+
+
+def _print_summary(run, path: Path, wall_s: float) -> None:
+    from sim.report import summarize
+
+    s = summarize(run)["summary"]
+    med = s["median_steps_to_success"]
+    f = s["final"]
+    print(
+        f"success {s['success_rate']:.0%} of {s['trials']} trials"
+        f" | median steps to success {med if med is not None else '—'}"
+        f" | final: overlap {f['intersection']:.3g}, components {f['components']:.2f},"
+        f" clusters (paper) {f['clusters']:.2f}, r_avg same/diff"
+        f" {f['r_avg_same']:.2f}/{f['r_avg_diff']:.2f}"
+        f" | {wall_s:.1f} s"
+    )
+    print(f"wrote {path}, {path.parent / 'metrics.png'}, {path.parent / 'snapshots.png'}")
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    sim_args = build_parser().parse_args(
+        ["sim", "--controller", "centralized", "--robots", "50", "--groups", "5"]
+        + ["--trials", "8", "--steps", "1500", "--out", str(args.out)]
+        + (["--quiet"] if args.quiet else [])
+    )
+    return run_sim(sim_args)
+
+
+COMMANDS = {"sim": run_sim, "demo": run_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except ConfigError as exc:
+        print(f"zenswarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"zenswarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Simulation: dynamics, scenarios, expert and local controllers, metrics and batched rollouts."""

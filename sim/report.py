@@ -1,0 +1,180 @@
+"""Run outputs: `result.json` (schema 1), `metrics.png` and `snapshots.png` of a rollout."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy import stats
+
+from sim.rollout import Rollout
+from sim.scenario import Task
+
+RESULT_SCHEMA = 1
+FINAL_KEYS = (
+    "intersection",
+    "intersection_xy",
+    "clusters",
+    "components",
+    "r_avg_same",
+    "r_avg_diff",
+)
+
+
+def confidence_band(
+    x: np.ndarray, level: float = 0.95
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over axis 1 of (T, B) samples and its t-based confidence band (Santos's plots)."""
+    x = np.asarray(x, dtype=float)
+    mean = x.mean(axis=1)
+    n = x.shape[1]
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * x.std(axis=1, ddof=1) / np.sqrt(n)
+    return mean, mean - half, mean + half
+
+
+def _num(x: float) -> float | None:
+    """A JSON-safe float: NaN and infinities become null."""
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def summarize(run: Rollout) -> dict:
+    """The `summary` and `trials` parts of result.json.
+
+    Median and p90 steps to success are taken over the trials that succeeded (null if none).
+    """
+    sts = run.steps_to_success()
+    ok = sts >= 0
+    final = {k: run.metrics[k][-1] for k in FINAL_KEYS}
+    summary = {
+        "trials": run.n_trials,
+        "horizon_steps": run.horizon,
+        "success_rate": float(ok.mean()),
+        "median_steps_to_success": _num(np.median(sts[ok])) if ok.any() else None,
+        "p90_steps_to_success": _num(np.percentile(sts[ok], 90)) if ok.any() else None,
+        "final": {k: _num(v.mean()) for k, v in final.items()},
+    }
+    trials = [
+        {
+            "success": bool(ok[b]),
+            "steps_to_success": int(sts[b]) if ok[b] else None,
+            "final": {k: _num(v[b]) for k, v in final.items()},
+        }
+        for b in range(run.n_trials)
+    ]
+    return {"summary": summary, "trials": trials}
+
+
+def curves(run: Rollout) -> dict:
+    """Means and 95% confidence bands of every metric against step."""
+    out: dict[str, list] = {"step": run.steps.tolist()}
+    for k in (*FINAL_KEYS, "success"):
+        mean, lo, hi = confidence_band(run.metrics[k])
+        out[f"{k}_mean"] = [_num(v) for v in mean]
+        out[f"{k}_lo"] = [_num(v) for v in lo]
+        out[f"{k}_hi"] = [_num(v) for v in hi]
+    return out
+
+
+def result_document(run: Rollout, controller: str, config: dict) -> dict:
+    scenario = asdict(run.scenario)
+    scenario["task"] = run.scenario.task.value
+    return {
+        "schema": RESULT_SCHEMA,
+        "config": {**config, "scenario": scenario},
+        "controller": controller,
+        "metrics_note": (
+            "intersection: overlap of group convex hulls over ordered pairs, area [m^2] in 2D and "
+            "true volume [m^3] in 3D; intersection_xy: the paper's x-y projection area [m^2]; "
+            "components: connected components of same-group robots linked within 1.1*d_same "
+            "(decides success); clusters: the paper's greedy chain with tau = d_same"
+        ),
+        **summarize(run),
+        "curves": curves(run),
+    }
+
+
+def write_result(run: Rollout, controller: str, config: dict, out_dir: Path) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "result.json"
+    path.write_text(json.dumps(result_document(run, controller, config), indent=1))
+    return path
+
+
+def _band(ax, steps, series, label, color) -> None:
+    mean, lo, hi = confidence_band(series)
+    ax.plot(steps, mean, color=color, label=label)
+    ax.fill_between(steps, lo, hi, color=color, alpha=0.25, linewidth=0)
+
+
+def plot_metrics(run: Rollout, title: str, path: Path) -> Path:
+    """The paper's plots: mean intersection and cluster count (or r_avg) vs step, 95% band."""
+    sc = run.scenario
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    steps = run.steps
+    if sc.task is Task.SEGREGATION:
+        unit = "m²" if sc.dim == 2 else "m³"
+        _band(axes[0], steps, run.metrics["intersection"], f"hull overlap M [{unit}]", "C0")
+        if sc.dim == 3:
+            _band(
+                axes[0], steps, run.metrics["intersection_xy"], "x-y projection (paper) [m²]", "C1"
+            )
+        axes[0].set_ylabel("intersection")
+        _band(axes[1], steps, run.metrics["components"], "connected components", "C0")
+        _band(axes[1], steps, run.metrics["clusters"], "greedy chain (paper)", "C1")
+        axes[1].axhline(sc.n_groups, color="k", linestyle=":", label=f"W = {sc.n_groups}")
+        axes[1].set_ylabel("number of clusters")
+    else:
+        _band(axes[0], steps, run.metrics["r_avg_same"], "r_avg same group", "C0")
+        _band(axes[0], steps, run.metrics["r_avg_diff"], "r_avg different groups", "C1")
+        axes[0].set_ylabel("average distance [m]")
+        _band(axes[1], steps, run.metrics["components"], "connected components", "C0")
+        axes[1].set_ylabel("number of clusters")
+    for ax in axes:
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"{title} — mean over {run.n_trials} trials, 95% band")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_snapshots(run: Rollout, title: str, path: Path) -> Path:
+    """Trial 0 at the start, the middle and the end of the run, one colour per group."""
+    sc = run.scenario
+    picks = [0, len(run.steps) // 2, len(run.steps) - 1]
+    fig = plt.figure(figsize=(13, 4.5))
+    colors = plt.get_cmap("tab10")(sc.groups % 10)
+    lo = run.frames[picks].reshape(-1, sc.dim).min(axis=0)
+    hi = run.frames[picks].reshape(-1, sc.dim).max(axis=0)
+    for col, i in enumerate(picks):
+        p = run.frames[i]
+        if sc.dim == 3:
+            ax = fig.add_subplot(1, 3, col + 1, projection="3d")
+            ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=colors, s=18, depthshade=True)
+            ax.set_zlim(lo[2], hi[2])
+            ax.set_zlabel("z [m]")
+        else:
+            ax = fig.add_subplot(1, 3, col + 1)
+            ax.scatter(p[:, 0], p[:, 1], c=colors, s=18)
+            ax.set_aspect("equal", adjustable="box")
+        ax.set_xlim(lo[0] - 1, hi[0] + 1)
+        ax.set_ylim(lo[1] - 1, hi[1] + 1)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"step {run.steps[i]}")
+    fig.suptitle(f"{title} — trial 0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

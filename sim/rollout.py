@@ -1,0 +1,94 @@
+"""Batched in-process rollouts: integrate B trials × N robots under a controller, record metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from sim.dynamics import point_mass
+from sim.metrics import METRIC_NAMES, evaluate
+from sim.scenario import Scenario
+
+# A controller maps positions and velocities (B, N, D) to accelerations (B, N, D) [m/s²]. It may
+# keep state between calls (the GNN keeps its aggregation blocks); it is called once per step.
+StepController = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """What a run recorded. Metrics are sampled at `steps` (every K steps and at the end)."""
+
+    scenario: Scenario
+    steps: np.ndarray  # (T,) step index of each sample
+    metrics: dict[str, np.ndarray]  # name -> (T, B), names of METRIC_NAMES plus "success"
+    frames: np.ndarray  # (T, N, D) positions of trial 0 at each sample [m]
+    final_pos: np.ndarray  # (B, N, D) [m]
+    final_vel: np.ndarray  # (B, N, D) [m/s]
+    horizon: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_trials(self) -> int:
+        return self.final_pos.shape[0]
+
+    def steps_to_success(self) -> np.ndarray:
+        """Per trial, the first sampled step from which success holds to the end; -1 if never."""
+        ok = self.metrics["success"]  # (T, B)
+        out = np.full(ok.shape[1], -1)
+        for b in range(ok.shape[1]):
+            if not ok[-1, b]:
+                continue
+            failed = np.flatnonzero(~ok[:, b])
+            out[b] = self.steps[failed[-1] + 1] if len(failed) else self.steps[0]
+        return out
+
+
+def rollout(
+    scenario: Scenario,
+    controller: StepController,
+    pos0: np.ndarray,
+    n_steps: int,
+    every: int = 10,
+    vel0: np.ndarray | None = None,
+    progress: bool = False,
+    desc: str = "sim",
+) -> Rollout:
+    """Run n_steps control steps of dt_s from pos0 (B, N, D), evaluating metrics every `every`."""
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be at least 1, got {n_steps}")
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    params = point_mass.Params(a_max=scenario.a_max)
+    state = point_mass.State(pos=pos0.copy(), vel=np.zeros_like(pos0) if vel0 is None else vel0)
+    samples: dict[str, list[np.ndarray]] = {k: [] for k in (*METRIC_NAMES, "success")}
+    steps, frames = [], []
+
+    def record(t: int) -> None:
+        m = evaluate(state.pos, scenario)
+        for k, v in m.items():
+            samples[k].append(v)
+        steps.append(t)
+        frames.append(state.pos[0].copy())
+
+    record(0)
+    with tqdm(total=n_steps, desc=desc, unit="step", disable=not progress, leave=False) as bar:
+        for t in range(1, n_steps + 1):
+            u = controller(state.pos, state.vel)
+            state = point_mass.step(state, u, params, scenario.dt_s)
+            if t % every == 0 or t == n_steps:
+                record(t)
+                if progress:
+                    bar.set_postfix(success=f"{samples['success'][-1].mean():.0%}", refresh=False)
+            bar.update(1)
+    return Rollout(
+        scenario=scenario,
+        steps=np.array(steps),
+        metrics={k: np.stack(v) for k, v in samples.items()},
+        frames=np.stack(frames),
+        final_pos=state.pos,
+        final_vel=state.vel,
+        horizon=n_steps,
+    )
