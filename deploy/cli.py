@@ -16,6 +16,8 @@ from pathlib import Path
 
 from agent.errors import ConfigError
 
+PAPER_EVAL_TRIALS = 40  # the authors evaluated on the first 40 of their 42 samples
+
 
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line, naming the flag and the value."""
@@ -54,7 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
     p.add_argument("--controller", choices=["centralized", "local"], default="centralized")
     _add_scenario_flags(p)
-    p.add_argument("--trials", type=_positive_int, default=10, help="B, number of trials")
+    p.add_argument(
+        "--trials",
+        type=_positive_int,
+        help="B, number of trials (default: 10; with --inits the file's first 40 or all it has)",
+    )
     p.add_argument("--steps", type=_positive_int, default=1000, help="T, control steps of 0.05 s")
     p.add_argument("--every", type=_positive_int, default=10, help="metrics every K steps")
     p.add_argument("--out", type=Path, help="run directory (default runs/sim-<time>)")
@@ -83,7 +89,7 @@ def run_sim(args: argparse.Namespace) -> int:
     task = Task(args.task)
     n_robots = args.robots
     if args.inits is not None:
-        file_dim, file_n = infer_shape_from_file(args.inits)
+        n_samples, file_dim, file_n = infer_shape_from_file(args.inits)
         if file_dim != args.dim:
             raise ConfigError(
                 f"inits: {str(args.inits)!r} holds {file_dim}D positions but --dim is {args.dim}"
@@ -102,9 +108,11 @@ def run_sim(args: argparse.Namespace) -> int:
         radius_m=args.radius,
     )
     if args.inits is not None:
-        pos0 = load_initial_positions(args.inits, scenario, args.trials)
+        trials = args.trials or min(PAPER_EVAL_TRIALS, n_samples)
+        pos0 = load_initial_positions(args.inits, scenario, trials)
     else:
-        pos0 = draw_initial_positions(scenario, args.trials, args.seed)
+        trials = args.trials or 10
+        pos0 = draw_initial_positions(scenario, trials, args.seed)
     name = controllers.ControllerName(args.controller)
     law = controllers.CONTROLLERS[name]
 
@@ -123,7 +131,7 @@ def run_sim(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - started
     config = {
         "command": "sim",
-        "trials": args.trials,
+        "trials": trials,
         "steps": args.steps,
         "every": args.every,
         "seed": None if args.inits else args.seed,

@@ -168,8 +168,8 @@ def load_initial_positions(path: str | Path, scenario: Scenario, n_trials: int) 
     return pos
 
 
-def infer_shape_from_file(path: str | Path) -> tuple[int, int]:
-    """(D, N) of a paper-format init file without loading it whole, for CLI defaults."""
+def infer_shape_from_file(path: str | Path) -> tuple[int, int, int]:
+    """(S, D, N) of a paper-format init file without loading it whole, for CLI defaults."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"inits: no such file {str(path)!r}")
@@ -179,4 +179,4 @@ def infer_shape_from_file(path: str | Path) -> tuple[int, int]:
         raise ConfigError(f"inits: {str(path)!r} is not a numpy .npy array ({exc})") from None
     if arr.ndim != 3:
         raise ConfigError(f"inits: {str(path)!r} has shape {arr.shape}, expected (S, D, N)")
-    return int(arr.shape[1]), int(arr.shape[2])
+    return int(arr.shape[0]), int(arr.shape[1]), int(arr.shape[2])

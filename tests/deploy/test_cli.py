@@ -1,0 +1,69 @@
+"""`zenswarm sim` and `zenswarm demo`: outputs a user relies on, and one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from deploy.cli import main
+
+
+def test_sim_writes_result_and_pictures(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["sim", "--robots", "12", "--groups", "3", "--trials", "3", "--steps", "60"]
+    assert main([*argv, "--every", "20", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["schema"] == 1 and doc["controller"] == "centralized"
+    assert doc["config"]["scenario"]["n_robots"] == 12
+    assert doc["curves"]["step"] == [0, 20, 40, 60]
+    assert len(doc["trials"]) == 3
+    for key in ("intersection", "clusters", "components", "r_avg_same", "r_avg_diff"):
+        assert key in doc["summary"]["final"]
+        assert len(doc["curves"][f"{key}_lo"]) == 4
+    for name in ("metrics.png", "snapshots.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    assert "success" in capsys.readouterr().out
+
+
+def test_sim_takes_the_first_trials_of_an_init_file(tmp_path):
+    rng = np.random.default_rng(0)
+    inits = tmp_path / "inits.npy"
+    np.save(inits, rng.uniform(-3, 3, size=(5, 3, 8)))  # (S, D, N): 3D, 8 robots
+    out = tmp_path / "run"
+    argv = ["sim", "--inits", str(inits), "--dim", "3", "--groups", "2", "--trials", "4"]
+    assert main([*argv, "--steps", "10", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["config"]["scenario"]["n_robots"] == 8 and len(doc["trials"]) == 4
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["sim", "--robots", "3", "--groups", "5"], "robots: 3"),
+        (["sim", "--controller", "magic"], "'magic'"),
+        (["sim", "--radius", "-2"], "radius_m: -2.0"),
+        (["sim", "--robots", "ten"], "'ten'"),
+        (["sim", "--inits", "/nonexistent/x.npy"], "/nonexistent/x.npy"),
+    ],
+)
+def test_bad_flags_exit_nonzero_with_one_line(argv, needle):
+    proc = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", *argv, "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert needle in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_nan_in_an_init_file_is_refused(tmp_path, capsys):
+    arr = np.zeros((2, 2, 6))
+    arr[1, 0, 3] = np.nan
+    np.save(tmp_path / "nan.npy", arr)
+    assert main(["sim", "--inits", str(tmp_path / "nan.npy"), "--groups", "2", "--quiet"]) == 2
+    assert "sample 1 contains NaN" in capsys.readouterr().err

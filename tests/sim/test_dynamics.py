@@ -1,0 +1,31 @@
+"""Point-mass dynamics: exact zero-order hold and the symmetric element-wise clip."""
+
+import numpy as np
+
+from sim.dynamics import MODELS, point_mass
+
+
+def test_zero_order_hold_update_is_exact_for_constant_acceleration():
+    rng = np.random.default_rng(1)
+    pos, vel = rng.normal(size=(3, 4, 2)), rng.normal(size=(3, 4, 2))
+    u = rng.uniform(-1, 1, size=(3, 4, 2))
+    state = point_mass.State(pos, vel)
+    for _ in range(20):
+        state = point_mass.step(state, u, point_mass.Params(), 0.05)
+    t = 20 * 0.05  # closed form under constant acceleration
+    np.testing.assert_allclose(state.pos, pos + t * vel + 0.5 * t * t * u, atol=1e-12)
+    np.testing.assert_allclose(state.vel, vel + t * u, atol=1e-12)
+
+
+def test_acceleration_clip_is_symmetric_and_element_wise():
+    state = point_mass.State(np.zeros((1, 1, 3)), np.zeros((1, 1, 3)))
+    nxt = point_mass.step(state, np.array([[[5.0, -5.0, 0.3]]]), point_mass.Params(1.0), 1.0)
+    np.testing.assert_allclose(nxt.vel, [[[1.0, -1.0, 0.3]]])
+
+
+def test_registry_matches_modules_on_disk():
+    from pathlib import Path
+
+    folder = Path(point_mass.__file__).parent
+    on_disk = {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
+    assert set(MODELS) == on_disk

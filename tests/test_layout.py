@@ -1,0 +1,27 @@
+"""Package boundaries of DESIGN.md: agent/ imports nothing from sim/, coordinator/ or deploy/."""
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def imported_packages(folder: Path) -> set[str]:
+    names = set()
+    for path in folder.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module.split(".")[0])
+    return names
+
+
+def test_agent_is_self_contained():
+    assert not imported_packages(REPO / "agent") & {"sim", "coordinator", "deploy"}
+
+
+def test_every_module_opens_with_a_docstring():
+    for pkg in ("agent", "coordinator", "sim", "deploy"):
+        for path in (REPO / pkg).rglob("*.py"):
+            assert ast.get_docstring(ast.parse(path.read_text())), f"{path} has no docstring"
