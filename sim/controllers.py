@@ -76,14 +76,23 @@ def weighted_sum(c: np.ndarray, x: np.ndarray) -> np.ndarray:
     return c.sum(axis=2)[..., None] * x - c @ x
 
 
+def goal_pull(pos: np.ndarray, goal: np.ndarray, alpha: float, a_max: float) -> np.ndarray:
+    """g_i = α·a_max·min(1, ‖r_g − r_i‖/20)·(r_g − r_i)/‖r_g − r_i‖.
+
+    pos: (B, N, D); goal: (D,) one goal for all trials, or (B, D) one per trial.
+    """
+    goal = np.asarray(goal, dtype=float)
+    offset = (goal[:, None, :] if goal.ndim == 2 else goal) - pos
+    dist = np.linalg.norm(offset, axis=-1, keepdims=True)
+    gain = alpha * a_max * np.minimum(1.0, dist / 20.0)
+    return gain * offset / np.maximum(dist, 1e-12)
+
+
 def goal_term(pos: np.ndarray, scenario: Scenario) -> np.ndarray | float:
-    """g_i = α·a_max·min(1, ‖r_g − r_i‖/20)·(r_g − r_i)/‖r_g − r_i‖, or 0 without a goal."""
+    """The scenario's goal pull, or 0 without a goal."""
     if scenario.goal is None:
         return 0.0
-    offset = np.asarray(scenario.goal, dtype=float) - pos
-    dist = np.linalg.norm(offset, axis=-1, keepdims=True)
-    gain = scenario.alpha * scenario.a_max * np.minimum(1.0, dist / 20.0)
-    return gain * offset / np.maximum(dist, 1e-12)
+    return goal_pull(pos, np.asarray(scenario.goal), scenario.alpha, scenario.a_max)
 
 
 def potential_control(

@@ -10,10 +10,9 @@ from itertools import combinations
 
 import numpy as np
 import shapely
-from scipy.optimize import linprog
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+from scipy.spatial import ConvexHull, QhullError
 
 from sim.scenario import Scenario, Task
 
@@ -80,27 +79,44 @@ def _separated(a: ConvexHull, b: ConvexHull, tol: float = 1e-12) -> bool:
     return False
 
 
+def _inside(h: ConvexHull, pts: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Which points lie in the closed hull (facet equations n·x + c ≤ tol)."""
+    return (pts @ h.equations[:, :-1].T + h.equations[:, -1]).max(axis=1) <= tol
+
+
+def _edge_crossings(a: ConvexHull, b: ConvexHull) -> np.ndarray:
+    """Points where the edges of hull a cross the boundary of hull b."""
+    tri = a.simplices
+    edges = np.unique(
+        np.sort(np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [0, 2]]]), 1), axis=0
+    )
+    p, q = a.points[edges[:, 0]], a.points[edges[:, 1]]  # (E, 3)
+    n, c = b.equations[:, :-1], b.equations[:, -1]  # (P, 3), (P,)
+    sp, sq = p @ n.T + c, q @ n.T + c  # signed distances of the edge ends to each plane (E, P)
+    crossing = (sp * sq) < 0
+    e, f = np.nonzero(crossing)
+    t = sp[e, f] / (sp[e, f] - sq[e, f])
+    pts = p[e] + t[:, None] * (q[e] - p[e])
+    return pts[_inside(b, pts)]
+
+
 def intersection_volume(a: ConvexHull, b: ConvexHull) -> float:
-    """Volume [m³] of the intersection of two 3D convex hulls (0 when they only touch)."""
+    """Volume [m³] of the intersection of two 3D convex hulls (0 when they only touch).
+
+    The intersection is convex; its vertices are the vertices of each hull inside the other and
+    the points where the edges of each cross the other's boundary.
+    """
     if _separated(a, b):
         return 0.0
-    halfspaces = np.vstack([a.equations, b.equations])  # rows n·x + c ≤ 0, with ‖n‖ = 1
-    # Chebyshev centre: maximise the radius y of a ball inside every halfspace.
-    normals, offsets = halfspaces[:, :-1], halfspaces[:, -1]
-    a_ub = np.hstack([normals, np.ones((len(normals), 1))])
-    res = linprog(
-        c=[0.0, 0.0, 0.0, -1.0],
-        A_ub=a_ub,
-        b_ub=-offsets,
-        bounds=[(None, None)] * 3 + [(0.0, None)],
-        method="highs",
+    va, vb = a.points[a.vertices], b.points[b.vertices]
+    pts = np.vstack(
+        [va[_inside(b, va)], vb[_inside(a, vb)], _edge_crossings(a, b), _edge_crossings(b, a)]
     )
-    if res.status != 0 or res.x[3] <= 1e-9:
+    if len(pts) < 4:
         return 0.0
     try:
-        inter = HalfspaceIntersection(halfspaces, res.x[:3])
-        return float(ConvexHull(inter.intersections).volume)
-    except QhullError:
+        return float(ConvexHull(pts).volume)
+    except QhullError:  # flat: the hulls only touch
         return 0.0
 
 

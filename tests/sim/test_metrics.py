@@ -100,3 +100,27 @@ def test_aggregation_success_is_same_group_farther_than_cross_group():
     sorted_ = np.array([[[0, 0], [1, 0], [10, 0], [11, 0]]], dtype=float)
     m = metrics.evaluate(np.concatenate([mixed, sorted_]), scenario)
     np.testing.assert_array_equal(m["success"], [True, False])
+
+
+def test_3d_intersection_volume_matches_halfspace_intersection_on_random_hulls():
+    from scipy.optimize import linprog
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(40):
+        a = ConvexHull(rng.normal(size=(7, 3)))
+        b = ConvexHull(rng.normal(size=(7, 3)) + rng.uniform(-1.5, 1.5, 3))
+        hs = np.vstack([a.equations, b.equations])
+        lp = linprog(
+            [0, 0, 0, -1],
+            A_ub=np.hstack([hs[:, :3], np.ones((len(hs), 1))]),
+            b_ub=-hs[:, 3],
+            bounds=[(None, None)] * 3 + [(0, None)],
+        )
+        expected = 0.0
+        if lp.status == 0 and lp.x[3] > 1e-6:
+            expected = ConvexHull(HalfspaceIntersection(hs, lp.x[:3]).intersections).volume
+            checked += 1
+        assert metrics.intersection_volume(a, b) == pytest.approx(expected, abs=1e-9)
+    assert checked >= 10  # the draw must exercise real overlaps
