@@ -57,6 +57,10 @@ def run_config(cfg: paper.PaperConfig, name: str, steps: int, trials: int, every
     }
 
 
+def result_path(cfg: paper.PaperConfig, controller: str) -> Path:
+    return RESULTS / f"{cfg.path.stem}_{controller}.json"
+
+
 def fmt(x, spec=".0f") -> str:
     return "—" if x is None else format(x, spec)
 
@@ -128,6 +132,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=20)
     ap.add_argument("--inits", type=Path, help=f"folder of init files (else ${paper.ENV_VAR})")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--missing", action="store_true", help="skip runs that have a result file")
     args = ap.parse_args()
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -140,7 +145,7 @@ def main() -> None:
         ]
         for cfg, name in tqdm(todo, desc="baselines", unit="run"):
             row = run_config(cfg, name, args.steps, args.trials, args.every)
-            (RESULTS / f"{cfg.path.stem}_{name}.json").write_text(json.dumps(row, indent=1))
+            result_path(cfg, name).write_text(json.dumps(row, indent=1))
             s = row["summary"]
             tqdm.write(
                 f"{name:12s} {cfg.label:22s} success {s['success_rate']:.0%} "

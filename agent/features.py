@@ -1,0 +1,124 @@
+"""Local features x_i (SPEC d) and the delayed aggregation sequence z_i (SPEC e).
+
+One implementation serves both sides. The onboard agent computes its own x_i and z_i from the
+peers it heard (`robot_features`, `robot_blocks`). The trainer and the in-process simulator
+compute every robot of a batch at once (`batch_features`, `batch_blocks`). Both reduce to the
+same pair weights (`pair_weights`), and a test proves they agree.
+
+Feature layout (version FEATURE_VERSION), seven blocks of D values, F = 7·D, sums over
+neighbours j with ‖r_ij‖ < R, r_ij = r_i − r_j:
+  f1 Σ (v_i − v_j)   f2 Σ r_ij   f3 Σ d_ij r_ij/‖r_ij‖³   f4 Σ r_ij/‖r_ij‖²
+  f5 Σ d_ij r_ij/‖r_ij‖   f6 v_i   f7 1{‖r_g − r_i‖ ≤ R}(r_g − r_i)  (zero without a goal)
+Blocks: z^(0)(t) = x(t), z^(k)(t) = Σ_{j∈N_i(t)} z_j^(k−1)(t−1), k = 1..K; before t = 0 they are 0.
+With the exchange mode "mean" the relayed sum is divided by the robot's own neighbour count
+(still local), so the blocks keep their range when the degree grows; "sum" is the paper's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FEATURE_VERSION = "zenswarm-features-v1"
+N_BLOCKS_X = 7  # feature blocks of D values each
+DEFAULT_EXCHANGES = 3  # K: z has K + 1 blocks
+EXCHANGE_MODES = ("sum", "mean")
+
+
+def n_features(dim: int) -> int:
+    """F, the length of x_i."""
+    return N_BLOCKS_X * dim
+
+
+def pair_weights(dist: np.ndarray, d: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Scalar weights w with f_b = Σ_j w_b,ij · (x_i − x_j) for the blocks f1..f5.
+
+    dist, d, near: (..., M) distances [m], desired distances [m], neighbour mask. Returns
+    (5, ..., M): for f1 and f2 the mask itself, for f3, f4, f5 d/r³, 1/r², d/r on neighbours.
+    """
+    w = near.astype(np.float64)
+    safe = np.where(near, dist, 1.0)
+    inv = w / safe
+    inv2 = inv * inv
+    return np.stack([w, w, d * inv2 * inv, inv2, d * inv])
+
+
+def _goal_block(goal_offset: np.ndarray | None, radius_m: float, shape: tuple) -> np.ndarray:
+    if goal_offset is None:
+        return np.zeros(shape)
+    seen = np.linalg.norm(goal_offset, axis=-1, keepdims=True) <= radius_m
+    return np.where(seen, goal_offset, 0.0)
+
+
+def robot_features(
+    own_vel: np.ndarray,
+    rel_pos: np.ndarray,
+    rel_vel: np.ndarray,
+    d: np.ndarray,
+    radius_m: float,
+    goal_offset: np.ndarray | None = None,
+) -> np.ndarray:
+    """x_i of one robot from what it knows: its velocity and its peers' relative states.
+
+    own_vel: (D,) v_i; rel_pos: (M, D) r_i − r_j; rel_vel: (M, D) v_i − v_j; d: (M,) d_ij;
+    goal_offset: (D,) r_g − r_i or None. Peers at or beyond radius_m are ignored. Returns (F,).
+    """
+    dist = np.linalg.norm(rel_pos, axis=-1)
+    w = pair_weights(dist, d, (dist < radius_m) & (dist > 0))  # (5, M)
+    sums = [w[0] @ rel_vel, w[1] @ rel_pos, w[2] @ rel_pos, w[3] @ rel_pos, w[4] @ rel_pos]
+    goal = _goal_block(goal_offset, radius_m, own_vel.shape)
+    return np.concatenate([*sums, own_vel, goal])
+
+
+def robot_blocks(x: np.ndarray, peer_blocks: np.ndarray, exchange: str = "sum") -> np.ndarray:
+    """z_i(t) of one robot: its x_i(t) and the sum (or mean) of its neighbours' previous blocks.
+
+    x: (F,); peer_blocks: (M, K, F) the z_j^(0..K−1)(t−1) its in-range peers sent at tick t.
+    Returns (K + 1, F).
+    """
+    relayed = peer_blocks.sum(axis=0)
+    if exchange == "mean":
+        relayed /= max(1, len(peer_blocks))
+    return np.concatenate([x[None], relayed])
+
+
+def neighbours(pos: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Adjacency S (B, N, N) as float (1 where 0 < ‖r_ij‖ < R) and distances (B, N, N)."""
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    dist = np.sqrt(np.einsum("bijk,bijk->bij", diff, diff))
+    near = (dist < radius_m) & (dist > 0)
+    return near, dist
+
+
+def batch_features(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    d_matrix: np.ndarray,
+    radius_m: float,
+    goal: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """x for every robot of every trial: pos, vel (B, N, D), d_matrix (N, N), goal (D,) or
+    (B, D) or None. Returns x (B, N, F) and the adjacency S (B, N, N) used."""
+    near, dist = neighbours(pos, radius_m)
+    w = pair_weights(dist, d_matrix, near)  # (5, B, N, N)
+
+    def wsum(wb: np.ndarray, x: np.ndarray) -> np.ndarray:  # Σ_j w_ij (x_i − x_j)
+        return wb.sum(axis=2)[..., None] * x - wb @ x
+
+    sums = [wsum(w[0], vel)] + [wsum(w[b], pos) for b in range(1, 5)]
+    offset = None
+    if goal is not None:
+        g = np.asarray(goal, dtype=float)
+        offset = (g[:, None, :] if g.ndim == 2 else g) - pos
+    goal_block = _goal_block(offset, radius_m, vel.shape)
+    return np.concatenate([*sums, vel, goal_block], axis=-1), near.astype(np.float64)
+
+
+def batch_blocks(
+    x: np.ndarray, adjacency: np.ndarray, prev_blocks: np.ndarray, exchange: str = "sum"
+) -> np.ndarray:
+    """z(t) of every robot from x (B, N, F), S(t) (B, N, N) and z(t−1) (B, N, K+1, F)."""
+    b, n, k1, f = prev_blocks.shape
+    relayed = adjacency @ prev_blocks[:, :, :-1, :].reshape(b, n, (k1 - 1) * f)
+    if exchange == "mean":
+        relayed /= np.maximum(adjacency.sum(axis=2, keepdims=True), 1.0)
+    return np.concatenate([x[:, :, None, :], relayed.reshape(b, n, k1 - 1, f)], axis=2)

@@ -1,0 +1,177 @@
+"""The GNN readout policy (SPEC e) and its artifact: TorchScript weights plus a JSON manifest.
+
+u_i = clip(W₂·tanh(W₁·z_i + b₁) + b₂, ±a_max), z_i the flattened K+1 aggregation blocks. The
+weights are shared by all robots. The artifact is one TorchScript file that carries its manifest
+as an extra file (`manifest.json`). The loader checks the manifest against the features this
+agent computes and refuses a mismatch with one clear line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from agent.errors import ConfigError
+from agent.features import DEFAULT_EXCHANGES, EXCHANGE_MODES, FEATURE_VERSION, n_features
+
+MANIFEST_SCHEMA = 1
+MANIFEST_FILE = "manifest.json"
+HIDDEN = 64
+
+
+@contextmanager
+def _quiet_jit():
+    """torch 2.13 deprecates TorchScript; the product ships TorchScript on purpose."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
+        yield
+
+
+class Readout(nn.Module):
+    """A fixed input scale, one hidden layer of tanh units, a linear output of size D, clipped
+    to ±a_max. The scale is set once from training data and saved with the weights."""
+
+    def __init__(self, in_features: int, dim: int, hidden: int = HIDDEN, a_max: float = 1.0):
+        super().__init__()
+        self.register_buffer("in_scale", torch.ones(in_features))
+        self.hidden = nn.Linear(in_features, hidden)
+        self.out = nn.Linear(hidden, dim)
+        self.a_max = a_max
+
+    def raw(self, z: torch.Tensor) -> torch.Tensor:
+        """Unclipped output, for training."""
+        return self.out(torch.tanh(self.hidden(z / self.in_scale)))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(self.raw(z), -self.a_max, self.a_max)
+
+
+def build(dim: int, exchanges: int = DEFAULT_EXCHANGES, a_max: float = 1.0) -> Readout:
+    return Readout((exchanges + 1) * n_features(dim), dim, a_max=a_max).double()
+
+
+@dataclass(frozen=True)
+class Manifest:
+    feature_version: str
+    dim: int
+    exchanges: int  # K
+    n_features: int  # F, length of x_i
+    exchange: str  # "sum" (paper) or "mean" (degree-normalised relay)
+    a_max: float
+    training: dict  # the training configuration
+    data_hash: str  # hash of the training-data settings
+    metrics: dict  # validation metrics at export
+
+    def check(self, dim: int, exchanges: int = DEFAULT_EXCHANGES) -> None:
+        """Refuse a policy that was trained on features other than those computed here."""
+        expected = {
+            "feature_version": FEATURE_VERSION,
+            "dim": dim,
+            "exchanges": exchanges,
+            "n_features": n_features(dim),
+        }
+        for field, want in expected.items():
+            got = getattr(self, field)
+            if got != want:
+                raise ConfigError(f"policy: manifest {field} is {got!r}, this agent needs {want!r}")
+        if self.exchange not in EXCHANGE_MODES:
+            raise ConfigError(
+                f"policy: manifest exchange is {self.exchange!r}, expected one of {EXCHANGE_MODES}"
+            )
+
+
+def settings_hash(settings: dict) -> str:
+    """A short stable hash of the training-data settings."""
+    blob = json.dumps(settings, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def export(model: Readout, manifest: Manifest, path: str | Path) -> Path:
+    """Save the model as TorchScript with its manifest inside."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"schema": MANIFEST_SCHEMA, **manifest.__dict__}
+    with _quiet_jit():
+        scripted = torch.jit.script(model.eval())
+        torch.jit.save(scripted, str(path), _extra_files={MANIFEST_FILE: json.dumps(doc)})
+    return path
+
+
+@dataclass
+class Policy:
+    """A loaded policy: the TorchScript module, its manifest, and numpy copies of its weights."""
+
+    module: torch.jit.ScriptModule
+    manifest: Manifest
+    in_scale: np.ndarray  # ((K+1)F,)
+    w1: np.ndarray  # (H, (K+1)F)
+    b1: np.ndarray  # (H,)
+    w2: np.ndarray  # (D, H)
+    b2: np.ndarray  # (D,)
+
+    def act(self, z: np.ndarray) -> np.ndarray:
+        """Numpy forward pass, float64: z (..., (K+1)F) -> clipped u (..., D)."""
+        h = np.tanh((z / self.in_scale) @ self.w1.T + self.b1)
+        return np.clip(h @ self.w2.T + self.b2, -self.manifest.a_max, self.manifest.a_max)
+
+    def act_torch(self, z: np.ndarray) -> np.ndarray:
+        """The same through the TorchScript module (the artifact itself)."""
+        with torch.inference_mode():
+            return self.module(torch.from_numpy(np.ascontiguousarray(z))).numpy()
+
+
+def load(path: str | Path, dim: int | None = None, exchanges: int = DEFAULT_EXCHANGES) -> Policy:
+    """Load a policy artifact; with dim given, refuse one trained on other features."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"policy: no such file {str(path)!r}")
+    extra = {MANIFEST_FILE: ""}
+    try:
+        with _quiet_jit():
+            module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+    except Exception as exc:  # torch raises RuntimeError or its own types for bad archives
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"policy: {str(path)!r} is not a TorchScript file ({reason})") from None
+    try:
+        doc = json.loads(extra[MANIFEST_FILE])
+        if doc.pop("schema") != MANIFEST_SCHEMA:
+            raise ValueError("unknown manifest schema")
+        manifest = Manifest(**doc)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"policy: {str(path)!r} has no valid manifest ({exc})") from None
+    if dim is not None:
+        manifest.check(dim, exchanges)
+    return _policy(module.double(), manifest)
+
+
+def shipped_path(dim: int) -> Path:
+    """The trained policy that ships inside the package for dimension dim."""
+    return Path(str(resources.files("agent") / "policies" / f"segregation_{dim}d.pt"))
+
+
+def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
+    state = {k: v.detach().double().numpy().copy() for k, v in module.state_dict().items()}
+    return Policy(
+        module,
+        manifest,
+        state["in_scale"],
+        state["hidden.weight"],
+        state["hidden.bias"],
+        state["out.weight"],
+        state["out.bias"],
+    )
+
+
+def from_module(model: Readout, manifest: Manifest) -> Policy:
+    """A Policy over a live (training) model, without a file round trip."""
+    with _quiet_jit():
+        return _policy(torch.jit.script(model.eval()), manifest)

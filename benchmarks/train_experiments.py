@@ -1,0 +1,70 @@
+"""Training experiments on the scale gap (docs/training.md): one named recipe per run.
+
+    python benchmarks/train_experiments.py RECIPE [--seed S] [--episodes E] [--dim D]
+
+Each run trains with DAgger, keeps the checkpoint with the best closed-loop validation on
+(20, 5) and (100, 5) at the test settings, and writes runs/train-<recipe>-<D>d-s<seed>/ with the
+exported policy and history.json; a summary line is appended to
+benchmarks/results/training.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from sim.train import Setting, TrainConfig, train
+
+TEST_D = {"d_same_m": 5.0, "d_diff_m": 10.0, "radius_m": 12.0}
+MIXTURE = (
+    Setting(),
+    Setting(20, 5, **TEST_D),
+    Setting(50, 5, **TEST_D),
+    Setting(100, 5, **TEST_D),
+)
+RECIPES = {
+    "paper": TrainConfig(),
+    "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
+    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
+    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
+    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("recipe", choices=sorted(RECIPES))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int)
+    ap.add_argument("--dim", type=int, default=2)
+    args = ap.parse_args()
+    cfg = replace(RECIPES[args.recipe], seed=args.seed, dim=args.dim)
+    if args.episodes:
+        cfg = replace(cfg, episodes=args.episodes)
+    out = Path("runs") / f"train-{args.recipe}-{args.dim}d-s{args.seed}"
+    t0 = time.perf_counter()
+    path = train(cfg, out)
+    history = json.loads((out / "history.json").read_text())
+    line = {
+        "recipe": args.recipe,
+        "dim": args.dim,
+        "seed": args.seed,
+        "episodes": cfg.episodes,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "validations": [
+            {"episode": h["episode"], **h["validation"]} for h in history if "validation" in h
+        ],
+        "policy": str(path),
+    }
+    results = Path("benchmarks/results/training.jsonl")
+    results.parent.mkdir(parents=True, exist_ok=True)
+    with results.open("a") as fh:
+        fh.write(json.dumps(line) + "\n")
+    print(json.dumps(line, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,301 @@
+"""DAgger training of the readout policy (SPEC f), closed-loop validation and export.
+
+Each round rolls out `parallel` episodes at once. Each episode draws β (per episode, as the
+authors' code does): with probability β the expert drives it, otherwise the learner drives it.
+The expert relabels every visited state either way. The last `buffer_episodes` episodes form
+the replay buffer; `updates_per_episode` Adam steps per episode follow. Checkpoints are chosen
+by closed-loop success on held-out test configurations, not by imitation loss.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agent import policy as policy_mod
+from agent.features import DEFAULT_EXCHANGES, FEATURE_VERSION, batch_blocks, batch_features
+from agent.features import n_features as feature_count
+from sim import controllers
+from sim.dynamics import point_mass
+from sim.gnn import GNNController
+from sim.rollout import rollout
+from sim.scenario import Scenario, draw_initial_positions
+
+
+@dataclass(frozen=True)
+class ValConfig:
+    """A held-out closed-loop validation configuration (test settings, seeded inits)."""
+
+    n_robots: int
+    n_groups: int
+    trials: int = 10
+    steps: int = 1500
+    radius_m: float = 12.0
+    d_same_m: float = 5.0
+    d_diff_m: float = 10.0
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One training configuration; the paper trains on (21, 3) with d = 3/5 m and R = 6 m."""
+
+    n_robots: int = 21
+    n_groups: int = 3
+    d_same_m: float = 3.0
+    d_diff_m: float = 5.0
+    radius_m: float = 6.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dim: int = 2
+    settings: tuple[Setting, ...] = (Setting(),)  # each round trains on the next one, in turn
+    exchange: str = "sum"
+    scale_inputs: bool = False  # fixed per-input scale from the first round's data
+    max_samples_per_round: int = 250_000
+    exchanges: int = DEFAULT_EXCHANGES
+    episodes: int = 400
+    episode_steps: int = 500
+    parallel: int = 20
+    lr: float = 5e-4
+    beta_decay: float = 0.993
+    beta_floor: float = 0.5
+    updates_per_episode: int = 200
+    batch_size: int = 500
+    buffer_episodes: int = 20
+    validate_every: int = 40  # episodes
+    validation: tuple[ValConfig, ...] = field(
+        default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5, trials=5))
+    )
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        from agent.errors import ConfigError
+
+        for name in ("episodes", "episode_steps", "parallel", "updates_per_episode", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train: {name} {getattr(self, name)!r} must be at least 1")
+        if not 0 < self.beta_floor <= 1 or not 0 < self.beta_decay <= 1:
+            raise ConfigError("train: beta_decay and beta_floor must lie in (0, 1]")
+
+    def scenario(self, round_index: int) -> Scenario:
+        s = self.settings[round_index % len(self.settings)]
+        return Scenario(
+            s.n_robots,
+            s.n_groups,
+            dim=self.dim,
+            d_same_m=s.d_same_m,
+            d_diff_m=s.d_diff_m,
+            radius_m=s.radius_m,
+        )
+
+    def data_settings(self) -> dict:
+        """What determines the training data (hashed into the manifest)."""
+        return {
+            "dim": self.dim,
+            "settings": [asdict(s) for s in self.settings],
+            "exchange": self.exchange,
+            "exchanges": self.exchanges,
+            "episode_steps": self.episode_steps,
+        }
+
+
+QUICK = {"episodes": 60, "validate_every": 20, "updates_per_episode": 100}
+
+
+def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
+    return policy_mod.Manifest(
+        feature_version=FEATURE_VERSION,
+        dim=cfg.dim,
+        exchanges=cfg.exchanges,
+        n_features=feature_count(cfg.dim),
+        exchange=cfg.exchange,
+        a_max=1.0,
+        training=json.loads(json.dumps(asdict(cfg))),
+        data_hash=policy_mod.settings_hash(cfg.data_settings()),
+        metrics=metrics,
+    )
+
+
+def collect(
+    cfg: TrainConfig,
+    sc: Scenario,
+    learner: policy_mod.Policy | None,
+    expert_driven: np.ndarray,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roll out one round of episodes; returns (z, u*) samples, shapes (S, (K+1)F) and (S, D),
+    at most cfg.max_samples_per_round of them, drawn uniformly."""
+    rng = np.random.default_rng(seed)
+    b = len(expert_driven)
+    pos = draw_initial_positions(sc, b, seed=seed)
+    vel = np.zeros_like(pos)
+    goal = rng.uniform(-1, 1, size=(b, cfg.dim))
+    k1, f = cfg.exchanges + 1, feature_count(cfg.dim)
+    blocks = np.zeros((b, sc.n_robots, k1, f))
+    zs = np.empty((cfg.episode_steps, b, sc.n_robots, k1 * f), dtype=np.float32)
+    us = np.empty((cfg.episode_steps, b, sc.n_robots, cfg.dim), dtype=np.float32)
+    params = point_mass.Params(sc.a_max)
+    pull = controllers.goal_pull
+    for t in range(cfg.episode_steps):
+        u_star = controllers.potential_control(pos, vel, sc, None)
+        u_star = np.clip(u_star + pull(pos, goal, sc.alpha, sc.a_max), -sc.a_max, sc.a_max)
+        x, adjacency = batch_features(pos, vel, sc.d_matrix, sc.radius_m, goal)
+        blocks = batch_blocks(x, adjacency, blocks, cfg.exchange)
+        z = blocks.reshape(b, sc.n_robots, -1)
+        zs[t], us[t] = z, u_star
+        u = u_star
+        if learner is not None and not expert_driven.all():
+            u = np.where(expert_driven[:, None, None], u_star, learner.act(z))
+        state = point_mass.step(point_mass.State(pos, vel), u, params, sc.dt_s)
+        pos, vel = state.pos, state.vel
+    zs, us = zs.reshape(-1, k1 * f), us.reshape(-1, cfg.dim)
+    if len(zs) > cfg.max_samples_per_round:
+        keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)
+        zs, us = zs[keep], us[keep]
+    return zs, us
+
+
+def input_scale(z: np.ndarray) -> np.ndarray:
+    """A fixed per-input divisor: the 90th percentile of |z| (1 where an input is always 0)."""
+    q = np.percentile(np.abs(z), 90, axis=0)
+    return np.where(q > 1e-9, q, 1.0)
+
+
+def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> dict:
+    """Closed-loop success of the policy on each validation configuration (held-out seeds)."""
+    out = {}
+    for v in cfg.validation:
+        sc = Scenario(
+            v.n_robots,
+            v.n_groups,
+            dim=cfg.dim,
+            d_same_m=v.d_same_m,
+            d_diff_m=v.d_diff_m,
+            radius_m=v.radius_m,
+        )
+        pos0 = draw_initial_positions(sc, v.trials, seed=seed + v.n_robots)
+        run = rollout(sc, GNNController(pol, sc), pos0, v.steps, every=20)
+        sts = run.steps_to_success()
+        ok = sts >= 0
+        out[f"{v.n_robots}_{v.n_groups}"] = {
+            "success_rate": float(ok.mean()),
+            "median_steps": float(np.median(sts[ok])) if ok.any() else None,
+        }
+    return out
+
+
+def score(metrics: dict) -> tuple[float, float]:
+    """Higher is better: mean success over validation configs, then fewer steps."""
+    rates = [m["success_rate"] for m in metrics.values()]
+    steps = [m["median_steps"] or 1e9 for m in metrics.values()]
+    return float(np.mean(rates)), -float(np.mean(steps))
+
+
+def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool = True) -> Path:
+    """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    model = policy_mod.build(cfg.dim, cfg.exchanges)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+    rng = np.random.default_rng(cfg.seed)
+    episode, beta, round_index = 0, 1.0, 0
+    best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
+    history: list[dict] = []
+    ckpt = out_dir / "checkpoint.pt"
+    if resume and ckpt.is_file():
+        saved = torch.load(ckpt, weights_only=False)
+        if saved["config"] != asdict(cfg):
+            from agent.errors import ConfigError
+
+            raise ConfigError(f"train: {ckpt} was made with another configuration")
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        episode, beta, best, history = (
+            saved["episode"],
+            saved["beta"],
+            saved["best"],
+            saved["history"],
+        )
+        rng.bit_generator.state = saved["rng"]
+    buffer: list[tuple[np.ndarray, np.ndarray]] = []
+    rounds_in_buffer = max(1, cfg.buffer_episodes // cfg.parallel)
+    loss_fn = torch.nn.MSELoss()
+    started = time.perf_counter()
+    bar = tqdm(total=cfg.episodes, initial=episode, desc="dagger", unit="ep", disable=not progress)
+    while episode < cfg.episodes:
+        n = min(cfg.parallel, cfg.episodes - episode)
+        betas = []
+        for _ in range(n):  # β decays per episode, floored
+            beta = max(beta * cfg.beta_decay, cfg.beta_floor)
+            betas.append(beta)
+        expert_driven = rng.random(n) < np.array(betas)
+        learner = policy_mod.from_module(model, manifest_for(cfg, {}))
+        sc = cfg.scenario(round_index)
+        z, u = collect(cfg, sc, learner, expert_driven, seed=int(rng.integers(2**31)))
+        if cfg.scale_inputs and round_index == 0 and episode == 0:
+            model.in_scale.copy_(torch.from_numpy(input_scale(z)))
+        round_index += 1
+        buffer = [*buffer[-(rounds_in_buffer - 1) :], (z, u)] if rounds_in_buffer > 1 else [(z, u)]
+        zb = torch.from_numpy(np.concatenate([b[0] for b in buffer])).double()
+        ub = torch.from_numpy(np.concatenate([b[1] for b in buffer])).double()
+        model.train()
+        losses = []
+        for _ in range(n * cfg.updates_per_episode):
+            idx = torch.from_numpy(rng.integers(0, len(zb), cfg.batch_size))
+            loss = loss_fn(model.raw(zb[idx]), ub[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        episode += n
+        bar.update(n)
+        entry = {
+            "episode": episode,
+            "beta": beta,
+            "setting": f"{sc.n_robots}/{sc.n_groups} R={sc.radius_m:g}",
+            "loss": float(np.mean(losses[-100:])),
+        }
+        if episode % cfg.validate_every < n or episode >= cfg.episodes:
+            metrics = validate(cfg, policy_mod.from_module(model, manifest_for(cfg, {})))
+            entry["validation"] = metrics
+            s = score(metrics)
+            if best["score"] is None or s > tuple(best["score"]):
+                best = {
+                    "score": list(s),
+                    "state": copy.deepcopy(model.state_dict()),
+                    "metrics": metrics,
+                    "episode": episode,
+                }
+            bar.set_postfix(
+                val=" ".join(f"{k}:{m['success_rate']:.0%}" for k, m in metrics.items())
+            )
+            torch.save(
+                {
+                    "config": asdict(cfg),
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "episode": episode,
+                    "beta": beta,
+                    "best": best,
+                    "history": history + [entry],
+                    "rng": rng.bit_generator.state,
+                    "round": round_index,
+                },
+                ckpt,
+            )
+        history.append(entry)
+    bar.close()
+    wall_s = time.perf_counter() - started
+    model.load_state_dict(best["state"])
+    metrics = {"validation": best["metrics"], "best_episode": best["episode"], "wall_s": wall_s}
+    path = policy_mod.export(model, manifest_for(cfg, metrics), out_dir / "policy.pt")
+    (out_dir / "history.json").write_text(json.dumps(history, indent=1))
+    return path

@@ -1,0 +1,77 @@
+"""Policy artifact: round trip, manifest checks, numpy vs TorchScript, bad files."""
+
+import numpy as np
+import pytest
+import torch
+
+from agent import policy
+from agent.errors import ConfigError
+from agent.features import FEATURE_VERSION, n_features
+
+
+def manifest(dim=2, **over):
+    base = dict(
+        feature_version=FEATURE_VERSION,
+        dim=dim,
+        exchanges=3,
+        n_features=n_features(dim),
+        exchange="sum",
+        a_max=1.0,
+        training={"episodes": 1},
+        data_hash="abc",
+        metrics={"val": 1.0},
+    )
+    return policy.Manifest(**(base | over))
+
+
+@pytest.fixture
+def artifact(tmp_path):
+    torch.manual_seed(0)
+    model = policy.build(2)
+    model.in_scale.copy_(torch.linspace(0.5, 3.0, 56, dtype=torch.float64))  # saved with it
+    return model, policy.export(model, manifest(), tmp_path / "p.pt")
+
+
+def test_round_trip_keeps_weights_manifest_and_outputs(artifact):
+    model, path = artifact
+    loaded = policy.load(path, dim=2)
+    assert loaded.manifest == manifest()
+    z = np.random.default_rng(0).normal(scale=3, size=(50, 56))
+    with torch.no_grad():
+        expected = model(torch.from_numpy(z)).numpy()
+    np.testing.assert_allclose(loaded.act_torch(z), expected, atol=1e-12)
+    np.testing.assert_allclose(loaded.act(z), expected, atol=1e-12)  # numpy path = artifact
+    assert np.abs(loaded.act(z * 100)).max() <= 1.0  # clipped to a_max
+
+
+@pytest.mark.parametrize(
+    ("over", "field"),
+    [
+        ({"dim": 3, "n_features": 21}, "dim"),
+        ({"exchanges": 2}, "exchanges"),
+        ({"feature_version": "old"}, "feature_version"),
+    ],
+)
+def test_mismatched_manifest_is_refused_naming_the_field(tmp_path, over, field):
+    path = policy.export(policy.build(2), manifest(**over), tmp_path / "p.pt")
+    with pytest.raises(ConfigError, match=field):
+        policy.load(path, dim=2)
+
+
+def test_bad_policy_files_give_one_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        policy.load(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00garbage")
+    with pytest.raises(ConfigError, match="not a TorchScript file"):
+        policy.load(junk)
+    bare = tmp_path / "bare.pt"
+    torch.jit.save(torch.jit.script(policy.build(2)), str(bare))  # no manifest inside
+    with pytest.raises(ConfigError, match="no valid manifest"):
+        policy.load(bare)
+
+
+def test_unknown_exchange_mode_is_refused(tmp_path):
+    path = policy.export(policy.build(2), manifest(exchange="max"), tmp_path / "p.pt")
+    with pytest.raises(ConfigError, match="exchange"):
+        policy.load(path, dim=2)
