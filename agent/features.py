@@ -29,17 +29,23 @@ def n_features(dim: int) -> int:
     return N_BLOCKS_X * dim
 
 
-def pair_weights(dist: np.ndarray, d: np.ndarray, near: np.ndarray) -> np.ndarray:
+def pair_weights(
+    dist2: np.ndarray, d: np.ndarray, radius_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Scalar weights w with f_b = Σ_j w_b,ij · (x_i − x_j) for the blocks f1..f5.
 
-    dist, d, near: (..., M) distances [m], desired distances [m], neighbour mask. Returns
-    (5, ..., M): for f1 and f2 the mask itself, for f3, f4, f5 d/r³, 1/r², d/r on neighbours.
+    dist2, d: (..., M) squared distances [m²] and desired distances [m]. A pair is a neighbour
+    when 0 < ‖r_ij‖ < R. Returns (near, w3, w4, w5): the neighbour mask as 0/1 (weights of f1
+    and f2), and d/r³, 1/r², d/r on neighbours (0 elsewhere).
     """
-    w = near.astype(np.float64)
-    safe = np.where(near, dist, 1.0)
-    inv = w / safe
-    inv2 = inv * inv
-    return np.stack([w, w, d * inv2 * inv, inv2, d * inv])
+    near = ((dist2 > 0.0) & (dist2 < radius_m * radius_m)).astype(np.float64)
+    inv = np.sqrt(np.where(near > 0, dist2, 1.0))
+    np.reciprocal(inv, out=inv)
+    inv *= near  # 1/r on neighbours
+    w4 = inv * inv
+    w5 = inv * d
+    w3 = w5 * w4
+    return near, w3, w4, w5
 
 
 def _goal_block(goal_offset: np.ndarray | None, radius_m: float, shape: tuple) -> np.ndarray:
@@ -62,9 +68,8 @@ def robot_features(
     own_vel: (D,) v_i; rel_pos: (M, D) r_i − r_j; rel_vel: (M, D) v_i − v_j; d: (M,) d_ij;
     goal_offset: (D,) r_g − r_i or None. Peers at or beyond radius_m are ignored. Returns (F,).
     """
-    dist = np.linalg.norm(rel_pos, axis=-1)
-    w = pair_weights(dist, d, (dist < radius_m) & (dist > 0))  # (5, M)
-    sums = [w[0] @ rel_vel, w[1] @ rel_pos, w[2] @ rel_pos, w[3] @ rel_pos, w[4] @ rel_pos]
+    near, w3, w4, w5 = pair_weights(np.einsum("md,md->m", rel_pos, rel_pos), d, radius_m)
+    sums = [near @ rel_vel, near @ rel_pos, w3 @ rel_pos, w4 @ rel_pos, w5 @ rel_pos]
     goal = _goal_block(goal_offset, radius_m, own_vel.shape)
     return np.concatenate([*sums, own_vel, goal])
 
@@ -81,12 +86,19 @@ def robot_blocks(x: np.ndarray, peer_blocks: np.ndarray, exchange: str = "sum") 
     return np.concatenate([x[None], relayed])
 
 
-def neighbours(pos: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Adjacency S (B, N, N) as float (1 where 0 < ‖r_ij‖ < R) and distances (B, N, N)."""
-    diff = pos[:, :, None, :] - pos[:, None, :, :]
-    dist = np.sqrt(np.einsum("bijk,bijk->bij", diff, diff))
-    near = (dist < radius_m) & (dist > 0)
-    return near, dist
+# Trials are processed in chunks of about this many robot pairs so that the (b, N, N) weight
+# arrays stay in cache (as in sim.controllers).
+PAIRS_PER_CHUNK = 50_000
+
+
+def squared_distances(pos: np.ndarray) -> np.ndarray:
+    """‖r_i − r_j‖² for (B, N, D) positions -> (B, N, N), one coordinate at a time."""
+    dist2 = np.zeros(pos.shape[:2] + pos.shape[1:2])
+    for k in range(pos.shape[2]):
+        diff = pos[:, :, None, k] - pos[:, None, :, k]
+        diff *= diff
+        dist2 += diff
+    return dist2
 
 
 def batch_features(
@@ -97,20 +109,30 @@ def batch_features(
     goal: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """x for every robot of every trial: pos, vel (B, N, D), d_matrix (N, N), goal (D,) or
-    (B, D) or None. Returns x (B, N, F) and the adjacency S (B, N, N) used."""
-    near, dist = neighbours(pos, radius_m)
-    w = pair_weights(dist, d_matrix, near)  # (5, B, N, N)
-
-    def wsum(wb: np.ndarray, x: np.ndarray) -> np.ndarray:  # Σ_j w_ij (x_i − x_j)
-        return wb.sum(axis=2)[..., None] * x - wb @ x
-
-    sums = [wsum(w[0], vel)] + [wsum(w[b], pos) for b in range(1, 5)]
+    (B, D) or None. Returns x (B, N, F) and the adjacency S (B, N, N) used (0/1)."""
+    b, n, dim = pos.shape
+    x = np.empty((b, n, n_features(dim)))
+    adjacency = np.empty((b, n, n))
+    chunk = max(1, PAIRS_PER_CHUNK // (n * n))
+    for s in range(0, b, chunk):
+        p, v = pos[s : s + chunk], vel[s : s + chunk]
+        near, w3, w4, w5 = pair_weights(squared_distances(p), d_matrix, radius_m)
+        adjacency[s : s + chunk] = near
+        # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block; f1 and f2 share the
+        # mask, so they go through one product over [v | r].
+        vp = np.concatenate([v, p], axis=2)
+        x[s : s + chunk, :, : 2 * dim] = near.sum(axis=2)[..., None] * vp - near @ vp
+        for block, w in ((2, w3), (3, w4), (4, w5)):
+            x[s : s + chunk, :, block * dim : (block + 1) * dim] = (
+                w.sum(axis=2)[..., None] * p - w @ p
+            )
+    x[..., 5 * dim : 6 * dim] = vel
     offset = None
     if goal is not None:
         g = np.asarray(goal, dtype=float)
         offset = (g[:, None, :] if g.ndim == 2 else g) - pos
-    goal_block = _goal_block(offset, radius_m, vel.shape)
-    return np.concatenate([*sums, vel, goal_block], axis=-1), near.astype(np.float64)
+    x[..., 6 * dim :] = _goal_block(offset, radius_m, vel.shape)
+    return x, adjacency
 
 
 def batch_blocks(

@@ -16,22 +16,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sim.train import Setting, TrainConfig, train
-
-TEST_D = {"d_same_m": 5.0, "d_diff_m": 10.0, "radius_m": 12.0}
-MIXTURE = (
-    Setting(),
-    Setting(20, 5, **TEST_D),
-    Setting(50, 5, **TEST_D),
-    Setting(100, 5, **TEST_D),
-)
-RECIPES = {
-    "paper": TrainConfig(),
-    "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
-    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
-    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
-    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
-}
+from sim.train import RECIPES, train
 
 
 def main() -> None:

@@ -4,6 +4,8 @@ Examples:
     zenswarm sim --controller centralized --robots 50 --groups 5 --steps 1500 --out runs/sim
     zenswarm sim --controller local --inits Testsegregate_initPos_Agent20_GR5_CR12_Samples42.npy \\
         --groups 5 --trials 40 --steps 6000
+    zenswarm sim --controller gnn --robots 100 --groups 5 --steps 3000
+    zenswarm train --dim 2 --quick --out runs/train-quick
     zenswarm demo
 """
 
@@ -54,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
-    p.add_argument("--controller", choices=["centralized", "local"], default="centralized")
+    p.add_argument("--controller", choices=["centralized", "local", "gnn"], default="centralized")
+    p.add_argument("--policy", type=Path, help="policy file for gnn (default: the shipped one)")
     _add_scenario_flags(p)
     p.add_argument(
         "--trials",
@@ -66,6 +69,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run directory (default runs/sim-<time>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
+    t.add_argument("--dim", type=int, choices=[2, 3], default=2)
+    t.add_argument("--recipe", default="mixture-mean-scaled", help="a recipe of sim.train.RECIPES")
+    t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
+    t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", type=Path, help="run directory (default runs/train-<time>)")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    t.add_argument("--quiet", action="store_true")
+
+    e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
+    e.add_argument("--suite", choices=["paper"], default="paper")
+    e.add_argument("--out", type=Path, default=Path("runs/eval"))
+    e.add_argument("--trials", type=_positive_int, default=40)
+    e.add_argument("--steps-2d", type=_positive_int, default=6000)
+    e.add_argument("--steps-3d", type=_positive_int, default=3000)
+    e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
+    e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
+    e.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["centralized", "local", "gnn"],
+        choices=["centralized", "local", "gnn"],
+    )
+    e.add_argument("--only", help="run only experiments whose name contains this text")
+    e.add_argument("--inits", type=Path, help="folder of the paper's init files")
+
     d = sub.add_parser("demo", help="the quick-start demo: 50 robots, 5 groups, 2D segregation")
     d.add_argument("--out", type=Path, default=Path("runs/demo"))
     d.add_argument("--quiet", action="store_true")
@@ -74,7 +104,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_sim(args: argparse.Namespace) -> int:
     # Heavy imports only once the flags are known to be good.
-    from sim import controllers
     from sim.report import plot_metrics, plot_snapshots, write_result
     from sim.rollout import rollout
     from sim.scenario import (
@@ -113,20 +142,18 @@ def run_sim(args: argparse.Namespace) -> int:
     else:
         trials = args.trials or 10
         pos0 = draw_initial_positions(scenario, trials, args.seed)
-    name = controllers.ControllerName(args.controller)
-    law = controllers.CONTROLLERS[name]
-
-    out = args.out or Path("runs") / f"sim-{name.value}-{time.strftime('%Y%m%d-%H%M%S')}"
+    step_controller, label, policy_file = _controller(args, scenario)
+    out = args.out or Path("runs") / f"sim-{label}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     run = rollout(
         scenario,
-        lambda p, v: law(p, v, scenario),
+        step_controller,
         pos0,
         n_steps=args.steps,
         every=args.every,
         progress=not args.quiet,
-        desc=f"{name.value} {scenario.dim}D N={scenario.n_robots} W={scenario.n_groups}",
+        desc=f"{label} {scenario.dim}D N={scenario.n_robots} W={scenario.n_groups}",
     )
     wall_s = time.perf_counter() - started
     config = {
@@ -137,12 +164,68 @@ def run_sim(args: argparse.Namespace) -> int:
         "seed": None if args.inits else args.seed,
         "inits": str(args.inits) if args.inits else None,
         "wall_s": round(wall_s, 3),
+        "policy": policy_file,
     }
-    title = f"{name.value}, {scenario.label}"
-    path = write_result(run, name.value, config, out)
+    title = f"{label}, {scenario.label}"
+    path = write_result(run, label, config, out)
     plot_metrics(run, title, out / "metrics.png")
     plot_snapshots(run, title, out / "snapshots.png")
     _print_summary(run, path, wall_s)
+    return 0
+
+
+def _controller(args: argparse.Namespace, scenario) -> tuple:
+    """The step controller for --controller, its name, and the policy file it uses (if any)."""
+    if args.controller == "gnn":
+        from agent import policy
+        from sim.gnn import GNNController
+
+        path = args.policy or policy.shipped_path(scenario.dim)
+        return GNNController(policy.load(path, dim=scenario.dim), scenario), "gnn", str(path)
+    if args.policy is not None:
+        raise ConfigError(
+            f"policy: {str(args.policy)!r} given, but --controller is {args.controller}"
+        )
+    from sim import controllers
+
+    law = controllers.CONTROLLERS[controllers.ControllerName(args.controller)]
+    return (lambda p, v: law(p, v, scenario)), args.controller, None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from sim.train import QUICK, RECIPES, train
+
+    if args.recipe not in RECIPES:
+        raise ConfigError(f"recipe: unknown {args.recipe!r} (choose from {', '.join(RECIPES)})")
+    cfg = replace(RECIPES[args.recipe], dim=args.dim, seed=args.seed)
+    if args.quick:
+        cfg = replace(cfg, **QUICK)
+    if args.episodes:
+        cfg = replace(cfg, episodes=args.episodes)
+    out = args.out or Path("runs") / f"train-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = train(cfg, out, resume=args.resume, progress=not args.quiet)
+    print(f"wrote {path} (history in {out / 'history.json'})")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from agent import policy
+    from sim import evaluate
+
+    experiments = evaluate.paper_suite(args.steps_2d, args.steps_3d)
+    if args.only:
+        experiments = [x for x in experiments if args.only in x.name]
+        if not experiments:
+            raise ConfigError(f"only: no experiment name contains {args.only!r}")
+    dims = {x.dim for x in experiments}
+    given = {2: args.policy_2d, 3: args.policy_3d}
+    policies = {d: given[d] or policy.shipped_path(d) for d in dims if "gnn" in args.controllers}
+    evaluate.run_suite(
+        args.out, experiments, policies, tuple(args.controllers), args.trials, args.inits
+    )
+    print(f"wrote {args.out / 'report.md'} and {args.out / 'results.json'}")
     return 0
 
 
@@ -172,7 +255,7 @@ def run_demo(args: argparse.Namespace) -> int:
     return run_sim(sim_args)
 
 
-COMMANDS = {"sim": run_sim, "demo": run_demo}
+COMMANDS = {"sim": run_sim, "train": run_train, "eval": run_eval, "demo": run_demo}
 
 
 def main(argv: list[str] | None = None) -> int:

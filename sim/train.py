@@ -109,6 +109,22 @@ class TrainConfig:
 
 QUICK = {"episodes": 60, "validate_every": 20, "updates_per_episode": 100}
 
+TEST_DISTANCES = {"d_same_m": 5.0, "d_diff_m": 10.0, "radius_m": 12.0}
+# The paper's training setting plus the test densities, so the relayed blocks keep their range.
+MIXTURE = (
+    Setting(),
+    Setting(20, 5, **TEST_DISTANCES),
+    Setting(50, 5, **TEST_DISTANCES),
+    Setting(100, 5, **TEST_DISTANCES),
+)
+RECIPES = {
+    "paper": TrainConfig(),
+    "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
+    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
+    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
+    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
+}
+
 
 def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
     return policy_mod.Manifest(
@@ -202,6 +218,9 @@ def score(metrics: dict) -> tuple[float, float]:
 def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool = True) -> Path:
     """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    # The network is tiny: a second thread only adds overhead (measured 2.3 vs 9.6 ms per Adam
+    # step of 500 samples on this 2-core machine).
+    torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     model = policy_mod.build(cfg.dim, cfg.exchanges)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))

@@ -1,0 +1,270 @@
+"""`zenswarm eval`: the paper's experiments for the centralized, local and GNN controllers on the
+published inits, written to DIR/report.md, DIR/results.json and plots.
+
+Experiments (SPEC j): 2D and 3D segregation on the published configurations; aggregation with
+the segregation-trained policy (d_AA = 10, d_AB = 5); the radius sweep R ∈ {4, 6, 8, 10, 12} on
+2D (20, 5) for segregation and for aggregation from a segregated state (Table 1).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from agent import policy as policy_mod
+from sim import controllers, paper
+from sim.gnn import GNNController
+from sim.report import plot_metrics, summarize
+from sim.rollout import Rollout, rollout
+from sim.scenario import Scenario, Task, load_initial_positions
+
+CONTROLLER_NAMES = ("centralized", "local", "gnn")
+
+# The paper's numbers to print beside ours (SPEC j).
+PAPER_AGGREGATION = {"2D (100,5)": (4.29, 4.13), "3D (30,5)": (5.81, 5.11)}
+PAPER_TABLE1 = {
+    4: (4.69, 4.05),
+    6: (4.67, 3.93),
+    8: (4.33, 3.63),
+    10: (4.33, 3.63),
+    12: (4.33, 3.63),
+}
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str  # e.g. "segregation 2D (20,5)"
+    group: str  # section of the report
+    dim: int
+    n_robots: int
+    n_groups: int
+    task: Task = Task.SEGREGATION
+    radius_m: float = 12.0
+    steps: int = 6000
+    from_segregated: bool = False  # Table 1: start from the expert's segregated state
+
+
+def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
+    seg2 = [(10, 2), (20, 5), (21, 7), (30, 5), (50, 5), (100, 5), (50, 2), (50, 10)]
+    seg3 = [(20, 5), (21, 7), (30, 5)]
+    out = [
+        Experiment(f"segregation 2D ({n},{w})", "segregation", 2, n, w, steps=steps_2d)
+        for n, w in seg2
+    ]
+    out += [
+        Experiment(f"segregation 3D ({n},{w})", "segregation", 3, n, w, steps=steps_3d)
+        for n, w in seg3
+    ]
+    agg = Task.AGGREGATION
+    out += [
+        Experiment("aggregation 2D (100,5)", "aggregation", 2, 100, 5, agg, steps=steps_2d),
+        Experiment("aggregation 3D (30,5)", "aggregation", 3, 30, 5, agg, steps=steps_3d),
+    ]
+    for r in (4, 6, 8, 10, 12):
+        out.append(
+            Experiment(
+                f"R sweep segregation R={r}", "radius sweep", 2, 20, 5, radius_m=r, steps=steps_2d
+            )
+        )
+        out.append(
+            Experiment(
+                f"R sweep aggregation R={r}",
+                "radius sweep",
+                2,
+                20,
+                5,
+                agg,
+                radius_m=r,
+                steps=steps_2d,
+                from_segregated=True,
+            )
+        )
+    return out
+
+
+def _scenario(e: Experiment) -> Scenario:
+    d_same, d_diff = (5.0, 10.0) if e.task is Task.SEGREGATION else (10.0, 5.0)
+    return Scenario(
+        e.n_robots,
+        e.n_groups,
+        dim=e.dim,
+        task=e.task,
+        d_same_m=d_same,
+        d_diff_m=d_diff,
+        radius_m=e.radius_m,
+    )
+
+
+def _inits(e: Experiment, folder: Path | None, trials: int) -> np.ndarray:
+    prefix = "Testsegregate3D" if e.dim == 3 else "Testsegregate"
+    path = (
+        paper.inits_dir(folder)
+        / f"{prefix}_initPos_Agent{e.n_robots}_GR{e.n_groups}_CR12_Samples42.npy"
+    )
+    sc = _scenario(e)
+    pos0 = load_initial_positions(path, sc, trials)
+    if e.from_segregated:  # Table 1 starts from a segregated state: let the expert make it
+        seg = Scenario(e.n_robots, e.n_groups, dim=e.dim)
+        run = rollout(seg, lambda p, v: controllers.expert(p, v, seg), pos0, 1500, every=1500)
+        pos0 = run.final_pos
+    return pos0
+
+
+def _make_controller(name: str, sc: Scenario, pol: dict[int, policy_mod.Policy]) -> Callable:
+    if name == "gnn":
+        return GNNController(pol[sc.dim], sc)
+    law = controllers.CONTROLLERS[controllers.ControllerName(name)]
+    return lambda p, v: law(p, v, sc)
+
+
+def run_suite(
+    out_dir: Path,
+    experiments: list[Experiment],
+    policies: dict[int, Path],
+    controller_names: tuple[str, ...] = CONTROLLER_NAMES,
+    trials: int = 40,
+    inits_folder: Path | None = None,
+    every: int = 20,
+) -> dict:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "plots").mkdir(exist_ok=True)
+    pol = {d: policy_mod.load(p, dim=d) for d, p in policies.items()}
+    results: list[dict] = []
+    todo = [(e, c) for e in experiments for c in controller_names]
+    for e, c in tqdm(todo, desc="eval", unit="run"):
+        sc = _scenario(e)
+        pos0 = _inits(e, inits_folder, trials)
+        t0 = time.perf_counter()
+        run = rollout(sc, _make_controller(c, sc, pol), pos0, e.steps, every=every)
+        row = _row(e, c, run, time.perf_counter() - t0)
+        results.append(row)
+        slug = e.name.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "-")
+        plot_metrics(run, f"{c}, {e.name}", out_dir / "plots" / f"{slug}_{c}.png")
+        tqdm.write(
+            f"{c:12s} {e.name:30s} success {row['success_rate']:.0%}"
+            f" median {row['median_steps']} ({row['wall_s']:.0f} s)"
+        )
+    doc = {
+        "schema": 1,
+        "trials": trials,
+        "policies": {str(k): str(v) for k, v in policies.items()},
+        "results": results,
+    }
+    (out_dir / "results.json").write_text(json.dumps(doc, indent=1))
+    (out_dir / "report.md").write_text(render(doc))
+    return doc
+
+
+def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
+    s = summarize(run)["summary"]
+    f = s["final"]
+    return {
+        "experiment": e.name,
+        "group": e.group,
+        "controller": controller,
+        "dim": e.dim,
+        "n_robots": e.n_robots,
+        "n_groups": e.n_groups,
+        "task": e.task.value,
+        "radius_m": e.radius_m,
+        "steps": e.steps,
+        "success_rate": s["success_rate"],
+        "median_steps": s["median_steps_to_success"],
+        "p90_steps": s["p90_steps_to_success"],
+        "final": f,
+        "initial": {k: float(run.metrics[k][0].mean()) for k in ("r_avg_same", "r_avg_diff")},
+        "wall_s": round(wall_s, 1),
+    }
+
+
+def _fmt(x, spec=".0f") -> str:
+    return "—" if x is None else format(x, spec)
+
+
+def render(doc: dict) -> str:
+    rows = doc["results"]
+    by = {(r["experiment"], r["controller"]): r for r in rows}
+    names = list(dict.fromkeys(r["experiment"] for r in rows))
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    lines = [f"# Evaluation on the paper's inits ({doc['trials']} trials each)", ""]
+    lines += [
+        "Success: segregation = W connected components (links ≤ 1.1·d_AA) and hull overlap "
+        "< 1e-3 (true volume in 3D) holding to the end; aggregation = r_avgAA > r_avgAB at "
+        "the end. Median steps over successful trials.",
+        "",
+    ]
+    seg = [n for n in names if by[(n, ctrls[0])]["group"] == "segregation"]
+    if seg:
+        head = " | ".join(f"{c} success / median steps" for c in ctrls)
+        lines += [
+            "## Segregation",
+            "",
+            f"| experiment | horizon | {head} |",
+            "|---|---|" + "---|" * len(ctrls),
+        ]
+        for n in seg:
+            cells = [
+                f"{by[(n, c)]['success_rate']:.0%} / {_fmt(by[(n, c)]['median_steps'])}"
+                for c in ctrls
+            ]
+            lines.append(f"| {n} | {by[(n, ctrls[0])]['steps']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    agg = [n for n in names if by[(n, ctrls[0])]["group"] == "aggregation"]
+    if agg:
+        head = " | ".join(f"{c} r_avgAA / r_avgAB" for c in ctrls)
+        lines += [
+            "## Aggregation (segregation-trained policy, d_AA = 10, d_AB = 5)",
+            "",
+            f"| experiment | paper GNN | {head} |",
+            "|---|---|" + "---|" * len(ctrls),
+        ]
+        for n in agg:
+            key = n.replace("aggregation ", "")
+            p = PAPER_AGGREGATION.get(key)
+            cells = [
+                f"{by[(n, c)]['final']['r_avg_same']:.2f} / {by[(n, c)]['final']['r_avg_diff']:.2f}"
+                for c in ctrls
+            ]
+            paper_cell = f"{p[0]} / {p[1]}" if p else "—"
+            lines.append(f"| {n} | {paper_cell} | " + " | ".join(cells) + " |")
+        lines.append("")
+    sweep = [n for n in names if by[(n, ctrls[0])]["group"] == "radius sweep"]
+    if sweep:
+        lines += [
+            "## Radius sweep, 2D (20,5)",
+            "",
+            "| experiment | " + " | ".join(ctrls) + " | paper GNN (Table 1) |",
+            "|---|" + "---|" * (len(ctrls) + 1),
+        ]
+        for n in sweep:
+            r = by[(n, ctrls[0])]
+            if r["task"] == "segregation":
+                cells = [
+                    f"{by[(n, c)]['success_rate']:.0%}, comps "
+                    f"{by[(n, c)]['final']['components']:.1f}"
+                    for c in ctrls
+                ]
+                ref = "succeeds for R ≥ 8" if r["radius_m"] >= 8 else "> W clusters"
+            else:
+                cells = [
+                    f"{by[(n, c)]['final']['r_avg_same']:.2f} / "
+                    f"{by[(n, c)]['final']['r_avg_diff']:.2f}"
+                    for c in ctrls
+                ]
+                p = PAPER_TABLE1.get(int(r["radius_m"]))
+                ref = f"{p[0]} / {p[1]}" if p else "—"
+            lines.append(f"| {n} | " + " | ".join(cells) + f" | {ref} |")
+        init = [by[(n, ctrls[0])]["initial"] for n in sweep if "aggregation" in n]
+        if init:
+            lines += [
+                "",
+                f"Aggregation sweep initial state: r_avgAA {init[0]['r_avg_same']:.2f}"
+                f" / r_avgAB {init[0]['r_avg_diff']:.2f} (paper: 2.17 / 9.44).",
+            ]
+    return "\n".join(lines) + "\n"
