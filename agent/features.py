@@ -88,7 +88,7 @@ def robot_blocks(x: np.ndarray, peer_blocks: np.ndarray, exchange: str = "sum") 
 
 # Trials are processed in chunks of about this many robot pairs so that the (b, N, N) weight
 # arrays stay in cache (as in sim.controllers).
-PAIRS_PER_CHUNK = 50_000
+PAIRS_PER_CHUNK = 50000
 
 
 def squared_distances(pos: np.ndarray) -> np.ndarray:

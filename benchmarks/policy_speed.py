@@ -1,0 +1,96 @@
+"""Policy speed: one agent's step at batch 1, and the batched GNN rollout against the expert.
+
+    python benchmarks/policy_speed.py [--policy FILE] [--out benchmarks/results/policy_speed.json]
+
+Agent step = features from 20 neighbours + aggregation + policy forward (numpy path and the
+TorchScript artifact), timed per call with perf_counter_ns. Batched = one control step of
+B = 40 trials × N = 100 robots, 2D, GNN vs expert, interleaved rounds, medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agent import policy as policy_mod
+from agent.features import robot_blocks, robot_features
+from sim import controllers
+from sim.gnn import GNNController
+from sim.scenario import Scenario, draw_initial_positions
+
+
+def agent_step_latencies(pol: policy_mod.Policy, use_torch: bool, calls: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    m, dim = 20, pol.manifest.dim
+    k, f = pol.manifest.exchanges, pol.manifest.n_features
+    own_vel = rng.normal(size=dim)
+    rel_pos = rng.uniform(-8, 8, size=(m, dim))
+    rel_vel = rng.normal(size=(m, dim))
+    d = np.where(rng.random(m) < 0.3, 5.0, 10.0)
+    peer_blocks = rng.normal(size=(m, k, f))
+    act = pol.act_torch if use_torch else pol.act
+    out = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter_ns()
+        x = robot_features(own_vel, rel_pos, rel_vel, d, 12.0)
+        z = robot_blocks(x, peer_blocks, pol.manifest.exchange)
+        act(z.reshape(1, -1))
+        out[i] = time.perf_counter_ns() - t0
+    return out / 1e3  # µs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--policy", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/policy_speed.json"))
+    ap.add_argument("--rounds", type=int, default=7)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    pol = policy_mod.load(args.policy or policy_mod.shipped_path(2), dim=2)
+
+    lat = {}
+    for name, use_torch in (("numpy", False), ("torchscript", True)):
+        agent_step_latencies(pol, use_torch, 500)  # warm-up
+        us = agent_step_latencies(pol, use_torch, 20_000)
+        lat[name] = {
+            "p50_us": round(float(np.percentile(us, 50)), 1),
+            "p99_us": round(float(np.percentile(us, 99)), 1),
+        }
+
+    sc = Scenario(100, 5)
+    pos = draw_initial_positions(sc, 40, seed=0)
+    vel = np.zeros_like(pos)
+    gnn = GNNController(pol, sc)
+    samples = {"expert": [], "gnn": []}
+    for _ in range(args.rounds):
+        for name, fn in (
+            ("expert", lambda: controllers.expert(pos, vel, sc)),
+            ("gnn", lambda: gnn(pos, vel)),
+        ):
+            fn()
+            t0 = time.perf_counter()
+            for _ in range(20):
+                fn()
+            samples[name].append((time.perf_counter() - t0) / 20)
+    step = {k: float(np.median(v)) for k, v in samples.items()}
+    result = {
+        "benchmark": "policy_speed",
+        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "agent_step_20_neighbours": lat,
+        "batched_step_ms": {k: round(v * 1e3, 3) for k, v in step.items()},
+        "batched_robot_steps_per_s": {k: round(4000 / v) for k, v in step.items()},
+        "gnn_over_expert_throughput": round(step["expert"] / step["gnn"], 3),
+        "targets": {"p50_us": 50, "p99_us": 200, "gnn_over_expert_throughput": 0.5},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1))
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
