@@ -36,27 +36,52 @@ def _quiet_jit():
         yield
 
 
+ARCHITECTURES = ("mlp", "mlp+linear")
+
+
 class Readout(nn.Module):
     """A fixed input scale, one hidden layer of tanh units, a linear output of size D, clipped
-    to ±a_max. The scale is set once from training data and saved with the weights."""
+    to ±a_max. The scale is set once from training data and saved with the weights.
 
-    def __init__(self, in_features: int, dim: int, hidden: int = HIDDEN, a_max: float = 1.0):
+    Architecture "mlp+linear" adds a learned linear path from the inputs to the output. The
+    expert's local part is linear in the summed features, and a linear map extrapolates exactly
+    to neighbour counts never seen in training, where saturating tanh units cannot.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        dim: int,
+        hidden: int = HIDDEN,
+        a_max: float = 1.0,
+        architecture: str = "mlp",
+    ):
         super().__init__()
         self.register_buffer("in_scale", torch.ones(in_features))
         self.hidden = nn.Linear(in_features, hidden)
         self.out = nn.Linear(hidden, dim)
+        # Zero for "mlp" (and frozen by the trainer), learned for "mlp+linear".
+        self.linear = nn.Linear(in_features, dim, bias=False)
+        nn.init.zeros_(self.linear.weight)
         self.a_max = a_max
 
     def raw(self, z: torch.Tensor) -> torch.Tensor:
         """Unclipped output, for training."""
-        return self.out(torch.tanh(self.hidden(z / self.in_scale)))
+        zs = z / self.in_scale
+        return self.out(torch.tanh(self.hidden(zs))) + self.linear(zs)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.raw(z), -self.a_max, self.a_max)
 
 
-def build(dim: int, exchanges: int = DEFAULT_EXCHANGES, a_max: float = 1.0) -> Readout:
-    return Readout((exchanges + 1) * n_features(dim), dim, a_max=a_max).double()
+def build(
+    dim: int, exchanges: int = DEFAULT_EXCHANGES, a_max: float = 1.0, architecture: str = "mlp"
+) -> Readout:
+    if architecture not in ARCHITECTURES:
+        raise ConfigError(f"architecture: unknown {architecture!r} (choose from {ARCHITECTURES})")
+    model = Readout((exchanges + 1) * n_features(dim), dim, a_max=a_max)
+    model.linear.weight.requires_grad_(architecture == "mlp+linear")
+    return model.double()
 
 
 @dataclass(frozen=True)
@@ -66,6 +91,7 @@ class Manifest:
     exchanges: int  # K
     n_features: int  # F, length of x_i
     exchange: str  # "sum" (paper) or "mean" (degree-normalised relay)
+    architecture: str  # "mlp" (paper) or "mlp+linear"
     a_max: float
     training: dict  # the training configuration
     data_hash: str  # hash of the training-data settings
@@ -83,6 +109,11 @@ class Manifest:
             got = getattr(self, field)
             if got != want:
                 raise ConfigError(f"policy: manifest {field} is {got!r}, this agent needs {want!r}")
+        if self.architecture not in ARCHITECTURES:
+            raise ConfigError(
+                f"policy: manifest architecture is {self.architecture!r}, "
+                f"expected one of {ARCHITECTURES}"
+            )
         if self.exchange not in EXCHANGE_MODES:
             raise ConfigError(
                 f"policy: manifest exchange is {self.exchange!r}, expected one of {EXCHANGE_MODES}"
@@ -117,11 +148,13 @@ class Policy:
     b1: np.ndarray  # (H,)
     w2: np.ndarray  # (D, H)
     b2: np.ndarray  # (D,)
+    w_lin: np.ndarray  # (D, (K+1)F), zero for the plain "mlp"
 
     def act(self, z: np.ndarray) -> np.ndarray:
         """Numpy forward pass, float64: z (..., (K+1)F) -> clipped u (..., D)."""
-        h = np.tanh((z / self.in_scale) @ self.w1.T + self.b1)
-        return np.clip(h @ self.w2.T + self.b2, -self.manifest.a_max, self.manifest.a_max)
+        zs = z / self.in_scale
+        u = np.tanh(zs @ self.w1.T + self.b1) @ self.w2.T + self.b2 + zs @ self.w_lin.T
+        return np.clip(u, -self.manifest.a_max, self.manifest.a_max)
 
     def act_torch(self, z: np.ndarray) -> np.ndarray:
         """The same through the TorchScript module (the artifact itself)."""
@@ -168,6 +201,7 @@ def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
         state["hidden.bias"],
         state["out.weight"],
         state["out.bias"],
+        state["linear.weight"],
     )
 
 

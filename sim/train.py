@@ -51,6 +51,7 @@ class Setting:
     d_same_m: float = 3.0
     d_diff_m: float = 5.0
     radius_m: float = 6.0
+    goal: bool = True  # a random goal in [−1, 1]^D per episode (expert pull and feature f7)
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,7 @@ class TrainConfig:
     dim: int = 2
     settings: tuple[Setting, ...] = (Setting(),)  # each round trains on the next one, in turn
     exchange: str = "sum"
+    architecture: str = "mlp"
     scale_inputs: bool = False  # fixed per-input scale from the first round's data
     max_samples_per_round: int = 250_000
     exchanges: int = DEFAULT_EXCHANGES
@@ -85,8 +87,11 @@ class TrainConfig:
         if not 0 < self.beta_floor <= 1 or not 0 < self.beta_decay <= 1:
             raise ConfigError("train: beta_decay and beta_floor must lie in (0, 1]")
 
+    def setting(self, round_index: int) -> Setting:
+        return self.settings[round_index % len(self.settings)]
+
     def scenario(self, round_index: int) -> Scenario:
-        s = self.settings[round_index % len(self.settings)]
+        s = self.setting(round_index)
         return Scenario(
             s.n_robots,
             s.n_groups,
@@ -117,12 +122,27 @@ MIXTURE = (
     Setting(50, 5, **TEST_DISTANCES),
     Setting(100, 5, **TEST_DISTANCES),
 )
+# Only the test densities and distances, without a goal: a robot beyond R of the goal cannot see
+# it (f7 is gated), so the goal pull is noise in its targets.
+TEST_MIXTURE = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 50, 100))
 RECIPES = {
     "paper": TrainConfig(),
     "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
     "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
     "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
     "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
+    "paper-linear": TrainConfig(architecture="mlp+linear"),
+    "paper-linear-scaled": TrainConfig(architecture="mlp+linear", scale_inputs=True),
+    "paper-mean-linear-scaled": TrainConfig(
+        exchange="mean", architecture="mlp+linear", scale_inputs=True
+    ),
+    "test-mean-linear-scaled": TrainConfig(
+        settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
+    ),
+    "test-sum-scaled": TrainConfig(settings=TEST_MIXTURE, scale_inputs=True),
+    "mixture-mean-linear-scaled": TrainConfig(
+        settings=MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
+    ),
 }
 
 
@@ -133,6 +153,7 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
         exchanges=cfg.exchanges,
         n_features=feature_count(cfg.dim),
         exchange=cfg.exchange,
+        architecture=cfg.architecture,
         a_max=1.0,
         training=json.loads(json.dumps(asdict(cfg))),
         data_hash=policy_mod.settings_hash(cfg.data_settings()),
@@ -146,6 +167,7 @@ def collect(
     learner: policy_mod.Policy | None,
     expert_driven: np.ndarray,
     seed: int,
+    with_goal: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll out one round of episodes; returns (z, u*) samples, shapes (S, (K+1)F) and (S, D),
     at most cfg.max_samples_per_round of them, drawn uniformly."""
@@ -153,7 +175,7 @@ def collect(
     b = len(expert_driven)
     pos = draw_initial_positions(sc, b, seed=seed)
     vel = np.zeros_like(pos)
-    goal = rng.uniform(-1, 1, size=(b, cfg.dim))
+    goal = rng.uniform(-1, 1, size=(b, cfg.dim)) if with_goal else None
     k1, f = cfg.exchanges + 1, feature_count(cfg.dim)
     blocks = np.zeros((b, sc.n_robots, k1, f))
     zs = np.empty((cfg.episode_steps, b, sc.n_robots, k1 * f), dtype=np.float32)
@@ -162,7 +184,9 @@ def collect(
     pull = controllers.goal_pull
     for t in range(cfg.episode_steps):
         u_star = controllers.potential_control(pos, vel, sc, None)
-        u_star = np.clip(u_star + pull(pos, goal, sc.alpha, sc.a_max), -sc.a_max, sc.a_max)
+        if goal is not None:
+            u_star += pull(pos, goal, sc.alpha, sc.a_max)
+        u_star = np.clip(u_star, -sc.a_max, sc.a_max)
         x, adjacency = batch_features(pos, vel, sc.d_matrix, sc.radius_m, goal)
         blocks = batch_blocks(x, adjacency, blocks, cfg.exchange)
         z = blocks.reshape(b, sc.n_robots, -1)
@@ -215,6 +239,11 @@ def score(metrics: dict) -> tuple[float, float]:
     return float(np.mean(rates)), -float(np.mean(steps))
 
 
+def _comparable(config: dict) -> dict:
+    """A run may be resumed with more episodes; any other change is another run."""
+    return {k: v for k, v in config.items() if k != "episodes"}
+
+
 def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool = True) -> Path:
     """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -222,8 +251,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     # step of 500 samples on this 2-core machine).
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
-    model = policy_mod.build(cfg.dim, cfg.exchanges)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+    model = policy_mod.build(cfg.dim, cfg.exchanges, architecture=cfg.architecture)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
     episode, beta, round_index = 0, 1.0, 0
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
@@ -231,7 +261,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     ckpt = out_dir / "checkpoint.pt"
     if resume and ckpt.is_file():
         saved = torch.load(ckpt, weights_only=False)
-        if saved["config"] != asdict(cfg):
+        if _comparable(saved["config"]) != _comparable(asdict(cfg)):
             from agent.errors import ConfigError
 
             raise ConfigError(f"train: {ckpt} was made with another configuration")
@@ -258,7 +288,8 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         expert_driven = rng.random(n) < np.array(betas)
         learner = policy_mod.from_module(model, manifest_for(cfg, {}))
         sc = cfg.scenario(round_index)
-        z, u = collect(cfg, sc, learner, expert_driven, seed=int(rng.integers(2**31)))
+        seed = int(rng.integers(2**31))
+        z, u = collect(cfg, sc, learner, expert_driven, seed, cfg.setting(round_index).goal)
         if cfg.scale_inputs and round_index == 0 and episode == 0:
             model.in_scale.copy_(torch.from_numpy(input_scale(z)))
         round_index += 1
@@ -293,9 +324,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
                     "metrics": metrics,
                     "episode": episode,
                 }
-            bar.set_postfix(
-                val=" ".join(f"{k}:{m['success_rate']:.0%}" for k, m in metrics.items())
-            )
+            val = " ".join(f"{k}:{m['success_rate']:.0%}" for k, m in metrics.items())
+            bar.set_postfix(val=val, refresh=False)
+            tqdm.write(f"episode {episode}: validation {val}, loss {entry['loss']:.4f}")
             torch.save(
                 {
                     "config": asdict(cfg),

@@ -16,6 +16,7 @@ def manifest(dim=2, **over):
         exchanges=3,
         n_features=n_features(dim),
         exchange="sum",
+        architecture="mlp",
         a_max=1.0,
         training={"episodes": 1},
         data_hash="abc",
@@ -75,3 +76,21 @@ def test_unknown_exchange_mode_is_refused(tmp_path):
     path = policy.export(policy.build(2), manifest(exchange="max"), tmp_path / "p.pt")
     with pytest.raises(ConfigError, match="exchange"):
         policy.load(path, dim=2)
+
+
+def test_linear_path_round_trips_and_numpy_matches_torchscript(tmp_path):
+    torch.manual_seed(1)
+    model = policy.build(3, architecture="mlp+linear")
+    with torch.no_grad():
+        model.linear.weight.normal_()
+    path = policy.export(model, manifest(dim=3, architecture="mlp+linear"), tmp_path / "p.pt")
+    loaded = policy.load(path, dim=3)
+    z = np.random.default_rng(1).normal(size=(20, 84)) * 0.05
+    np.testing.assert_allclose(loaded.act(z), loaded.act_torch(z), atol=1e-12)
+    assert np.abs(loaded.w_lin).sum() > 0
+
+
+def test_plain_mlp_keeps_its_linear_path_frozen_at_zero():
+    model = policy.build(2)
+    assert not model.linear.weight.requires_grad
+    assert torch.count_nonzero(model.linear.weight) == 0

@@ -67,3 +67,36 @@ def test_nan_in_an_init_file_is_refused(tmp_path, capsys):
     np.save(tmp_path / "nan.npy", arr)
     assert main(["sim", "--inits", str(tmp_path / "nan.npy"), "--groups", "2", "--quiet"]) == 2
     assert "sample 1 contains NaN" in capsys.readouterr().err
+
+
+@pytest.fixture
+def policy_2d(tmp_path):
+    from agent import policy
+    from sim.train import RECIPES, manifest_for
+
+    return policy.export(policy.build(2), manifest_for(RECIPES["paper"], {}), tmp_path / "p.pt")
+
+
+def test_sim_runs_the_gnn_controller_from_a_policy_file(tmp_path, policy_2d):
+    out = tmp_path / "run"
+    argv = ["sim", "--controller", "gnn", "--policy", str(policy_2d), "--robots", "10"]
+    assert (
+        main(
+            [*argv, "--groups", "2", "--trials", "2", "--steps", "40", "--out", str(out), "--quiet"]
+        )
+        == 0
+    )
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["controller"] == "gnn" and doc["config"]["policy"] == str(policy_2d)
+
+
+def test_policy_of_the_wrong_dimension_is_refused_in_one_line(policy_2d, capsys):
+    argv = ["sim", "--controller", "gnn", "--policy", str(policy_2d), "--dim", "3", "--quiet"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dim" in err[0] and "policy" in err[0]
+
+
+def test_policy_flag_without_gnn_is_refused(policy_2d, capsys):
+    assert main(["sim", "--policy", str(policy_2d), "--quiet"]) == 2
+    assert "--controller is centralized" in capsys.readouterr().err

@@ -1,0 +1,59 @@
+"""DAgger training: a --quick run learns (beats an untrained policy), checkpoints resume."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from agent import policy as policy_mod
+from sim import train as trainer
+from sim.gnn import GNNController
+from sim.rollout import rollout
+from sim.scenario import Scenario, draw_initial_positions
+
+
+def imitation_error(pol: policy_mod.Policy, cfg: trainer.TrainConfig) -> float:
+    """MSE to the expert on fresh expert-driven episodes (held-out seed)."""
+    z, u = trainer.collect(cfg, cfg.scenario(0), None, np.ones(4, dtype=bool), seed=999)
+    return float(np.mean((pol.act(z.astype(np.float64)) - u) ** 2))
+
+
+def closed_loop_overlap(pol: policy_mod.Policy) -> float:
+    sc = Scenario(20, 5)
+    pos0 = draw_initial_positions(sc, 6, seed=4242)
+    run = rollout(sc, GNNController(pol, sc), pos0, 800, every=100)
+    return float(run.metrics["intersection"][-1].mean())
+
+
+@pytest.mark.slow
+def test_quick_training_improves_on_an_untrained_policy(tmp_path):
+    cfg = replace(trainer.RECIPES["paper"], **trainer.QUICK)
+    trained = policy_mod.load(trainer.train(cfg, tmp_path, progress=False), dim=2)
+    torch.manual_seed(123)
+    untrained = policy_mod.from_module(policy_mod.build(2), trainer.manifest_for(cfg, {}))
+    assert imitation_error(trained, cfg) < 0.5 * imitation_error(untrained, cfg)
+    assert closed_loop_overlap(trained) < closed_loop_overlap(untrained)
+    assert trained.manifest.training["episodes"] == cfg.episodes
+    assert trained.manifest.metrics["validation"]
+
+
+def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
+    tiny = replace(
+        trainer.RECIPES["paper"],
+        episodes=4,
+        parallel=2,
+        episode_steps=20,
+        updates_per_episode=2,
+        validate_every=2,
+        validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
+    )
+    trainer.train(tiny, tmp_path, progress=False)
+    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert saved["episode"] == 4
+    trainer.train(replace(tiny, episodes=6), tmp_path, resume=True, progress=False)
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["episode"] == 6
+    from agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="another configuration"):
+        trainer.train(replace(tiny, episodes=8, lr=1e-3), tmp_path, resume=True, progress=False)
