@@ -30,22 +30,29 @@ def n_features(dim: int) -> int:
 
 
 def pair_weights(
-    dist2: np.ndarray, d: np.ndarray, radius_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    dist2: np.ndarray, d: np.ndarray, radius_m: float, out: np.ndarray | None = None
+) -> np.ndarray:
     """Scalar weights w with f_b = Σ_j w_b,ij · (x_i − x_j) for the blocks f1..f5.
 
     dist2, d: (..., M) squared distances [m²] and desired distances [m]. A pair is a neighbour
-    when 0 < ‖r_ij‖ < R. Returns (near, w3, w4, w5): the neighbour mask as 0/1 (weights of f1
-    and f2), and d/r³, 1/r², d/r on neighbours (0 elsewhere).
+    when 0 < ‖r_ij‖ < R. Returns (4, ..., M), into `out` when given: the neighbour mask as 0/1
+    (the weight of f1 and f2), and d/r³, 1/r², d/r on neighbours (0 elsewhere).
     """
-    near = ((dist2 > 0.0) & (dist2 < radius_m * radius_m)).astype(np.float64)
-    inv = np.sqrt(np.where(near > 0, dist2, 1.0))
-    np.reciprocal(inv, out=inv)
-    inv *= near  # 1/r on neighbours
-    w4 = inv * inv
-    w5 = inv * d
-    w3 = w5 * w4
-    return near, w3, w4, w5
+    w = np.empty((4, *dist2.shape)) if out is None else out
+    near, w3, w4, w5 = w
+    np.less(dist2, radius_m * radius_m, out=w3)  # w3 as scratch: 1 where closer than R
+    np.greater(dist2, 0.0, out=w4)  # w4 as scratch: 1 where not the robot itself
+    np.multiply(w3, w4, out=near)
+    # 1/r on neighbours, 0 elsewhere: dist2 + (1 − near) is ≥ 1 off the neighbours, never 0.
+    np.subtract(1.0, near, out=w5)
+    w5 += dist2
+    np.sqrt(w5, out=w5)
+    np.divide(near, w5, out=w5)
+    np.multiply(w5, w5, out=w4)  # 1/r²
+    np.multiply(w5, w4, out=w3)  # 1/r³
+    w3 *= d  # d/r³
+    w5 *= d  # d/r
+    return w
 
 
 def _goal_block(goal_offset: np.ndarray | None, radius_m: float, shape: tuple) -> np.ndarray:
@@ -91,11 +98,15 @@ def robot_blocks(x: np.ndarray, peer_blocks: np.ndarray, exchange: str = "sum") 
 PAIRS_PER_CHUNK = 50000
 
 
-def squared_distances(pos: np.ndarray) -> np.ndarray:
+def squared_distances(pos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """‖r_i − r_j‖² for (B, N, D) positions -> (B, N, N), one coordinate at a time."""
-    dist2 = np.zeros(pos.shape[:2] + pos.shape[1:2])
-    for k in range(pos.shape[2]):
-        diff = pos[:, :, None, k] - pos[:, None, :, k]
+    b, n, dim = pos.shape
+    dist2 = np.zeros((b, n, n)) if out is None else out
+    dist2.fill(0.0)
+    diff = np.empty((b, n, n))
+    for k in range(dim):
+        col = pos[:, :, k]
+        np.subtract(col[:, :, None], col[:, None, :], out=diff)
         diff *= diff
         dist2 += diff
     return dist2
@@ -113,10 +124,14 @@ def batch_features(
     b, n, dim = pos.shape
     x = np.empty((b, n, n_features(dim)))
     adjacency = np.empty((b, n, n))
-    chunk = max(1, PAIRS_PER_CHUNK // (n * n))
+    chunk = min(b, max(1, PAIRS_PER_CHUNK // (n * n)))
+    # Scratch reused chunk after chunk: fresh arrays page-fault on every call (glibc trims them).
+    dist2_buf, w_buf = np.empty((chunk, n, n)), np.empty((4, chunk, n, n))
     for s in range(0, b, chunk):
         p, v = pos[s : s + chunk], vel[s : s + chunk]
-        near, w3, w4, w5 = pair_weights(squared_distances(p), d_matrix, radius_m)
+        m = len(p)
+        dist2 = squared_distances(p, dist2_buf[:m])
+        near, w3, w4, w5 = pair_weights(dist2, d_matrix, radius_m, w_buf[:, :m])
         adjacency[s : s + chunk] = near
         # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block; f1 and f2 share the
         # mask, so they go through one product over [v | r].

@@ -75,11 +75,15 @@ class Readout(nn.Module):
 
 
 def build(
-    dim: int, exchanges: int = DEFAULT_EXCHANGES, a_max: float = 1.0, architecture: str = "mlp"
+    dim: int,
+    exchanges: int = DEFAULT_EXCHANGES,
+    a_max: float = 1.0,
+    architecture: str = "mlp",
+    hidden: int = HIDDEN,
 ) -> Readout:
     if architecture not in ARCHITECTURES:
         raise ConfigError(f"architecture: unknown {architecture!r} (choose from {ARCHITECTURES})")
-    model = Readout((exchanges + 1) * n_features(dim), dim, a_max=a_max)
+    model = Readout((exchanges + 1) * n_features(dim), dim, hidden=hidden, a_max=a_max)
     model.linear.weight.requires_grad_(architecture == "mlp+linear")
     return model.double()
 
@@ -97,14 +101,12 @@ class Manifest:
     data_hash: str  # hash of the training-data settings
     metrics: dict  # validation metrics at export
 
-    def check(self, dim: int, exchanges: int = DEFAULT_EXCHANGES) -> None:
-        """Refuse a policy that was trained on features other than those computed here."""
-        expected = {
-            "feature_version": FEATURE_VERSION,
-            "dim": dim,
-            "exchanges": exchanges,
-            "n_features": n_features(dim),
-        }
+    def check(self, dim: int, exchanges: int | None = None) -> None:
+        """Refuse a policy trained on features other than those computed here. K is taken from
+        the manifest unless the caller needs a particular one."""
+        expected = {"feature_version": FEATURE_VERSION, "dim": dim, "n_features": n_features(dim)}
+        if exchanges is not None:
+            expected["exchanges"] = exchanges
         for field, want in expected.items():
             got = getattr(self, field)
             if got != want:
@@ -162,7 +164,7 @@ class Policy:
             return self.module(torch.from_numpy(np.ascontiguousarray(z))).numpy()
 
 
-def load(path: str | Path, dim: int | None = None, exchanges: int = DEFAULT_EXCHANGES) -> Policy:
+def load(path: str | Path, dim: int | None = None, exchanges: int | None = None) -> Policy:
     """Load a policy artifact; with dim given, refuse one trained on other features."""
     path = Path(path)
     if not path.is_file():
@@ -183,7 +185,14 @@ def load(path: str | Path, dim: int | None = None, exchanges: int = DEFAULT_EXCH
         raise ConfigError(f"policy: {str(path)!r} has no valid manifest ({exc})") from None
     if dim is not None:
         manifest.check(dim, exchanges)
-    return _policy(module.double(), manifest)
+    pol = _policy(module.double(), manifest)
+    expected_inputs = (manifest.exchanges + 1) * manifest.n_features
+    if pol.w1.shape[1] != expected_inputs or pol.w2.shape[0] != manifest.dim:
+        raise ConfigError(
+            f"policy: {str(path)!r} weights take {pol.w1.shape[1]} inputs and give "
+            f"{pol.w2.shape[0]}, its manifest says {expected_inputs} and {manifest.dim}"
+        )
+    return pol
 
 
 def shipped_path(dim: int) -> Path:

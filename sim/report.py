@@ -174,7 +174,7 @@ def plot_snapshots(run: Rollout, title: str, path: Path) -> Path:
         ax.set_ylabel("y [m]")
         ax.set_title(f"step {run.steps[i]}")
     fig.suptitle(f"{title} — trial 0")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

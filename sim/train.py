@@ -60,6 +60,7 @@ class TrainConfig:
     settings: tuple[Setting, ...] = (Setting(),)  # each round trains on the next one, in turn
     exchange: str = "sum"
     architecture: str = "mlp"
+    hidden: int = 64  # tanh units (the paper: 64)
     scale_inputs: bool = False  # fixed per-input scale from the first round's data
     max_samples_per_round: int = 250_000
     exchanges: int = DEFAULT_EXCHANGES
@@ -74,7 +75,7 @@ class TrainConfig:
     buffer_episodes: int = 20
     validate_every: int = 40  # episodes
     validation: tuple[ValConfig, ...] = field(
-        default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5, trials=5))
+        default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
     seed: int = 0
 
@@ -140,6 +141,20 @@ RECIPES = {
         settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
     ),
     "test-sum-scaled": TrainConfig(settings=TEST_MIXTURE, scale_inputs=True),
+    "test-mean-linear-scaled-h256": TrainConfig(
+        settings=TEST_MIXTURE,
+        exchange="mean",
+        architecture="mlp+linear",
+        scale_inputs=True,
+        hidden=256,
+    ),
+    "test-mean-linear-scaled-k5": TrainConfig(
+        settings=TEST_MIXTURE,
+        exchange="mean",
+        architecture="mlp+linear",
+        scale_inputs=True,
+        exchanges=5,
+    ),
     "mixture-mean-linear-scaled": TrainConfig(
         settings=MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
     ),
@@ -251,7 +266,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     # step of 500 samples on this 2-core machine).
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
-    model = policy_mod.build(cfg.dim, cfg.exchanges, architecture=cfg.architecture)
+    model = policy_mod.build(
+        cfg.dim, cfg.exchanges, architecture=cfg.architecture, hidden=cfg.hidden
+    )
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
@@ -275,7 +292,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         )
         rng.bit_generator.state = saved["rng"]
     buffer: list[tuple[np.ndarray, np.ndarray]] = []
-    rounds_in_buffer = max(1, cfg.buffer_episodes // cfg.parallel)
+    # The buffer keeps the latest rounds of every setting: with only the last round, a mixture
+    # forgets the other settings each round (validation followed whichever ran last).
+    rounds_in_buffer = max(1, cfg.buffer_episodes // cfg.parallel) * len(cfg.settings)
     loss_fn = torch.nn.MSELoss()
     started = time.perf_counter()
     bar = tqdm(total=cfg.episodes, initial=episode, desc="dagger", unit="ep", disable=not progress)
@@ -293,7 +312,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         if cfg.scale_inputs and round_index == 0 and episode == 0:
             model.in_scale.copy_(torch.from_numpy(input_scale(z)))
         round_index += 1
-        buffer = [*buffer[-(rounds_in_buffer - 1) :], (z, u)] if rounds_in_buffer > 1 else [(z, u)]
+        buffer = [*buffer, (z, u)][-rounds_in_buffer:]
         zb = torch.from_numpy(np.concatenate([b[0] for b in buffer])).double()
         ub = torch.from_numpy(np.concatenate([b[1] for b in buffer])).double()
         model.train()

@@ -49,7 +49,7 @@ def test_round_trip_keeps_weights_manifest_and_outputs(artifact):
     ("over", "field"),
     [
         ({"dim": 3, "n_features": 21}, "dim"),
-        ({"exchanges": 2}, "exchanges"),
+        ({"exchanges": 2}, "inputs"),
         ({"feature_version": "old"}, "feature_version"),
     ],
 )
@@ -94,3 +94,10 @@ def test_plain_mlp_keeps_its_linear_path_frozen_at_zero():
     model = policy.build(2)
     assert not model.linear.weight.requires_grad
     assert torch.count_nonzero(model.linear.weight) == 0
+
+
+def test_exchange_count_comes_from_the_manifest(tmp_path):
+    path = policy.export(policy.build(2, exchanges=5), manifest(exchanges=5), tmp_path / "p.pt")
+    assert policy.load(path, dim=2).manifest.exchanges == 5
+    with pytest.raises(ConfigError, match="exchanges"):
+        policy.load(path, dim=2, exchanges=3)
