@@ -24,18 +24,20 @@ def main() -> None:
     ap.add_argument("recipe", choices=sorted(RECIPES))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int)
-    ap.add_argument("--dim", type=int, default=2)
+    ap.add_argument("--dim", type=int, help="default: the recipe's")
     args = ap.parse_args()
-    cfg = replace(RECIPES[args.recipe], seed=args.seed, dim=args.dim)
+    cfg = replace(RECIPES[args.recipe], seed=args.seed)
+    if args.dim:
+        cfg = replace(cfg, dim=args.dim)
     if args.episodes:
         cfg = replace(cfg, episodes=args.episodes)
-    out = Path("runs") / f"train-{args.recipe}-{args.dim}d-s{args.seed}"
+    out = Path("runs") / f"train-{args.recipe}-{cfg.dim}d-s{args.seed}"
     t0 = time.perf_counter()
     path = train(cfg, out)
     history = json.loads((out / "history.json").read_text())
     line = {
         "recipe": args.recipe,
-        "dim": args.dim,
+        "dim": cfg.dim,
         "seed": args.seed,
         "episodes": cfg.episodes,
         "wall_s": round(time.perf_counter() - t0, 1),

@@ -70,8 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
-    t.add_argument("--dim", type=int, choices=[2, 3], default=2)
-    t.add_argument("--recipe", default="mixture-mean-scaled", help="a recipe of sim.train.RECIPES")
+    t.add_argument("--dim", type=int, choices=[2, 3], help="default: the recipe's (2 without one)")
+    t.add_argument("--recipe", help="a recipe of sim.train.RECIPES (default: the shipped one's)")
     t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
     t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
     t.add_argument("--seed", type=int, default=0)
@@ -195,11 +195,14 @@ def _controller(args: argparse.Namespace, scenario) -> tuple:
 def run_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from sim.train import QUICK, RECIPES, train
+    from sim.train import DEFAULT_RECIPE, QUICK, RECIPES, train
 
-    if args.recipe not in RECIPES:
-        raise ConfigError(f"recipe: unknown {args.recipe!r} (choose from {', '.join(RECIPES)})")
-    cfg = replace(RECIPES[args.recipe], dim=args.dim, seed=args.seed)
+    recipe = args.recipe or DEFAULT_RECIPE[args.dim or 2]
+    if recipe not in RECIPES:
+        raise ConfigError(f"recipe: unknown {recipe!r} (choose from {', '.join(RECIPES)})")
+    cfg = replace(RECIPES[recipe], seed=args.seed)
+    if args.dim:
+        cfg = replace(cfg, dim=args.dim)
     if args.quick:
         cfg = replace(cfg, **QUICK)
     if args.episodes:

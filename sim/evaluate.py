@@ -69,12 +69,18 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
     for r in (4, 6, 8, 10, 12):
         out.append(
             Experiment(
-                f"R sweep segregation R={r}", "radius sweep", 2, 20, 5, radius_m=r, steps=steps_2d
+                f"R sweep 2D (20,5) segregation R={r}",
+                "radius sweep",
+                2,
+                20,
+                5,
+                radius_m=r,
+                steps=steps_2d,
             )
         )
         out.append(
             Experiment(
-                f"R sweep aggregation R={r}",
+                f"R sweep 2D (20,5) aggregation R={r}",
                 "radius sweep",
                 2,
                 20,

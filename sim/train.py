@@ -126,6 +126,8 @@ MIXTURE = (
 # Only the test densities and distances, without a goal: a robot beyond R of the goal cannot see
 # it (f7 is gated), so the goal pull is noise in its targets.
 TEST_MIXTURE = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 50, 100))
+TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
+VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
 RECIPES = {
     "paper": TrainConfig(),
     "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
@@ -141,6 +143,15 @@ RECIPES = {
         settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
     ),
     "test-sum-scaled": TrainConfig(settings=TEST_MIXTURE, scale_inputs=True),
+    "test3d-mean-linear-scaled": TrainConfig(
+        dim=3,
+        settings=TEST_MIXTURE_3D,
+        exchange="mean",
+        architecture="mlp+linear",
+        scale_inputs=True,
+        validation=VALIDATION_3D,
+    ),
+    "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test-mean-linear-scaled-h256": TrainConfig(
         settings=TEST_MIXTURE,
         exchange="mean",
@@ -368,3 +379,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     path = policy_mod.export(model, manifest_for(cfg, metrics), out_dir / "policy.pt")
     (out_dir / "history.json").write_text(json.dumps(history, indent=1))
     return path
+
+
+# The recipe the shipped policy of each dimension was trained with (docs/training.md).
+DEFAULT_RECIPE = {2: "test-mean-linear-scaled", 3: "test3d-mean-linear-scaled"}

@@ -100,3 +100,20 @@ def test_policy_of_the_wrong_dimension_is_refused_in_one_line(policy_2d, capsys)
 def test_policy_flag_without_gnn_is_refused(policy_2d, capsys):
     assert main(["sim", "--policy", str(policy_2d), "--quiet"]) == 2
     assert "--controller is centralized" in capsys.readouterr().err
+
+
+def test_eval_writes_a_report_for_every_controller(tmp_path, policy_2d, paper_inits):
+    out = tmp_path / "eval"
+    argv = ["eval", "--out", str(out), "--trials", "2", "--steps-2d", "60"]
+    argv += ["--policy-2d", str(policy_2d), "--inits", str(paper_inits)]
+    assert main([*argv, "--only", "2D (10,2)"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert {r["controller"] for r in doc["results"]} == {"centralized", "local", "gnn"}
+    report = (out / "report.md").read_text()
+    assert "segregation 2D (10,2)" in report and "gnn success" in report
+    assert len(list((out / "plots").glob("*.png"))) == 3
+
+
+def test_eval_refuses_a_filter_that_matches_nothing(capsys):
+    assert main(["eval", "--only", "no such experiment"]) == 2
+    assert "no experiment name contains" in capsys.readouterr().err

@@ -1,0 +1,29 @@
+"""The trained policies that ship inside the package load, match the agent, and act."""
+
+import numpy as np
+import pytest
+
+from agent import policy
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_shipped_policy_loads_and_matches_the_agent(dim):
+    path = policy.shipped_path(dim)
+    assert path.is_file(), f"no shipped {dim}D policy at {path}"
+    pol = policy.load(path, dim=dim)
+    assert pol.manifest.metrics["validation"], "shipped without validation metrics"
+    z = np.random.default_rng(0).normal(size=(8, (pol.manifest.exchanges + 1) * 7 * dim))
+    np.testing.assert_allclose(pol.act(z), pol.act_torch(z), atol=1e-12)
+
+
+def test_shipped_policies_come_from_the_documented_recipes():
+    import json
+    from dataclasses import asdict
+
+    from sim.train import DEFAULT_RECIPE, RECIPES
+
+    for dim, recipe in DEFAULT_RECIPE.items():
+        training = policy.load(policy.shipped_path(dim), dim=dim).manifest.training
+        expected = json.loads(json.dumps(asdict(RECIPES[recipe])))
+        for key in ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges"):
+            assert training[key] == expected[key], key
