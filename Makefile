@@ -34,10 +34,10 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/sim_speed.py
+	$(BIN)/python -m benchmarks.sim_speed
 
 baselines: $(STAMP)
-	$(BIN)/python benchmarks/baselines.py
+	$(BIN)/python -m benchmarks.baselines
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

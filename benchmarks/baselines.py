@@ -1,7 +1,7 @@
 """Classical baselines on the paper's published inits: the centralized expert and the local
 controller on every 2D and 3D configuration, 40 trials each. Writes docs/baselines.md.
 
-    python benchmarks/baselines.py [--dims 2 3] [--steps 6000] [--trials 40] [--inits DIR]
+    python -m benchmarks.baselines [--dims 2 3] [--steps 6000] [--trials 40] [--inits DIR]
 
 Per-configuration results go to benchmarks/results/baselines/<name>.json as they finish, so the
 table can be rebuilt from whatever has run (`--report-only`).
@@ -78,7 +78,7 @@ def write_report(rows: list[dict]) -> None:
     lines = [
         "# Baselines: centralized expert and local controller on the paper's inits",
         "",
-        "Produced by `python benchmarks/baselines.py` (raw results in `benchmarks/results/"
+        "Produced by `python -m benchmarks.baselines` (raw results in `benchmarks/results/"
         "baselines/`). Segregation, d_AA = 5 m, d_AB = 10 m, α = 3, a_max = 1, Ts = 0.05 s, "
         "the first 40 samples of each published file, zero initial velocity, no goal term. "
         "The local controller uses the radius R the file was drawn for (CR in its name).",

@@ -1,6 +1,6 @@
 """Policy speed: one agent's step at batch 1, and the batched GNN rollout against the expert.
 
-    python benchmarks/policy_speed.py [--policy FILE] [--out benchmarks/results/policy_speed.json]
+    python -m benchmarks.policy_speed [--policy FILE] [--out benchmarks/results/policy_speed.json]
 
 Agent step = features from 20 neighbours + aggregation + policy forward (numpy path and the
 TorchScript artifact), timed per call with perf_counter_ns. Batched = one control step of
@@ -19,6 +19,7 @@ import torch
 
 from agent import policy as policy_mod
 from agent.features import robot_blocks, robot_features
+from benchmarks.timing import interleaved_medians
 from sim import controllers
 from sim.gnn import GNNController
 from sim.scenario import Scenario, draw_initial_positions
@@ -66,18 +67,13 @@ def main() -> None:
     pos = draw_initial_positions(sc, 40, seed=0)
     vel = np.zeros_like(pos)
     gnn = GNNController(pol, sc)
-    samples = {"expert": [], "gnn": []}
-    for _ in range(args.rounds):
-        for name, fn in (
-            ("expert", lambda: controllers.expert(pos, vel, sc)),
-            ("gnn", lambda: gnn(pos, vel)),
-        ):
-            fn()
-            t0 = time.perf_counter()
-            for _ in range(20):
-                fn()
-            samples[name].append((time.perf_counter() - t0) / 20)
-    step = {k: float(np.median(v)) for k, v in samples.items()}
+    step = interleaved_medians(
+        {
+            "expert": (lambda: controllers.expert(pos, vel, sc), 20),
+            "gnn": (lambda: gnn(pos, vel), 20),
+        },
+        args.rounds,
+    )
     result = {
         "benchmark": "policy_speed",
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),

@@ -1,6 +1,6 @@
 """Simulator speed: batched expert step vs per-trial loops, and the cost of metrics in a run.
 
-    python benchmarks/sim_speed.py [--repeats 7] [--out benchmarks/results/sim_speed.json]
+    python -m benchmarks.sim_speed [--repeats 7] [--out benchmarks/results/sim_speed.json]
 
 All variants run in this one process, interleaved round by round; medians are reported.
 """
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.timing import interleaved_medians
 from sim import controllers
 from sim.dynamics import point_mass
 from sim.rollout import rollout
@@ -52,13 +53,6 @@ def ours_one_trial(pos, vel, sc):
     return controllers.expert(pos[None], vel[None], sc)[0]
 
 
-def time_steps(fn, state, sc, params, n_steps: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        state = fn(state, sc, params)
-    return (time.perf_counter() - t0) / n_steps
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -74,11 +68,10 @@ def main() -> None:
         "loop_plain_numpy": (step_loop(plain_expert_one_trial), 10),
         "loop_our_kernel": (step_loop(ours_one_trial), 10),
     }
-    samples: dict[str, list[float]] = {k: [] for k in variants}
-    for _ in range(args.repeats):  # interleaved: every round runs every variant once
-        for name, (fn, n_steps) in variants.items():
-            samples[name].append(time_steps(fn, state, sc, params, n_steps))
-    step_s = {k: float(np.median(v)) for k, v in samples.items()}
+    step_s = interleaved_medians(
+        {k: (lambda fn=fn: fn(state, sc, params), n) for k, (fn, n) in variants.items()},
+        args.repeats,
+    )
 
     # Metric cost in a run: the same 600-step rollout with metrics every 10 steps and only at the
     # start and end, interleaved.

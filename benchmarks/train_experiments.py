@@ -1,6 +1,6 @@
 """Training experiments on the scale gap (docs/training.md): one named recipe per run.
 
-    python benchmarks/train_experiments.py RECIPE [--seed S] [--episodes E] [--dim D]
+    python -m benchmarks.train_experiments RECIPE [--seed S] [--episodes E] [--dim D]
 
 Each run trains with DAgger, keeps the checkpoint with the best closed-loop validation on
 (20, 5) and (100, 5) at the test settings, and writes runs/train-<recipe>-<D>d-s<seed>/ with the

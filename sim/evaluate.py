@@ -189,6 +189,10 @@ def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
     }
 
 
+def _table(title: str, head: str, n_cols: int) -> list[str]:
+    return [title, "", f"| {head} |", "|" + "---|" * n_cols]
+
+
 def _fmt(x, spec=".0f") -> str:
     return "—" if x is None else format(x, spec)
 
@@ -208,12 +212,7 @@ def render(doc: dict) -> str:
     seg = [n for n in names if by[(n, ctrls[0])]["group"] == "segregation"]
     if seg:
         head = " | ".join(f"{c} success / median steps" for c in ctrls)
-        lines += [
-            "## Segregation",
-            "",
-            f"| experiment | horizon | {head} |",
-            "|---|---|" + "---|" * len(ctrls),
-        ]
+        lines += _table("## Segregation", f"experiment | horizon | {head}", len(ctrls) + 2)
         for n in seg:
             cells = [
                 f"{by[(n, c)]['success_rate']:.0%} / {_fmt(by[(n, c)]['median_steps'])}"
@@ -224,12 +223,8 @@ def render(doc: dict) -> str:
     agg = [n for n in names if by[(n, ctrls[0])]["group"] == "aggregation"]
     if agg:
         head = " | ".join(f"{c} r_avgAA / r_avgAB" for c in ctrls)
-        lines += [
-            "## Aggregation (segregation-trained policy, d_AA = 10, d_AB = 5)",
-            "",
-            f"| experiment | paper GNN | {head} |",
-            "|---|---|" + "---|" * len(ctrls),
-        ]
+        title = "## Aggregation (segregation-trained policy, d_AA = 10, d_AB = 5)"
+        lines += _table(title, f"experiment | paper GNN | {head}", len(ctrls) + 2)
         for n in agg:
             key = n.replace("aggregation ", "")
             p = PAPER_AGGREGATION.get(key)
@@ -242,12 +237,8 @@ def render(doc: dict) -> str:
         lines.append("")
     sweep = [n for n in names if by[(n, ctrls[0])]["group"] == "radius sweep"]
     if sweep:
-        lines += [
-            "## Radius sweep, 2D (20,5)",
-            "",
-            "| experiment | " + " | ".join(ctrls) + " | paper GNN (Table 1) |",
-            "|---|" + "---|" * (len(ctrls) + 1),
-        ]
+        head = "experiment | " + " | ".join(ctrls) + " | paper GNN (Table 1)"
+        lines += _table("## Radius sweep, 2D (20,5)", head, len(ctrls) + 2)
         for n in sweep:
             r = by[(n, ctrls[0])]
             if r["task"] == "segregation":

@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -128,46 +128,27 @@ MIXTURE = (
 TEST_MIXTURE = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 50, 100))
 TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
 VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
+# The 2D recipe of the shipped policy: test densities, degree-mean exchanges, linear path, fixed
+# input scale. Variants below change one thing each.
+TEST_2D = TrainConfig(
+    settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
+)
 RECIPES = {
     "paper": TrainConfig(),
     "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
-    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
-    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
-    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
     "paper-linear": TrainConfig(architecture="mlp+linear"),
     "paper-linear-scaled": TrainConfig(architecture="mlp+linear", scale_inputs=True),
-    "paper-mean-linear-scaled": TrainConfig(
-        exchange="mean", architecture="mlp+linear", scale_inputs=True
-    ),
-    "test-mean-linear-scaled": TrainConfig(
-        settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
-    ),
+    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
+    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
+    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
+    "mixture-mean-linear-scaled": replace(TEST_2D, settings=MIXTURE),
     "test-sum-scaled": TrainConfig(settings=TEST_MIXTURE, scale_inputs=True),
-    "test3d-mean-linear-scaled": TrainConfig(
-        dim=3,
-        settings=TEST_MIXTURE_3D,
-        exchange="mean",
-        architecture="mlp+linear",
-        scale_inputs=True,
-        validation=VALIDATION_3D,
-    ),
+    "test-mean-linear-scaled": TEST_2D,
+    "test-mean-linear-scaled-h256": replace(TEST_2D, hidden=256),
+    "test-mean-linear-scaled-k5": replace(TEST_2D, exchanges=5),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
-    "test-mean-linear-scaled-h256": TrainConfig(
-        settings=TEST_MIXTURE,
-        exchange="mean",
-        architecture="mlp+linear",
-        scale_inputs=True,
-        hidden=256,
-    ),
-    "test-mean-linear-scaled-k5": TrainConfig(
-        settings=TEST_MIXTURE,
-        exchange="mean",
-        architecture="mlp+linear",
-        scale_inputs=True,
-        exchanges=5,
-    ),
-    "mixture-mean-linear-scaled": TrainConfig(
-        settings=MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
+    "test3d-mean-linear-scaled": replace(
+        TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
     ),
 }
 
