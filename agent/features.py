@@ -159,3 +159,61 @@ def batch_blocks(
     if exchange == "mean":
         relayed /= np.maximum(adjacency.sum(axis=2, keepdims=True), 1.0)
     return np.concatenate([x[:, :, None, :], relayed.reshape(b, n, k1 - 1, f)], axis=2)
+
+
+# Group relay (optional, manifest flag `group_relay`). Every robot relays, for every group g, a
+# degree-mean diffusion of [position, 1] over the robots of group g:
+#   G^(0)_i = onehot(g_i) ⊗ [r_i, 1],   G^(k)_i(t) = mean_{j∈N_i(t)} G^(k−1)_j(t−1),  k = 1..K.
+# G^(k)_i[g] is then the share w of group g among the robots k hops away (weighted as a random walk
+# weighs them) and w times their mean position c. The policy reads its own group's channel and
+# the sum of the others as w·(c − r_i) and w: where its own group's mass lies, even when no
+# group-mate is in range, which the relayed blocks z cannot tell (they are weighted by each
+# relaying robot's own d_ij). Still one hop per step and local; the inputs do not depend on W.
+
+
+def n_group_inputs(dim: int, exchanges: int) -> int:
+    """Extra policy inputs of the group relay: per hop, own and others' w·(c − r_i) and w."""
+    return exchanges * 2 * (dim + 1)
+
+
+def own_group_block(pos: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """G^(0): (..., D) positions and (...,) groups -> (..., W, D + 1)."""
+    onehot = np.eye(n_groups)[group]  # (..., W)
+    mass = np.concatenate([pos, np.ones(pos.shape[:-1] + (1,))], axis=-1)  # (..., D+1)
+    return onehot[..., :, None] * mass[..., None, :]
+
+
+def group_inputs(blocks: np.ndarray, pos: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Policy inputs from the relayed group blocks G^(1..K) of each robot.
+
+    blocks: (..., K + 1, W, D + 1); pos: (..., D); group: (...,). Returns (..., K·2(D+1)).
+    """
+    relayed = blocks[..., 1:, :, :]  # (..., K, W, D+1)
+    mine = np.eye(relayed.shape[-2], dtype=bool)[group]  # (..., W)
+    own = np.einsum("...kwc,...w->...kc", relayed, mine.astype(float))
+    others = relayed.sum(axis=-2) - own
+    out = []
+    for part in (own, others):
+        w = part[..., -1:]
+        out += [part[..., :-1] - w * pos[..., None, :], w]
+    return np.concatenate(out, axis=-1).reshape(pos.shape[:-1] + (-1,))
+
+
+def robot_group_blocks(
+    pos: np.ndarray, group: int, n_groups: int, peer_blocks: np.ndarray
+) -> np.ndarray:
+    """G_i(t) of one robot: pos (D,), its group, the peers' G^(0..K−1)(t−1) (M, K, W, D+1)."""
+    relayed = peer_blocks.sum(axis=0) / max(1, len(peer_blocks))
+    return np.concatenate([own_group_block(pos, np.asarray(group), n_groups)[None], relayed])
+
+
+def batch_group_blocks(
+    pos: np.ndarray, groups: np.ndarray, n_groups: int, adjacency: np.ndarray, prev: np.ndarray
+) -> np.ndarray:
+    """G(t) of every robot from pos (B, N, D), groups (N,), S(t) (B, N, N) and
+    G(t−1) (B, N, K+1, W, D+1)."""
+    b, n, k1, w, c = prev.shape
+    relayed = adjacency @ prev[:, :, :-1].reshape(b, n, (k1 - 1) * w * c)
+    relayed /= np.maximum(adjacency.sum(axis=2, keepdims=True), 1.0)
+    own = own_group_block(pos, np.broadcast_to(groups, (b, n)), n_groups)
+    return np.concatenate([own[:, :, None], relayed.reshape(b, n, k1 - 1, w, c)], axis=2)

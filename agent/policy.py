@@ -21,7 +21,13 @@ import torch
 from torch import nn
 
 from agent.errors import ConfigError
-from agent.features import DEFAULT_EXCHANGES, EXCHANGE_MODES, FEATURE_VERSION, n_features
+from agent.features import (
+    DEFAULT_EXCHANGES,
+    EXCHANGE_MODES,
+    FEATURE_VERSION,
+    n_features,
+    n_group_inputs,
+)
 
 MANIFEST_SCHEMA = 1
 MANIFEST_FILE = "manifest.json"
@@ -74,16 +80,25 @@ class Readout(nn.Module):
         return torch.clamp(self.raw(z), -self.a_max, self.a_max)
 
 
+def n_inputs(dim: int, exchanges: int, group_relay: bool) -> int:
+    """Policy inputs: the K + 1 blocks of F features, plus the group relay's when used."""
+    return (exchanges + 1) * n_features(dim) + (
+        n_group_inputs(dim, exchanges) if group_relay else 0
+    )
+
+
 def build(
     dim: int,
     exchanges: int = DEFAULT_EXCHANGES,
     a_max: float = 1.0,
     architecture: str = "mlp",
     hidden: int = HIDDEN,
+    group_relay: bool = False,
 ) -> Readout:
     if architecture not in ARCHITECTURES:
         raise ConfigError(f"architecture: unknown {architecture!r} (choose from {ARCHITECTURES})")
-    model = Readout((exchanges + 1) * n_features(dim), dim, hidden=hidden, a_max=a_max)
+    inputs = n_inputs(dim, exchanges, group_relay)
+    model = Readout(inputs, dim, hidden=hidden, a_max=a_max)
     model.linear.weight.requires_grad_(architecture == "mlp+linear")
     return model.double()
 
@@ -96,6 +111,7 @@ class Manifest:
     n_features: int  # F, length of x_i
     exchange: str  # "sum" (paper) or "mean" (degree-normalised relay)
     architecture: str  # "mlp" (paper) or "mlp+linear"
+    group_relay: bool  # relays per-group mass blocks (agent.features, "Group relay")
     a_max: float
     training: dict  # the training configuration
     data_hash: str  # hash of the training-data settings
@@ -186,7 +202,7 @@ def load(path: str | Path, dim: int | None = None, exchanges: int | None = None)
     if dim is not None:
         manifest.check(dim, exchanges)
     pol = _policy(module.double(), manifest)
-    expected_inputs = (manifest.exchanges + 1) * manifest.n_features
+    expected_inputs = n_inputs(manifest.dim, manifest.exchanges, manifest.group_relay)
     if pol.w1.shape[1] != expected_inputs or pol.w2.shape[0] != manifest.dim:
         raise ConfigError(
             f"policy: {str(path)!r} weights take {pol.w1.shape[1]} inputs and give "

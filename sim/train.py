@@ -20,11 +20,11 @@ import torch
 from tqdm import tqdm
 
 from agent import policy as policy_mod
-from agent.features import DEFAULT_EXCHANGES, FEATURE_VERSION, batch_blocks, batch_features
+from agent.features import DEFAULT_EXCHANGES, FEATURE_VERSION
 from agent.features import n_features as feature_count
 from sim import controllers
 from sim.dynamics import point_mass
-from sim.gnn import GNNController
+from sim.gnn import BatchObserver, GNNController
 from sim.rollout import rollout
 from sim.scenario import Scenario, draw_initial_positions
 
@@ -61,6 +61,7 @@ class TrainConfig:
     exchange: str = "sum"
     architecture: str = "mlp"
     hidden: int = 64  # tanh units (the paper: 64)
+    group_relay: bool = False
     scale_inputs: bool = False  # fixed per-input scale from the first round's data
     max_samples_per_round: int = 250_000
     exchanges: int = DEFAULT_EXCHANGES
@@ -146,6 +147,7 @@ RECIPES = {
     "test-mean-linear-scaled": TEST_2D,
     "test-mean-linear-scaled-h256": replace(TEST_2D, hidden=256),
     "test-mean-linear-scaled-k5": replace(TEST_2D, exchanges=5),
+    "test-group-relay": replace(TEST_2D, group_relay=True),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
@@ -161,6 +163,7 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
         n_features=feature_count(cfg.dim),
         exchange=cfg.exchange,
         architecture=cfg.architecture,
+        group_relay=cfg.group_relay,
         a_max=1.0,
         training=json.loads(json.dumps(asdict(cfg))),
         data_hash=policy_mod.settings_hash(cfg.data_settings()),
@@ -176,16 +179,16 @@ def collect(
     seed: int,
     with_goal: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Roll out one round of episodes; returns (z, u*) samples, shapes (S, (K+1)F) and (S, D),
+    """Roll out one round of episodes; returns (inputs, u*) samples, shapes (S, I) and (S, D),
     at most cfg.max_samples_per_round of them, drawn uniformly."""
     rng = np.random.default_rng(seed)
     b = len(expert_driven)
     pos = draw_initial_positions(sc, b, seed=seed)
     vel = np.zeros_like(pos)
     goal = rng.uniform(-1, 1, size=(b, cfg.dim)) if with_goal else None
-    k1, f = cfg.exchanges + 1, feature_count(cfg.dim)
-    blocks = np.zeros((b, sc.n_robots, k1, f))
-    zs = np.empty((cfg.episode_steps, b, sc.n_robots, k1 * f), dtype=np.float32)
+    observe = BatchObserver(sc, cfg.exchanges, cfg.exchange, cfg.group_relay, goal)
+    n_in = policy_mod.n_inputs(cfg.dim, cfg.exchanges, cfg.group_relay)
+    zs = np.empty((cfg.episode_steps, b, sc.n_robots, n_in), dtype=np.float32)
     us = np.empty((cfg.episode_steps, b, sc.n_robots, cfg.dim), dtype=np.float32)
     params = point_mass.Params(sc.a_max)
     pull = controllers.goal_pull
@@ -194,16 +197,14 @@ def collect(
         if goal is not None:
             u_star += pull(pos, goal, sc.alpha, sc.a_max)
         u_star = np.clip(u_star, -sc.a_max, sc.a_max)
-        x, adjacency = batch_features(pos, vel, sc.d_matrix, sc.radius_m, goal)
-        blocks = batch_blocks(x, adjacency, blocks, cfg.exchange)
-        z = blocks.reshape(b, sc.n_robots, -1)
+        z = observe(pos, vel)
         zs[t], us[t] = z, u_star
         u = u_star
         if learner is not None and not expert_driven.all():
             u = np.where(expert_driven[:, None, None], u_star, learner.act(z))
         state = point_mass.step(point_mass.State(pos, vel), u, params, sc.dt_s)
         pos, vel = state.pos, state.vel
-    zs, us = zs.reshape(-1, k1 * f), us.reshape(-1, cfg.dim)
+    zs, us = zs.reshape(-1, n_in), us.reshape(-1, cfg.dim)
     if len(zs) > cfg.max_samples_per_round:
         keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)
         zs, us = zs[keep], us[keep]
@@ -259,7 +260,11 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     model = policy_mod.build(
-        cfg.dim, cfg.exchanges, architecture=cfg.architecture, hidden=cfg.hidden
+        cfg.dim,
+        cfg.exchanges,
+        architecture=cfg.architecture,
+        hidden=cfg.hidden,
+        group_relay=cfg.group_relay,
     )
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))

@@ -97,3 +97,43 @@ def test_blocks_before_the_start_are_zero():
     z = feat.batch_blocks(x, adj, np.zeros(x.shape[:2] + (4, x.shape[2])))
     np.testing.assert_array_equal(z[:, :, 1:], 0.0)
     np.testing.assert_array_equal(z[:, :, 0], x)
+
+
+def test_group_relay_of_one_robot_matches_the_batch():
+    pos, _, _ = batch_case(b=2, n=9)
+    groups = np.arange(9) * 3 // 9
+    radius, k1, w = 6.0, 4, 3
+    prev = np.zeros((2, 9, k1, w, 3))
+    for _ in range(4):
+        pos = pos + 0.2
+        _, adj = feat.batch_features(pos, np.zeros_like(pos), np.ones((9, 9)), radius)
+        new = feat.batch_group_blocks(pos, groups, w, adj, prev)
+        inputs = feat.group_inputs(new, pos, np.broadcast_to(groups, (2, 9)))
+        for t in range(2):
+            for i in range(9):
+                heard = [j for j in range(9) if adj[t, i, j]]
+                gi = feat.robot_group_blocks(pos[t, i], groups[i], w, prev[t, heard, :-1])
+                np.testing.assert_allclose(gi, new[t, i], rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(
+                    feat.group_inputs(gi, pos[t, i], np.asarray(groups[i])), inputs[t, i]
+                )
+        prev = new
+
+
+def test_group_relay_tells_a_stranded_robot_where_its_group_is():
+    # Robot 0 (group 0) hears only robot 1 (group 1); robot 1 also hears robots 2, 3 (group 0),
+    # which robot 0 cannot hear. Hop k arrives at t = k: after three steps (t = 0, 1, 2) robot
+    # 0's own-group channel at hop 2 points at them.
+    pos = np.array([[[0.0, 0.0], [5.0, 0.0], [10.0, 1.0], [10.0, -1.0]]])
+    groups = np.array([0, 1, 0, 0])
+    _, adj = feat.batch_features(pos, np.zeros_like(pos), np.ones((4, 4)), 6.0)
+    assert adj[0, 0].tolist() == [0, 1, 0, 0]
+    blocks = np.zeros((1, 4, 4, 2, 3))
+    for _ in range(3):
+        blocks = feat.batch_group_blocks(pos, groups, 2, adj, blocks)
+    x = feat.group_inputs(blocks, pos, groups[None])[0, 0].reshape(3, 2, 3)  # (k, own/other, ·)
+    own_k2 = x[1, 0]  # hop 2, own group: [w·(c − r_i), w]
+    # Two-hop walks from robot 0 end on robot 1's neighbours {0, 2, 3}, all of group 0 (the walk
+    # 0 → 1 → 0 returns): w = 1 and c = (0 + 10 + 10)/3 along x.
+    np.testing.assert_allclose(own_k2, [20.0 / 3.0, 0.0, 1.0])
+    np.testing.assert_allclose(x[0, 0], 0.0)  # none of its group one hop away

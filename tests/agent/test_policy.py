@@ -17,6 +17,7 @@ def manifest(dim=2, **over):
         n_features=n_features(dim),
         exchange="sum",
         architecture="mlp",
+        group_relay=False,
         a_max=1.0,
         training={"episodes": 1},
         data_hash="abc",
