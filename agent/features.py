@@ -40,18 +40,17 @@ def pair_weights(
     """
     w = np.empty((4, *dist2.shape)) if out is None else out
     near, w3, w4, w5 = w
-    np.less(dist2, radius_m * radius_m, out=w3)  # w3 as scratch: 1 where closer than R
-    np.greater(dist2, 0.0, out=w4)  # w4 as scratch: 1 where not the robot itself
-    np.multiply(w3, w4, out=near)
+    mask = dist2 < radius_m * radius_m
+    mask &= dist2 > 0.0  # not the robot itself
+    near[...] = mask
     # 1/r on neighbours, 0 elsewhere: dist2 + (1 − near) is ≥ 1 off the neighbours, never 0.
     np.subtract(1.0, near, out=w5)
     w5 += dist2
     np.sqrt(w5, out=w5)
-    np.divide(near, w5, out=w5)
+    np.divide(near, w5, out=w5)  # 1/r
     np.multiply(w5, w5, out=w4)  # 1/r²
-    np.multiply(w5, w4, out=w3)  # 1/r³
-    w3 *= d  # d/r³
     w5 *= d  # d/r
+    np.multiply(w5, w4, out=w3)  # d/r³
     return w
 
 
@@ -98,12 +97,14 @@ def robot_blocks(x: np.ndarray, peer_blocks: np.ndarray, exchange: str = "sum") 
 PAIRS_PER_CHUNK = 50000
 
 
-def squared_distances(pos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def squared_distances(
+    pos: np.ndarray, out: np.ndarray | None = None, scratch: np.ndarray | None = None
+) -> np.ndarray:
     """‖r_i − r_j‖² for (B, N, D) positions -> (B, N, N), one coordinate at a time."""
     b, n, dim = pos.shape
     dist2 = np.zeros((b, n, n)) if out is None else out
     dist2.fill(0.0)
-    diff = np.empty((b, n, n))
+    diff = np.empty((b, n, n)) if scratch is None else scratch
     for k in range(dim):
         col = pos[:, :, k]
         np.subtract(col[:, :, None], col[:, None, :], out=diff)
@@ -130,7 +131,7 @@ def batch_features(
     for s in range(0, b, chunk):
         p, v = pos[s : s + chunk], vel[s : s + chunk]
         m = len(p)
-        dist2 = squared_distances(p, dist2_buf[:m])
+        dist2 = squared_distances(p, dist2_buf[:m], scratch=w_buf[0, :m])
         near, w3, w4, w5 = pair_weights(dist2, d_matrix, radius_m, w_buf[:, :m])
         adjacency[s : s + chunk] = near
         # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block; f1 and f2 share the

@@ -2,7 +2,8 @@
 
     python -m benchmarks.policy_speed [--policy FILE] [--out benchmarks/results/policy_speed.json]
 
-Agent step = features from 20 neighbours + aggregation + policy forward (numpy path and the
+Agent step = features from 20 neighbours + aggregation (+ the group relay when the policy uses
+it) + policy forward (numpy path and the
 TorchScript artifact), timed per call with perf_counter_ns. Batched = one control step of
 B = 40 trials × N = 100 robots, 2D, GNN vs expert, interleaved rounds, medians.
 """
@@ -18,7 +19,12 @@ import numpy as np
 import torch
 
 from agent import policy as policy_mod
-from agent.features import robot_blocks, robot_features
+from agent.features import (
+    group_inputs,
+    robot_blocks,
+    robot_features,
+    robot_group_blocks,
+)
 from benchmarks.timing import interleaved_medians
 from sim import controllers
 from sim.gnn import GNNController
@@ -34,13 +40,20 @@ def agent_step_latencies(pol: policy_mod.Policy, use_torch: bool, calls: int) ->
     rel_vel = rng.normal(size=(m, dim))
     d = np.where(rng.random(m) < 0.3, 5.0, 10.0)
     peer_blocks = rng.normal(size=(m, k, f))
+    n_groups = 5
+    peer_group_blocks = rng.normal(size=(m, k, n_groups, dim + 1))
+    own_pos = rng.normal(size=dim)
     act = pol.act_torch if use_torch else pol.act
+    relay = pol.manifest.group_relay
     out = np.empty(calls)
     for i in range(calls):
         t0 = time.perf_counter_ns()
         x = robot_features(own_vel, rel_pos, rel_vel, d, 12.0)
-        z = robot_blocks(x, peer_blocks, pol.manifest.exchange)
-        act(z.reshape(1, -1))
+        z = robot_blocks(x, peer_blocks, pol.manifest.exchange).reshape(-1)
+        if relay:
+            g = robot_group_blocks(own_pos, 1, n_groups, peer_group_blocks)
+            z = np.concatenate([z, group_inputs(g, own_pos, np.asarray(1))])
+        act(z[None])
         out[i] = time.perf_counter_ns() - t0
     return out / 1e3  # µs
 

@@ -22,7 +22,7 @@ from sim import controllers, paper
 from sim.gnn import GNNController
 from sim.report import plot_metrics, summarize
 from sim.rollout import Rollout, rollout
-from sim.scenario import Scenario, Task, load_initial_positions
+from sim.scenario import Scenario, Task, draw_initial_positions, load_initial_positions
 
 CONTROLLER_NAMES = ("centralized", "local", "gnn")
 
@@ -48,6 +48,7 @@ class Experiment:
     radius_m: float = 12.0
     steps: int = 6000
     from_segregated: bool = False  # Table 1: start from the expert's segregated state
+    seed: int | None = None  # draw inits from this seed instead of the paper's files
 
 
 def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
@@ -65,6 +66,14 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
     out += [
         Experiment("aggregation 2D (100,5)", "aggregation", 2, 100, 5, agg, steps=steps_2d),
         Experiment("aggregation 3D (30,5)", "aggregation", 3, 30, 5, agg, steps=steps_3d),
+    ]
+    out += [
+        Experiment(
+            "generalization 2D (200,8)", "generalization", 2, 200, 8, steps=steps_2d, seed=2026
+        ),
+        Experiment(
+            "generalization 3D (60,6)", "generalization", 3, 60, 6, steps=steps_3d, seed=2026
+        ),
     ]
     for r in (4, 6, 8, 10, 12):
         out.append(
@@ -108,6 +117,8 @@ def _scenario(e: Experiment) -> Scenario:
 
 
 def _inits(e: Experiment, folder: Path | None, trials: int) -> np.ndarray:
+    if e.seed is not None:
+        return draw_initial_positions(_scenario(e), trials, seed=e.seed)
     prefix = "Testsegregate3D" if e.dim == 3 else "Testsegregate"
     path = (
         paper.inits_dir(folder)
@@ -206,13 +217,26 @@ def render(doc: dict) -> str:
     lines += [
         "Success: segregation = W connected components (links ≤ 1.1·d_AA) and hull overlap "
         "< 1e-3 (true volume in 3D) holding to the end; aggregation = r_avgAA > r_avgAB at "
-        "the end. Median steps over successful trials.",
+        "the end. Median steps over successful trials. From the random initial mixtures of the "
+        "paper's files r_avgAA > r_avgAB often holds from step 0, so aggregation from them is "
+        "judged by the final distances; the radius sweep starts aggregation from a segregated "
+        "state (Table 1), where it does not hold at the start.",
         "",
     ]
-    seg = [n for n in names if by[(n, ctrls[0])]["group"] == "segregation"]
+    for group, title in (
+        ("segregation", "## Segregation"),
+        ("generalization", "## Generalization (seeded, never trained on)"),
+    ):
+        lines += _success_table(group, title, names, ctrls, by)
+    return _render_rest(lines, names, ctrls, by)
+
+
+def _success_table(group, title, names, ctrls, by) -> list[str]:
+    lines: list[str] = []
+    seg = [n for n in names if by[(n, ctrls[0])]["group"] == group]
     if seg:
         head = " | ".join(f"{c} success / median steps" for c in ctrls)
-        lines += _table("## Segregation", f"experiment | horizon | {head}", len(ctrls) + 2)
+        lines += _table(title, f"experiment | horizon | {head}", len(ctrls) + 2)
         for n in seg:
             cells = [
                 f"{by[(n, c)]['success_rate']:.0%} / {_fmt(by[(n, c)]['median_steps'])}"
@@ -220,6 +244,10 @@ def render(doc: dict) -> str:
             ]
             lines.append(f"| {n} | {by[(n, ctrls[0])]['steps']} | " + " | ".join(cells) + " |")
         lines.append("")
+    return lines
+
+
+def _render_rest(lines, names, ctrls, by) -> str:
     agg = [n for n in names if by[(n, ctrls[0])]["group"] == "aggregation"]
     if agg:
         head = " | ".join(f"{c} r_avgAA / r_avgAB" for c in ctrls)

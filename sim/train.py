@@ -152,6 +152,9 @@ RECIPES = {
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
     ),
+    "test3d-group-relay": replace(
+        TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D, group_relay=True
+    ),
 }
 
 
@@ -368,4 +371,4 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
 
 
 # The recipe the shipped policy of each dimension was trained with (docs/training.md).
-DEFAULT_RECIPE = {2: "test-mean-linear-scaled", 3: "test3d-mean-linear-scaled"}
+DEFAULT_RECIPE = {2: "test-group-relay", 3: "test3d-group-relay"}
