@@ -168,10 +168,17 @@ class Policy:
     b2: np.ndarray  # (D,)
     w_lin: np.ndarray  # (D, (K+1)F), zero for the plain "mlp"
 
+    def __post_init__(self) -> None:
+        # The fixed input scale folded into the first layer and the linear path, both applied
+        # by one product: (I, H + D).
+        self._w_in = np.concatenate([self.w1, self.w_lin]).T / self.in_scale[:, None]
+        self._hidden = self.w1.shape[0]
+
     def act(self, z: np.ndarray) -> np.ndarray:
-        """Numpy forward pass, float64: z (..., (K+1)F) -> clipped u (..., D)."""
-        zs = z / self.in_scale
-        u = np.tanh(zs @ self.w1.T + self.b1) @ self.w2.T + self.b2 + zs @ self.w_lin.T
+        """Numpy forward pass, float64: z (..., I) -> clipped u (..., D)."""
+        y = z @ self._w_in
+        h = np.tanh(y[..., : self._hidden] + self.b1)
+        u = h @ self.w2.T + self.b2 + y[..., self._hidden :]
         return np.clip(u, -self.manifest.a_max, self.manifest.a_max)
 
     def act_torch(self, z: np.ndarray) -> np.ndarray:

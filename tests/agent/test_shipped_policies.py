@@ -12,7 +12,8 @@ def test_shipped_policy_loads_and_matches_the_agent(dim):
     assert path.is_file(), f"no shipped {dim}D policy at {path}"
     pol = policy.load(path, dim=dim)
     assert pol.manifest.metrics["validation"], "shipped without validation metrics"
-    z = np.random.default_rng(0).normal(size=(8, (pol.manifest.exchanges + 1) * 7 * dim))
+    m = pol.manifest
+    z = np.random.default_rng(0).normal(size=(8, policy.n_inputs(dim, m.exchanges, m.group_relay)))
     np.testing.assert_allclose(pol.act(z), pol.act_torch(z), atol=1e-12)
 
 
@@ -25,5 +26,6 @@ def test_shipped_policies_come_from_the_documented_recipes():
     for dim, recipe in DEFAULT_RECIPE.items():
         training = policy.load(policy.shipped_path(dim), dim=dim).manifest.training
         expected = json.loads(json.dumps(asdict(RECIPES[recipe])))
-        for key in ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges"):
+        keys = ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges")
+        for key in (*keys, "group_relay", "hidden"):
             assert training[key] == expected[key], key
