@@ -179,6 +179,11 @@ def n_group_inputs(dim: int, exchanges: int) -> int:
 
 def own_group_block(pos: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
     """G^(0): (..., D) positions and (...,) groups -> (..., W, D + 1)."""
+    if np.ndim(group) == 0:  # one robot: the same block without broadcasting machinery
+        block = np.zeros((n_groups, pos.shape[-1] + 1))
+        block[int(group), :-1] = pos
+        block[int(group), -1] = 1.0
+        return block
     onehot = np.eye(n_groups)[group]  # (..., W)
     mass = np.concatenate([pos, np.ones(pos.shape[:-1] + (1,))], axis=-1)  # (..., D+1)
     return onehot[..., :, None] * mass[..., None, :]
@@ -190,8 +195,13 @@ def group_inputs(blocks: np.ndarray, pos: np.ndarray, group: np.ndarray) -> np.n
     blocks: (..., K + 1, W, D + 1); pos: (..., D); group: (...,). Returns (..., K·2(D+1)).
     """
     relayed = blocks[..., 1:, :, :]  # (..., K, W, D+1)
-    index = np.broadcast_to(np.asarray(group)[..., None, None, None], relayed.shape[:-2] + (1, 1))
-    own = np.take_along_axis(relayed, index, axis=-2)[..., 0, :]  # (..., K, D+1)
+    if np.ndim(group) == 0:  # one robot
+        own = relayed[:, int(group), :]
+    else:
+        index = np.broadcast_to(
+            np.asarray(group)[..., None, None, None], relayed.shape[:-2] + (1, 1)
+        )
+        own = np.take_along_axis(relayed, index, axis=-2)[..., 0, :]  # (..., K, D+1)
     # A plain loop of adds: numpy's reduction over this small middle axis is 4× slower.
     others = sum(relayed[..., g, :] for g in range(relayed.shape[-2])) - own
     out = []

@@ -95,6 +95,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--only", help="run only experiments whose name contains this text")
     e.add_argument("--inits", type=Path, help="folder of the paper's init files")
+    e.add_argument(
+        "--merge",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="only render one report from finished eval directories into --out",
+    )
 
     d = sub.add_parser("demo", help="the quick-start demo: 50 robots, 5 groups, 2D segregation")
     d.add_argument("--out", type=Path, default=Path("runs/demo"))
@@ -217,6 +224,10 @@ def run_eval(args: argparse.Namespace) -> int:
     from agent import policy
     from sim import evaluate
 
+    if args.merge:
+        evaluate.merge(args.merge, args.out)
+        print(f"wrote {args.out / 'report.md'} and {args.out / 'results.json'}")
+        return 0
     experiments = evaluate.paper_suite(args.steps_2d, args.steps_3d)
     if args.only:
         experiments = [x for x in experiments if args.only in x.name]

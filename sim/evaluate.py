@@ -178,6 +178,30 @@ def run_suite(
     return doc
 
 
+def merge(dirs: list[Path], out_dir: Path) -> dict:
+    """One report from several finished eval directories (e.g. the 2D and the 3D halves)."""
+    from agent.errors import ConfigError
+
+    docs = []
+    for d in dirs:
+        path = d / "results.json"
+        if not path.is_file():
+            raise ConfigError(f"merge: no results.json in {str(d)!r}")
+        docs.append(json.loads(path.read_text()))
+    if len({doc["trials"] for doc in docs}) != 1:
+        raise ConfigError("merge: the eval directories were run with different trial counts")
+    merged = {
+        "schema": 1,
+        "trials": docs[0]["trials"],
+        "policies": {k: v for doc in docs for k, v in doc["policies"].items()},
+        "results": [r for doc in docs for r in doc["results"]],
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps(merged, indent=1))
+    (out_dir / "report.md").write_text(render(merged))
+    return merged
+
+
 def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
     s = summarize(run)["summary"]
     f = s["final"]

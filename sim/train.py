@@ -127,6 +127,16 @@ MIXTURE = (
 # Only the test densities and distances, without a goal: a robot beyond R of the goal cannot see
 # it (f7 is gated), so the goal pull is noise in its targets.
 TEST_MIXTURE = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 50, 100))
+# Sizes and group counts spread over the paper's range, without its exact test pairs and without
+# the generalization checks (200/8 in 2D, 60/6 in 3D), which stay unseen.
+WIDE_MIXTURE = tuple(
+    Setting(n, w, goal=False, **TEST_DISTANCES)
+    for n, w in ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9), (70, 5), (100, 5))
+)
+WIDE_MIXTURE_3D = tuple(
+    Setting(n, w, goal=False, **TEST_DISTANCES)
+    for n, w in ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
+)
 TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
 VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
 # The 2D recipe of the shipped policy: test densities, degree-mean exchanges, linear path, fixed
@@ -148,12 +158,29 @@ RECIPES = {
     "test-mean-linear-scaled-h256": replace(TEST_2D, hidden=256),
     "test-mean-linear-scaled-k5": replace(TEST_2D, exchanges=5),
     "test-group-relay": replace(TEST_2D, group_relay=True),
+    "wide-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE,
+        group_relay=True,
+        episodes=480,
+        max_samples_per_round=120_000,
+        validation=(ValConfig(10, 2), ValConfig(20, 5), ValConfig(100, 5)),
+    ),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
     ),
     "test3d-group-relay": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D, group_relay=True
+    ),
+    "wide3d-group-relay": replace(
+        TEST_2D,
+        dim=3,
+        settings=WIDE_MIXTURE_3D,
+        validation=VALIDATION_3D,
+        group_relay=True,
+        episodes=480,
+        max_samples_per_round=120_000,
     ),
 }
 

@@ -112,6 +112,9 @@ def test_eval_writes_a_report_for_every_controller(tmp_path, policy_2d, paper_in
     report = (out / "report.md").read_text()
     assert "segregation 2D (10,2)" in report and "gnn success" in report
     assert len(list((out / "plots").glob("*.png"))) == 3
+    merged = tmp_path / "merged"
+    assert main(["eval", "--merge", str(out), str(out), "--out", str(merged)]) == 0
+    assert len(json.loads((merged / "results.json").read_text())["results"]) == 6
 
 
 def test_eval_refuses_a_filter_that_matches_nothing(capsys):
