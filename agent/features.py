@@ -134,14 +134,16 @@ def batch_features(
         dist2 = squared_distances(p, dist2_buf[:m], scratch=w_buf[0, :m])
         near, w3, w4, w5 = pair_weights(dist2, d_matrix, radius_m, w_buf[:, :m])
         adjacency[s : s + chunk] = near
-        # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block; f1 and f2 share the
-        # mask, so they go through one product over [v | r].
-        vp = np.concatenate([v, p], axis=2)
-        x[s : s + chunk, :, : 2 * dim] = near.sum(axis=2)[..., None] * vp - near @ vp
+        # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block. A column of ones
+        # makes one product give both W x and the row sums Σ_j w_ij. f1 and f2 share the mask,
+        # so they go through one product over [v | r | 1].
+        vp1 = np.concatenate([v, p, np.ones(p.shape[:2] + (1,))], axis=2)
+        y = near @ vp1
+        x[s : s + chunk, :, : 2 * dim] = y[..., -1:] * vp1[..., :-1] - y[..., :-1]
+        p1 = vp1[..., dim:]
         for block, w in ((2, w3), (3, w4), (4, w5)):
-            x[s : s + chunk, :, block * dim : (block + 1) * dim] = (
-                w.sum(axis=2)[..., None] * p - w @ p
-            )
+            y = w @ p1
+            x[s : s + chunk, :, block * dim : (block + 1) * dim] = y[..., -1:] * p - y[..., :-1]
     x[..., 5 * dim : 6 * dim] = vel
     offset = None
     if goal is not None:

@@ -87,6 +87,16 @@ def main() -> None:
         },
         args.rounds,
     )
+    # The whole rollout as `zenswarm sim` runs it: 300 steps, metrics every 10 (default).
+    from sim.rollout import rollout
+
+    def run_expert():
+        rollout(sc, lambda p, v: controllers.expert(p, v, sc), pos, 300, every=10)
+
+    def run_gnn():
+        rollout(sc, GNNController(pol, sc), pos, 300, every=10)
+
+    roll = interleaved_medians({"expert": (run_expert, 1), "gnn": (run_gnn, 1)}, 3)
     result = {
         "benchmark": "policy_speed",
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -94,6 +104,8 @@ def main() -> None:
         "batched_step_ms": {k: round(v * 1e3, 3) for k, v in step.items()},
         "batched_robot_steps_per_s": {k: round(4000 / v) for k, v in step.items()},
         "gnn_over_expert_throughput": round(step["expert"] / step["gnn"], 3),
+        "rollout_300_steps_metrics_every_10_s": {k: round(v, 2) for k, v in roll.items()},
+        "rollout_gnn_over_expert_throughput": round(roll["expert"] / roll["gnn"], 3),
         "targets": {"p50_us": 50, "p99_us": 200, "gnn_over_expert_throughput": 0.5},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -398,4 +398,4 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
 
 
 # The recipe the shipped policy of each dimension was trained with (docs/training.md).
-DEFAULT_RECIPE = {2: "test-group-relay", 3: "test3d-group-relay"}
+DEFAULT_RECIPE = {2: "wide-group-relay", 3: "test3d-group-relay"}
