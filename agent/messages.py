@@ -1,0 +1,245 @@
+"""Wire messages of the runtime (DESIGN.md "Messages"), msgpack with a schema version.
+
+Every message carries its kind, schema version, sender id, tick, send time and sequence number.
+Arrays travel as little-endian float64 bytes with their shape. `decode` never raises: it returns
+the message, or None and the reason it was dropped, so a loop can count drops and carry on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+SCHEMA = 1
+MAX_MESSAGE_BYTES = 1 << 20  # bigger payloads are dropped unread
+MAX_ARRAY_ELEMENTS = 1 << 16
+MAX_PEERS = 1024
+_FLOAT = np.dtype("<f8")
+
+
+@dataclass(frozen=True)
+class Header:
+    sender: int  # robot id, or a process id for non-robot senders (sim server: -1, radio: -2)
+    tick: int  # control step the content belongs to
+    stamp_s: float  # send time [s; sender's monotonic clock]
+    seq: int  # per-sender sequence number, strictly increasing
+
+
+@dataclass(frozen=True)
+class Mocap:
+    """A robot's pose from motion capture: position [m], velocity [m/s] when measured."""
+
+    header: Header
+    pos: np.ndarray  # (D,)
+    vel: np.ndarray | None  # (D,) or None
+
+
+@dataclass(frozen=True)
+class Tx:
+    """An agent's broadcast at tick t: its state, and its blocks from t − 1 for its neighbours."""
+
+    header: Header
+    group: int
+    pos: np.ndarray  # (D,) [m]
+    vel: np.ndarray  # (D,) [m/s]
+    blocks: np.ndarray  # (K, F): z^(0..K−1)(t−1)
+    group_blocks: np.ndarray | None = None  # (K, W, D+1): G^(0..K−1)(t−1), with the group relay
+
+
+@dataclass(frozen=True)
+class Rx:
+    """One bundle per receiver per tick: the raw tx payloads of its in-range peers."""
+
+    header: Header
+    peers: tuple[bytes, ...]
+
+
+@dataclass(frozen=True)
+class Cmd:
+    """A robot's command for tick t: acceleration [m/s²; world frame]."""
+
+    header: Header
+    accel: np.ndarray  # (D,)
+
+
+@dataclass(frozen=True)
+class Status:
+    """An agent's health: its state and its counters (dropped messages, watchdog trips...)."""
+
+    header: Header
+    state: str
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The simulator's ground truth at a tick: every robot's position and velocity."""
+
+    header: Header
+    pos: np.ndarray  # (N, D)
+    vel: np.ndarray  # (N, D)
+
+
+Message = Mocap | Tx | Rx | Cmd | Status | Truth
+KINDS: dict[str, type] = {c.__name__.lower(): c for c in (Mocap, Tx, Rx, Cmd, Status, Truth)}
+
+
+class _DropError(Exception):
+    """Internal: why a payload is dropped."""
+
+
+def _pack_array(a: np.ndarray | None) -> Any:
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a, dtype=_FLOAT)
+    return [list(a.shape), a.tobytes()]
+
+
+def _array(obj: Any, name: str, ndim: int) -> np.ndarray:
+    if not (isinstance(obj, list) and len(obj) == 2):
+        raise _DropError(f"{name}: not an array")
+    shape, data = obj
+    if not (isinstance(shape, list) and len(shape) == ndim):
+        raise _DropError(f"{name}: expected {ndim} dimensions")
+    if not all(isinstance(s, int) and 0 <= s <= MAX_ARRAY_ELEMENTS for s in shape):
+        raise _DropError(f"{name}: bad shape {shape!r}")
+    count = math.prod(shape)
+    if count > MAX_ARRAY_ELEMENTS:
+        raise _DropError(f"{name}: {count} elements is too many")
+    if not isinstance(data, bytes) or len(data) != count * _FLOAT.itemsize:
+        raise _DropError(
+            f"{name}: {len(data) if isinstance(data, bytes) else '?'} bytes for {shape}"
+        )
+    a = np.frombuffer(data, dtype=_FLOAT).reshape(shape)
+    if not np.isfinite(a).all():
+        raise _DropError(f"{name}: not finite")
+    return a
+
+
+def _int(obj: Any, name: str, lo: int = 0, hi: int = 2**53) -> int:
+    if isinstance(obj, bool) or not isinstance(obj, int) or not lo <= obj <= hi:
+        raise _DropError(f"{name}: {obj!r} is not an integer in [{lo}, {hi}]")
+    return obj
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack bytes of a message."""
+    h = msg.header
+    body: dict[str, Any] = {
+        "v": SCHEMA,
+        "k": type(msg).__name__.lower(),
+        "s": int(h.sender),
+        "t": int(h.tick),
+        "ts": float(h.stamp_s),
+        "q": int(h.seq),
+    }
+    if isinstance(msg, Mocap):
+        body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
+    elif isinstance(msg, Tx):
+        body |= {
+            "g": int(msg.group),
+            "p": _pack_array(msg.pos),
+            "vel": _pack_array(msg.vel),
+            "z": _pack_array(msg.blocks),
+            "gz": _pack_array(msg.group_blocks),
+        }
+    elif isinstance(msg, Rx):
+        body |= {"peers": list(msg.peers)}
+    elif isinstance(msg, Cmd):
+        body |= {"a": _pack_array(msg.accel)}
+    elif isinstance(msg, Status):
+        body |= {"state": msg.state, "c": {str(k): int(v) for k, v in msg.counters.items()}}
+    elif isinstance(msg, Truth):
+        body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
+    else:
+        raise TypeError(f"not a message: {type(msg).__name__}")
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> Message:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise _DropError("payload is not bytes")
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise _DropError(f"payload of {len(payload)} bytes is too large")
+    try:
+        body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for malformed input
+        raise _DropError(f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise _DropError("not a map")
+    if body.get("v") != SCHEMA:
+        raise _DropError(f"schema {body.get('v')!r}, expected {SCHEMA}")
+    if body.get("k") != kind:
+        raise _DropError(f"kind {body.get('k')!r}, expected {kind!r}")
+    ts = body.get("ts")
+    if not isinstance(ts, float) or not math.isfinite(ts):
+        raise _DropError("stamp: not a finite float")
+    header = Header(
+        sender=_int(body.get("s"), "sender", -16),
+        tick=_int(body.get("t"), "tick"),
+        stamp_s=ts,
+        seq=_int(body.get("q"), "seq"),
+    )
+    if sender is not None and header.sender != sender:
+        raise _DropError(f"sender {header.sender} does not match its key ({sender})")
+
+    def vec(name: str, key: str, optional: bool = False) -> np.ndarray | None:
+        if optional and body.get(key) is None:
+            return None
+        a = _array(body.get(key), name, 1)
+        if dim is not None and a.shape != (dim,):
+            raise _DropError(f"{name}: shape {a.shape}, expected ({dim},)")
+        return a
+
+    if kind == "mocap":
+        return Mocap(header, vec("pos", "p"), vec("vel", "vel", optional=True))
+    if kind == "tx":
+        blocks = _array(body.get("z"), "blocks", 2)
+        gz = None if body.get("gz") is None else _array(body.get("gz"), "group_blocks", 3)
+        return Tx(
+            header,
+            _int(body.get("g"), "group", 0, 1023),
+            vec("pos", "p"),
+            vec("vel", "vel"),
+            blocks,
+            gz,
+        )
+    if kind == "rx":
+        peers = body.get("peers")
+        if not isinstance(peers, list) or len(peers) > MAX_PEERS:
+            raise _DropError("peers: not a list of at most 1024")
+        if not all(isinstance(p, bytes) for p in peers):
+            raise _DropError("peers: not all bytes")
+        return Rx(header, tuple(peers))
+    if kind == "cmd":
+        return Cmd(header, vec("accel", "a"))
+    if kind == "status":
+        state, counters = body.get("state"), body.get("c")
+        if not isinstance(state, str) or len(state) > 64:
+            raise _DropError("state: not a short string")
+        if not isinstance(counters, dict) or len(counters) > 64:
+            raise _DropError("counters: not a small map")
+        return Status(header, state, {str(k): _int(v, f"counter {k}") for k, v in counters.items()})
+    if kind == "truth":
+        pos, vel = _array(body.get("p"), "pos", 2), _array(body.get("vel"), "vel", 2)
+        if pos.shape != vel.shape or (dim is not None and pos.shape[1] != dim):
+            raise _DropError(f"truth: shapes {pos.shape} and {vel.shape}")
+        return Truth(header, pos, vel)
+    raise _DropError(f"unknown kind {kind!r}")
+
+
+def decode(
+    payload: bytes, kind: str, sender: int | None = None, dim: int | None = None
+) -> tuple[Message | None, str | None]:
+    """(message, None), or (None, why it was dropped). sender: the id its key names, checked
+    against the one inside; dim: the expected vector length."""
+    try:
+        return _decode(payload, kind, sender, dim), None
+    except _DropError as bad:
+        return None, str(bad)
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        return None, f"malformed ({type(exc).__name__})"

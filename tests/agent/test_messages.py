@@ -1,0 +1,90 @@
+"""Wire messages: every type round-trips; bad payloads are dropped with a reason, never raised."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from agent import messages as m
+
+H = m.Header(sender=3, tick=41, stamp_s=12.5, seq=7)
+RNG = np.random.default_rng(0)
+SAMPLES = {
+    "mocap": m.Mocap(H, RNG.normal(size=2), RNG.normal(size=2)),
+    "tx": m.Tx(
+        H,
+        2,
+        RNG.normal(size=2),
+        RNG.normal(size=2),
+        RNG.normal(size=(3, 14)),
+        RNG.normal(size=(3, 5, 3)),
+    ),
+    "rx": m.Rx(H, (b"one", b"two")),
+    "cmd": m.Cmd(H, np.array([0.5, -1.0])),
+    "status": m.Status(H, "braking", {"dropped": 4, "watchdog": 1}),
+    "truth": m.Truth(H, RNG.normal(size=(6, 2)), RNG.normal(size=(6, 2))),
+}
+
+
+def same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.shape == b.shape and np.array_equal(a, b)
+    if hasattr(a, "__dataclass_fields__"):
+        return type(a) is type(b) and all(
+            same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__
+        )
+    return a == b
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_every_message_type_round_trips(kind):
+    msg = SAMPLES[kind]
+    back, why = m.decode(m.encode(msg), kind, sender=3)
+    assert why is None and same(back, msg)
+
+
+def test_mocap_without_velocity_and_tx_without_group_blocks_round_trip():
+    for msg, kind in (
+        (m.Mocap(H, np.zeros(3), None), "mocap"),
+        (m.Tx(H, 0, np.zeros(2), np.zeros(2), np.zeros((3, 14))), "tx"),
+    ):
+        back, why = m.decode(m.encode(msg), kind)
+        assert why is None and same(back, msg)
+
+
+def body(**over):
+    b = msgpack.unpackb(m.encode(SAMPLES["cmd"]), raw=False)
+    b.update(over)
+    return msgpack.packb(b, use_bin_type=True)
+
+
+@pytest.mark.parametrize(
+    ("payload", "kind", "reason"),
+    [
+        (b"\xc1garbage", "cmd", "not msgpack"),
+        (m.encode(SAMPLES["cmd"])[:-3], "cmd", "not msgpack"),
+        (msgpack.packb([1, 2]), "cmd", "not a map"),
+        (body(v=2), "cmd", "schema"),
+        (body(k="tx"), "cmd", "kind"),
+        (body(s=9), "cmd", "does not match its key"),
+        (body(a=[[2], np.array([np.nan, 0.0]).tobytes()]), "cmd", "not finite"),
+        (body(a=[[3], np.zeros(3).tobytes()]), "cmd", "expected (2,)"),
+        (body(a=[[2], b"short"]), "cmd", "bytes"),
+        (body(a=[[10**9], b""]), "cmd", "shape"),
+        (body(q=-1), "cmd", "seq"),
+        (body(ts=float("inf")), "cmd", "stamp"),
+        (body(t="7"), "cmd", "tick"),
+        (b"x" * (m.MAX_MESSAGE_BYTES + 1), "cmd", "too large"),
+    ],
+)
+def test_bad_payloads_are_dropped_with_a_reason(payload, kind, reason):
+    msg, why = m.decode(payload, kind, sender=3, dim=2)
+    assert msg is None and reason in why
+
+
+def test_decode_never_raises_on_random_bytes():
+    rng = np.random.default_rng(1)
+    for size in (0, 1, 5, 40, 400):
+        for _ in range(50):
+            for kind in m.KINDS:
+                msg, why = m.decode(rng.bytes(size), kind)
+                assert msg is None and why
