@@ -1,0 +1,69 @@
+"""Velocity from position-only motion capture: a constant-velocity Kalman filter (filterpy).
+
+Real mocap gives positions only; the simulator also gives velocity. With `measured` velocity the
+agent uses what the source sends. With `kalman`, a frame with a position is a predict + update,
+and a missing frame is a predict alone (the estimate coasts and its uncertainty grows).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from agent.errors import ConfigError
+
+ESTIMATORS = ("measured", "kalman")
+
+
+@dataclass(frozen=True)
+class KalmanParams:
+    pos_noise_m: float = 0.002  # mocap position noise, one sigma [m]
+    accel_noise_m_s2: float = 1.0  # unmodelled acceleration, one sigma [m/s²] (a_max is 1)
+
+    def __post_init__(self) -> None:
+        for name in ("pos_noise_m", "accel_noise_m_s2"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"estimator: {name} {value!r} must be a positive number")
+
+
+class VelocityEstimator:
+    """Constant-velocity filter over D axes: state [r, v] ∈ R^{2D}."""
+
+    def __init__(self, dim: int, dt_s: float, params: KalmanParams | None = None):
+        if dt_s <= 0:
+            raise ConfigError(f"estimator: dt_s {dt_s!r} must be positive")
+        p = params or KalmanParams()
+        self.dim = dim
+        kf = KalmanFilter(dim_x=2 * dim, dim_z=dim)
+        eye = np.eye(dim)
+        kf.F = np.block([[eye, dt_s * eye], [np.zeros((dim, dim)), eye]])
+        kf.H = np.hstack([eye, np.zeros((dim, dim))])
+        kf.R = (p.pos_noise_m**2) * eye
+        # Discrete white-noise acceleration, per axis.
+        q = p.accel_noise_m_s2**2 * np.array([[dt_s**4 / 4, dt_s**3 / 2], [dt_s**3 / 2, dt_s**2]])
+        kf.Q = np.kron(q, eye)
+        self.kf = kf
+        self.started = False
+
+    def step(self, pos: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """One control period: a measured position [m] or None for a missing frame. Returns the
+        estimated (position, velocity), or None before the first position arrives."""
+        if not self.started:
+            if pos is None:
+                return None
+            self.kf.x = np.concatenate([pos, np.zeros(self.dim)])
+            self.kf.P = np.diag([self.kf.R[0, 0]] * self.dim + [1.0] * self.dim)
+            self.started = True
+            return pos.copy(), np.zeros(self.dim)
+        self.kf.predict()
+        if pos is not None:
+            self.kf.update(pos)
+        return self.kf.x[: self.dim].copy(), self.kf.x[self.dim :].copy()
+
+    @property
+    def velocity_sigma(self) -> np.ndarray:
+        """One-sigma uncertainty of the velocity estimate per axis [m/s]."""
+        return np.sqrt(np.diag(self.kf.P)[self.dim :])

@@ -1,0 +1,37 @@
+"""Velocity from positions: converges on constant velocity, coasts through missing frames."""
+
+import numpy as np
+import pytest
+
+from agent.errors import ConfigError
+from agent.estimation import KalmanParams, VelocityEstimator
+
+
+def test_estimates_a_constant_velocity_from_noisy_positions():
+    rng = np.random.default_rng(0)
+    est = VelocityEstimator(2, 0.05)
+    v_true = np.array([0.4, -0.2])
+    for t in range(100):
+        pos = np.array([1.0, 2.0]) + v_true * 0.05 * t + rng.normal(scale=0.002, size=2)
+        _, vel = est.step(pos)
+    np.testing.assert_allclose(vel, v_true, atol=0.03)
+
+
+def test_missing_frames_predict_and_grow_the_uncertainty():
+    est = VelocityEstimator(3, 0.05)
+    for t in range(40):
+        est.step(np.array([0.5 * 0.05 * t, 0.0, 1.0]))
+    sigma_before = est.velocity_sigma.copy()
+    pos, vel = est.step(None)  # a dropped frame: coast
+    assert pos[0] == pytest.approx(0.5 * 0.05 * 40, abs=0.01)
+    assert vel[0] == pytest.approx(0.5, abs=0.05)
+    assert np.all(est.velocity_sigma > sigma_before)
+
+
+def test_nothing_before_the_first_frame_and_bad_settings_are_refused():
+    est = VelocityEstimator(2, 0.05)
+    assert est.step(None) is None
+    with pytest.raises(ConfigError, match="pos_noise_m"):
+        KalmanParams(pos_noise_m=0.0)
+    with pytest.raises(ConfigError, match="dt_s"):
+        VelocityEstimator(2, 0.0)
