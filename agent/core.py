@@ -1,0 +1,96 @@
+"""One robot's control step with no I/O: from its own pose and the tx messages its in-range
+peers sent at this tick, to its command and its next broadcast (DESIGN.md, agent steps 1-4).
+
+Clock and transport are the caller's (a Zenoh loop on a robot, a test, a simulation), so the
+same code runs everywhere, and it sees nothing but its own pose and its peers' messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.features import (
+    group_inputs,
+    n_features,
+    robot_blocks,
+    robot_features,
+    robot_group_blocks,
+)
+from agent.policy import Policy
+
+
+@dataclass(frozen=True)
+class Peer:
+    """What one peer's tx message says: its group, state at tick t and blocks from t − 1."""
+
+    robot_id: int
+    group: int
+    pos: np.ndarray  # (D,) [m]
+    vel: np.ndarray  # (D,) [m/s]
+    blocks: np.ndarray  # (K, F)
+    group_blocks: np.ndarray | None = None  # (K, W, D+1)
+
+
+class AgentCore:
+    """The onboard controller of one robot: features, aggregation blocks, policy."""
+
+    def __init__(
+        self,
+        robot_id: int,
+        group: int,
+        n_groups: int,
+        policy: Policy,
+        d_same_m: float,
+        d_diff_m: float,
+        radius_m: float,
+        goal: np.ndarray | None = None,
+    ):
+        m = policy.manifest
+        self.robot_id, self.group, self.n_groups = robot_id, group, n_groups
+        self.policy = policy
+        self.d_same_m, self.d_diff_m, self.radius_m = d_same_m, d_diff_m, radius_m
+        self.goal = goal
+        self.dim, self.exchanges, self.exchange = m.dim, m.exchanges, m.exchange
+        self.group_relay = m.group_relay
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every block (a restarted agent rebuilds them from empty)."""
+        k1 = self.exchanges + 1
+        self.blocks = np.zeros((k1, n_features(self.dim)))
+        self.group_blocks = (
+            np.zeros((k1, self.n_groups, self.dim + 1)) if self.group_relay else None
+        )
+
+    def outgoing(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The blocks to broadcast at tick t: z^(0..K−1)(t−1) and G^(0..K−1)(t−1)."""
+        group = None if self.group_blocks is None else self.group_blocks[:-1].copy()
+        return self.blocks[:-1].copy(), group
+
+    def step(self, pos: np.ndarray, vel: np.ndarray, peers: list[Peer]) -> np.ndarray:
+        """The command u_i(t) [m/s²] from the robot's pose at t and its peers' tx of tick t.
+
+        Peers at or beyond radius_m (by this robot's own view of the poses) are ignored."""
+        near = [p for p in peers if p.robot_id != self.robot_id]
+        if near:
+            peer_pos = np.stack([p.pos for p in near])
+            dist = np.linalg.norm(pos - peer_pos, axis=1)
+            near = [p for p, r in zip(near, dist, strict=True) if 0 < r < self.radius_m]
+        dim, k = self.dim, self.exchanges
+        rel_pos = pos - np.array([p.pos for p in near]).reshape(-1, dim)
+        rel_vel = vel - np.array([p.vel for p in near]).reshape(-1, dim)
+        d = np.array([self.d_same_m if p.group == self.group else self.d_diff_m for p in near])
+        goal_offset = None if self.goal is None else self.goal - pos
+        x = robot_features(vel, rel_pos, rel_vel, d, self.radius_m, goal_offset)
+        peer_blocks = np.array([p.blocks for p in near]).reshape(-1, k, x.shape[0])
+        self.blocks = robot_blocks(x, peer_blocks, self.exchange)
+        inputs = self.blocks.reshape(-1)
+        if self.group_relay:
+            shape = (-1, k, self.n_groups, dim + 1)
+            peer_groups = np.array([p.group_blocks for p in near]).reshape(shape)
+            self.group_blocks = robot_group_blocks(pos, self.group, self.n_groups, peer_groups)
+            relay = group_inputs(self.group_blocks, pos, np.asarray(self.group))
+            inputs = np.concatenate([inputs, relay])
+        return self.policy.act(inputs[None])[0]
