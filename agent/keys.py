@@ -48,6 +48,12 @@ class Keys:
             raise ValueError(f"unknown robot topic {topic!r}")
         return f"{self.prefix}/{topic}/*"
 
+    def service_alive(self, name: str) -> str:
+        """Liveliness token of a non-robot process (sim server, radio, coordinator)."""
+        if not _SWARM_NAME.fullmatch(name) or name.isdigit():
+            raise ValueError(f"bad service name {name!r}")
+        return f"{self.prefix}/alive/{name}"
+
     @property
     def faults(self) -> str:
         return f"{self.prefix}/fault/**"

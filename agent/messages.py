@@ -19,11 +19,13 @@ MAX_MESSAGE_BYTES = 1 << 20  # bigger payloads are dropped unread
 MAX_ARRAY_ELEMENTS = 1 << 16
 MAX_PEERS = 1024
 _FLOAT = np.dtype("<f8")
+# Sender ids of the processes that are not robots.
+SIM_SERVER, RADIO, COORDINATOR = -1, -2, -3
 
 
 @dataclass(frozen=True)
 class Header:
-    sender: int  # robot id, or a process id for non-robot senders (sim server: -1, radio: -2)
+    sender: int  # robot id, or SIM_SERVER / RADIO / COORDINATOR
     tick: int  # control step the content belongs to
     stamp_s: float  # send time [s; sender's monotonic clock]
     seq: int  # per-sender sequence number, strictly increasing

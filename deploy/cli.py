@@ -103,6 +103,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="only render one report from finished eval directories into --out",
     )
 
+    la = sub.add_parser("launch", help="a swarm of agent processes over loopback Zenoh")
+    _add_scenario_flags(la)
+    la.add_argument("--ticks", type=_positive_int, default=600)
+    la.add_argument("--policy", type=Path, help="default: the shipped policy")
+    la.add_argument("--every", type=_positive_int, default=10, help="metrics every K ticks")
+    la.add_argument("--wait", type=float, default=5.0, help="lockstep deadline per round [s]")
+    la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
+    la.add_argument("--quiet", action="store_true")
+
+    r = sub.add_parser("router", help="(internal) a Zenoh router for a run")
+    r.add_argument("--listen", required=True)
+    for role in ("coordinator", "radio", "agents", "sim-server"):
+        rp = sub.add_parser(role, help=f"(internal) the {role} process of a run")
+        rp.add_argument("--spec", type=Path, required=True)
+        rp.add_argument("--connect", required=True)
+        if role == "sim-server":
+            rp.add_argument("--out", type=Path, required=True)
+
     d = sub.add_parser("demo", help="the quick-start demo: 50 robots, 5 groups, 2D segregation")
     d.add_argument("--out", type=Path, default=Path("runs/demo"))
     d.add_argument("--quiet", action="store_true")
@@ -243,6 +261,62 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_launch(args: argparse.Namespace) -> int:
+    from agent import policy
+    from deploy.launch import launch
+    from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task
+    from sim.spec import RunSpec
+
+    task = Task(args.task)
+    d_same, d_diff = DEFAULT_DISTANCES_M[task]
+    scenario = Scenario(
+        n_robots=args.robots or 20,
+        n_groups=args.groups,
+        dim=args.dim,
+        task=task,
+        d_same_m=d_same if args.d_same is None else args.d_same,
+        d_diff_m=d_diff if args.d_diff is None else args.d_diff,
+        radius_m=args.radius,
+    )
+    path = args.policy or policy.shipped_path(scenario.dim)
+    policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
+    spec = RunSpec(
+        scenario,
+        args.ticks,
+        str(path),
+        seed=args.seed,
+        inits=str(args.inits) if args.inits else None,
+        wait_s=args.wait,
+    )
+    out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
+    res = launch(spec, out, every=args.every, progress=not args.quiet)
+    s, rt = res["result"]["summary"], res["runtime"]
+    print(
+        f"{scenario.n_robots} agent processes, {rt['ticks']} ticks in {res['wall_s']:.1f} s"
+        f" ({rt['ticks_per_s']:.0f} ticks/s, round p50 {rt['round_ms_p50']:.1f} ms)"
+        f" | success {s['success_rate']:.0%}, components {s['final']['components']:.0f}"
+        f" | missed commands {rt['missed_commands']}"
+    )
+    print(f"wrote {out}/result.json, metrics.png, snapshots.png, trajectory.npz")
+    return 0
+
+
+def run_role(args: argparse.Namespace) -> int:
+    from deploy import roles
+    from sim.spec import RunSpec
+
+    if args.command == "router":
+        return roles.run_router(args.listen)
+    spec = RunSpec.load(args.spec)
+    if args.command == "coordinator":
+        return roles.run_coordinator(spec, args.connect)
+    if args.command == "radio":
+        return roles.run_radio(spec, args.connect)
+    if args.command == "agents":
+        return roles.run_agents(spec, args.connect)
+    return roles.run_sim_server(spec, args.connect, args.out)
+
+
 def _print_summary(run, path: Path, wall_s: float) -> None:
     from sim.report import summarize
 
@@ -269,7 +343,14 @@ def run_demo(args: argparse.Namespace) -> int:
     return run_sim(sim_args)
 
 
-COMMANDS = {"sim": run_sim, "train": run_train, "eval": run_eval, "demo": run_demo}
+COMMANDS = {
+    "sim": run_sim,
+    "train": run_train,
+    "eval": run_eval,
+    "launch": run_launch,
+    "demo": run_demo,
+    **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},
+}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,237 @@
+"""The onboard loop of one agent over Zenoh, in lockstep (DESIGN.md "Processes", agent 1-4).
+
+Per tick t: its pose from `mocap/<id>` → `tx/<id>` (its state and blocks of t − 1) → the bundle
+`rx/<id>` of its in-range peers' tx → AgentCore → `cmd/<id>`. Zenoh callbacks only store the
+latest payload per key (no work on Zenoh's threads); the loop waits with deadlines. A pose older
+than `watchdog_ticks` control periods makes it command braking and report it on `status/<id>`.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from agent import messages as msg
+from agent.core import AgentCore, Peer
+from agent.keys import Keys
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    dt_s: float = 0.05
+    a_max: float = 1.0
+    wait_s: float = 5.0  # lockstep: how long to wait for this tick's pose or bundle
+    first_wait_s: float = 60.0  # for tick 0, while the other processes start
+    watchdog_ticks: int = 3
+
+
+class _Latest:
+    """Latest payload per tick, filled by a Zenoh callback, read by the loop."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.payloads: dict[int, bytes] = {}
+        self.newest = -1
+
+    def put(self, tick: int, payload: bytes) -> None:
+        with self.cond:
+            self.payloads[tick] = payload
+            self.newest = max(self.newest, tick)
+            for old in [t for t in self.payloads if t < self.newest - 4]:
+                del self.payloads[old]
+            self.cond.notify_all()
+
+    def wait_for(self, tick: int, timeout_s: float) -> bytes | None:
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while tick not in self.payloads:
+                left = deadline - time.monotonic()
+                if left <= 0 or self.newest > tick:
+                    return self.payloads.get(tick)
+                self.cond.wait(left)
+            return self.payloads.pop(tick)
+
+
+def _peek_tick(payload: bytes) -> int | None:
+    """The tick of a payload without full validation (that happens in the loop)."""
+    import msgpack
+
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+        tick = body.get("t") if isinstance(body, dict) else None
+        return tick if isinstance(tick, int) and tick >= 0 else None
+    except Exception:  # any garbage: dropped, counted by the loop's decode
+        return None
+
+
+class LockstepAgent:
+    def __init__(self, core: AgentCore, session: zenoh.Session, keys: Keys, settings: LoopSettings):
+        self.core, self.session, self.keys, self.settings = core, session, keys, settings
+        self.id = core.robot_id
+        self.counters = {"dropped": 0, "watchdog": 0, "ticks": 0}
+        self.seq = 0
+        self.stop = threading.Event()
+        self.mocap, self.rx = _Latest(), _Latest()
+        self.last_pose_tick = -1
+        self.vel_est = np.zeros(core.dim)
+
+        def store(box: _Latest):
+            def on_sample(sample: zenoh.Sample) -> None:
+                payload = bytes(sample.payload.to_bytes())
+                tick = _peek_tick(payload)
+                if tick is None:
+                    self.counters["dropped"] += 1
+                else:
+                    box.put(tick, payload)
+
+            return on_sample
+
+        qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self.subs = [
+            session.declare_subscriber(keys.robot("mocap", self.id), store(self.mocap)),
+            session.declare_subscriber(keys.robot("rx", self.id), store(self.rx)),
+        ]
+        self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
+        self.pub_cmd = session.declare_publisher(keys.robot("cmd", self.id), **qos)
+        self.pub_status = session.declare_publisher(keys.robot("status", self.id))
+        self.token = session.liveliness().declare_token(keys.robot("alive", self.id))
+
+    def _header(self, tick: int) -> msg.Header:
+        self.seq += 1
+        return msg.Header(self.id, tick, time.monotonic(), self.seq)
+
+    def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
+        self.pub_cmd.put(msg.encode(msg.Cmd(self._header(tick), accel)))
+
+    def brake(self, tick: int, vel: np.ndarray) -> None:
+        """Command the deceleration that stops the robot (within the acceleration bound)."""
+        s = self.settings
+        self._send_cmd(tick, np.clip(-vel / s.dt_s, -s.a_max, s.a_max))
+        self.pub_status.put(
+            msg.encode(msg.Status(self._header(tick), "braking", dict(self.counters)))
+        )
+
+    def run(self, max_ticks: int | None = None) -> None:
+        tick = 0
+        dim = self.core.dim
+        while not self.stop.is_set() and (max_ticks is None or tick < max_ticks):
+            wait = self.settings.first_wait_s if tick == 0 else self.settings.wait_s
+            payload = self.mocap.wait_for(tick, wait)
+            if payload is None:
+                if self.mocap.newest > tick:  # we fell behind: join the newest tick
+                    tick = self.mocap.newest
+                    continue
+                if tick - self.last_pose_tick > self.settings.watchdog_ticks:
+                    self.counters["watchdog"] += 1
+                    self.brake(tick, self.vel_est)
+                continue
+            pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=dim)
+            if pose is None or pose.header.tick != tick:
+                self.counters["dropped"] += 1
+                continue
+            vel = pose.vel if pose.vel is not None else self.vel_est
+            self.last_pose_tick, self.vel_est = tick, vel
+            blocks, group_blocks = self.core.outgoing()
+            tx = msg.Tx(self._header(tick), self.core.group, pose.pos, vel, blocks, group_blocks)
+            self.pub_tx.put(msg.encode(tx))
+            bundle_payload = self.rx.wait_for(tick, self.settings.wait_s)
+            peers = self._peers(bundle_payload, tick)
+            u = self.core.step(pose.pos, vel, peers)
+            self._send_cmd(tick, u)
+            self.counters["ticks"] += 1
+            tick += 1
+
+    def _peers(self, payload: bytes | None, tick: int) -> list[Peer]:
+        if payload is None:
+            return []
+        bundle, _ = msg.decode(payload, "rx", sender=msg.RADIO)
+        if bundle is None or bundle.header.tick != tick:
+            self.counters["dropped"] += 1
+            return []
+        peers = []
+        for raw in bundle.peers:
+            tx, _ = msg.decode(raw, "tx", dim=self.core.dim)
+            if tx is None or tx.header.tick != tick:
+                self.counters["dropped"] += 1
+                continue
+            peers.append(
+                Peer(tx.header.sender, tx.group, tx.pos, tx.vel, tx.blocks, tx.group_blocks)
+            )
+        return peers
+
+    def close(self) -> None:
+        """Clean shutdown: a stop command first, then close what was declared."""
+        # For the next tick: the command of the last one must stand as it was sent.
+        self._send_cmd(self.last_pose_tick + 1, np.zeros(self.core.dim))
+        self.token.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT end the loop at the next tick boundary (not mid-message)."""
+
+    def handler(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+class TickInbox:
+    """Payloads of one kind from many senders, by tick (sim server: cmd; radio: tx). Filled by
+    a Zenoh callback that only stores; the loop waits until every expected sender has spoken."""
+
+    def __init__(self, keep_ticks: int = 8) -> None:
+        self.cond = threading.Condition()
+        self.by_tick: dict[int, dict[int, bytes]] = {}
+        self.keep_ticks = keep_ticks
+        self.dropped = 0
+
+    def callback(self, keys: Keys, topic: str):
+        def on_sample(sample: zenoh.Sample) -> None:
+            sender = keys.robot_id(str(sample.key_expr), topic)
+            payload = bytes(sample.payload.to_bytes())
+            tick = _peek_tick(payload)
+            if sender is None or tick is None:
+                self.dropped += 1
+                return
+            with self.cond:
+                # The first payload per sender and tick stands: a duplicate never replaces it.
+                self.by_tick.setdefault(tick, {}).setdefault(sender, payload)
+                for old in [t for t in self.by_tick if t < tick - self.keep_ticks]:
+                    del self.by_tick[old]
+                self.cond.notify_all()
+
+        return on_sample
+
+    def fixed_sender_callback(self, sender: int):
+        """For a key with a single sender (truth): payloads are filed under `sender`."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            payload = bytes(sample.payload.to_bytes())
+            tick = _peek_tick(payload)
+            if tick is None:
+                self.dropped += 1
+                return
+            with self.cond:
+                self.by_tick.setdefault(tick, {})[sender] = payload
+                self.cond.notify_all()
+
+        return on_sample
+
+    def wait_all(self, tick: int, senders: set[int], timeout_s: float) -> dict[int, bytes]:
+        """Payloads of `tick` once all senders have sent, or what came by the deadline."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not senders <= self.by_tick.get(tick, {}).keys():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.cond.wait(left)
+            return self.by_tick.pop(tick, {})

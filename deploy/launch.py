@@ -1,0 +1,105 @@
+"""`zenswarm launch`: a swarm as separate OS processes on loopback Zenoh, in lockstep.
+
+    zenswarm launch --robots 20 --groups 4 --ticks 600 --out runs/launch
+
+A Zenoh router on 127.0.0.1 (a free port per run), the sim server, the coordinator, the radio
+and one agent process per robot (forked from one server that has loaded torch and the policy).
+Everything is stopped by PID at the end, on Ctrl-C and on error. The run directory gets
+spec.json, logs/, trajectory.npz, result.json (foundation schema plus runtime stats), plots.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.errors import ConfigError
+from agent.transport import free_tcp_port
+from deploy.processes import ProcessGroup, wait_until
+from sim.metrics import evaluate
+from sim.report import plot_metrics, plot_snapshots, write_result
+from sim.rollout import Rollout
+from sim.spec import RunSpec
+
+ROLES = ("coordinator", "radio", "agents", "sim-server")
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def launch(spec: RunSpec, out: Path, every: int = 10, progress: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    spec_path = spec.save(out / "spec.json")
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cli = [sys.executable, "-m", "deploy.cli"]
+    common = ["--spec", str(spec_path), "--connect", endpoint]
+    started = time.monotonic()
+    budget_s = 90.0 + spec.ticks * spec.wait_s
+    with ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
+        group.start("router", [*cli, "router", "--listen", endpoint])
+        if not wait_until(lambda: _port_open(port), 20.0):
+            raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
+        for role in ROLES:
+            extra = ["--out", str(out)] if role == "sim-server" else []
+            group.start(role, [*cli, role, *common, *extra])
+        server = group.procs["sim-server"]
+        ok = wait_until(
+            lambda: server.poll() is not None or len(group.alive()) < len(group.procs),
+            budget_s,
+            poll_s=0.1,
+        )
+        wait_until(lambda: server.poll() is not None, 5.0)
+        crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
+        code = server.poll()
+    wall_s = time.monotonic() - started
+    if not ok or code != 0 or not (out / "trajectory.npz").is_file():
+        logs = out / "logs"
+        raise ConfigError(
+            f"launch: the run did not finish (sim server exit {code}, "
+            f"crashed: {crashed or 'none'});"
+            f" see {logs}"
+        )
+    return _report(spec, out, every, wall_s)
+
+
+def _report(spec: RunSpec, out: Path, every: int, wall_s: float) -> dict:
+    data = np.load(out / "trajectory.npz")
+    traj = data["trajectory"]  # (T + 1, N, D)
+    stats = json.loads((out / "runtime.json").read_text())
+    steps = np.unique(np.r_[np.arange(0, len(traj), every), len(traj) - 1])
+    samples = [evaluate(traj[t][None], spec.scenario) for t in steps]
+    metrics = {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+    run = Rollout(
+        spec.scenario,
+        steps,
+        metrics,
+        traj[steps],
+        traj[-1][None],
+        data["final_vel"][None],
+        horizon=len(traj) - 1,
+    )
+    config = {
+        "command": "launch",
+        "ticks": spec.ticks,
+        "seed": spec.seed,
+        "inits": spec.inits,
+        "policy": spec.policy,
+        "clock": "lockstep",
+        "wall_s": round(wall_s, 2),
+        "runtime": stats,
+    }
+    path = write_result(run, "gnn", config, out)
+    title = f"gnn over {spec.scenario.n_robots} agent processes, {spec.scenario.label}"
+    plot_metrics(run, title, out / "metrics.png")
+    plot_snapshots(run, title, out / "snapshots.png")
+    doc = json.loads(path.read_text())
+    return {"result": doc, "runtime": stats, "wall_s": wall_s}

@@ -1,0 +1,145 @@
+"""Entry points of the processes of a run (started by `zenswarm launch`, one per role).
+
+Each opens its own Zenoh session (after any fork), runs a bounded loop, stops on SIGTERM at a
+tick boundary and closes its session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from agent.keys import Keys
+from agent.transport import ZenohSettings, open_session
+from sim.spec import RunSpec
+
+
+def _stop_event() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def run_router(listen: str) -> int:
+    stop = _stop_event()
+    with open_session(ZenohSettings(mode="router", listen=(listen,))):
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+def run_coordinator(spec: RunSpec, connect: str) -> int:
+    from coordinator.injector import Coordinator
+
+    stop = _stop_event()
+    sc = spec.scenario
+    with open_session(ZenohSettings(connect=(connect,))) as session:
+        node = Coordinator(session, Keys(spec.swarm), sc.n_robots, sc.dim)
+        node.stop = stop
+        try:
+            node.run(spec.ticks, spec.wait_s)
+        finally:
+            node.close()
+    return 0
+
+
+def run_radio(spec: RunSpec, connect: str) -> int:
+    from sim.radio import Radio
+
+    stop = _stop_event()
+    sc = spec.scenario
+    with open_session(ZenohSettings(connect=(connect,))) as session:
+        node = Radio(session, Keys(spec.swarm), sc.n_robots, sc.radius_m)
+        node.stop = stop
+        try:
+            node.run(spec.ticks, spec.wait_s)
+        finally:
+            node.close()
+    return 0
+
+
+def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
+    from sim.server import SimServer, wait_for_tokens
+
+    stop = _stop_event()
+    keys = Keys(spec.swarm)
+    names = {str(i) for i in range(spec.scenario.n_robots)} | {"radio", "coordinator"}
+    with open_session(ZenohSettings(connect=(connect,))) as session:
+        server = SimServer(spec, session)
+        server.stop = stop
+        try:
+            missing = wait_for_tokens(session, keys, names, timeout_s=60.0)
+            if missing:
+                print(f"sim-server: never saw {sorted(missing)}", flush=True)
+                return 3
+            stats = server.run()
+        finally:
+            server.close()
+    np.savez(
+        out / "trajectory.npz", trajectory=stats.pop("trajectory"), final_vel=stats.pop("final_vel")
+    )
+    (out / "runtime.json").write_text(json.dumps(stats, indent=1))
+    return 0
+
+
+def run_agents(spec: RunSpec, connect: str) -> int:
+    """The fork server: load torch and the policy once, then one child process per robot, each
+    with its own Zenoh session opened after the fork."""
+    from agent import policy as policy_mod
+    from agent.core import AgentCore
+    from agent.runtime import LockstepAgent, LoopSettings
+
+    sc = spec.scenario
+    pol = policy_mod.load(spec.policy, dim=sc.dim)
+    children: list[int] = []
+    for robot in range(sc.n_robots):
+        pid = os.fork()
+        if pid == 0:  # the agent of one robot
+            code = 1
+            try:
+                stop = _stop_event()
+                core = AgentCore(
+                    robot,
+                    int(sc.groups[robot]),
+                    sc.n_groups,
+                    pol,
+                    sc.d_same_m,
+                    sc.d_diff_m,
+                    sc.radius_m,
+                )
+                with open_session(ZenohSettings(connect=(connect,))) as session:
+                    agent = LockstepAgent(
+                        core,
+                        session,
+                        Keys(spec.swarm),
+                        LoopSettings(dt_s=sc.dt_s, a_max=sc.a_max, wait_s=spec.wait_s),
+                    )
+                    agent.stop = stop
+                    try:
+                        agent.run(max_ticks=spec.ticks)
+                    finally:
+                        agent.close()
+                code = 0
+            finally:
+                os._exit(code)
+        children.append(pid)
+
+    def forward(signum, _frame):
+        for child in children:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child, signum)
+
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    worst = 0
+    for child in children:
+        _, status = os.waitpid(child, 0)
+        worst = max(worst, os.waitstatus_to_exitcode(status) != 0)
+    return int(worst)

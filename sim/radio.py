@@ -1,0 +1,63 @@
+"""The simulated radio: the only path between agents in simulation.
+
+Lockstep: once it holds truth(t) and every agent's tx(t) (or the deadline passed), it sends each
+agent i one bundle `rx/<i>` with the raw tx payloads of the peers j with ‖r_i − r_j‖ < R.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import zenoh
+
+from agent import messages as msg
+from agent.keys import Keys
+from agent.runtime import TickInbox
+
+
+class Radio:
+    def __init__(self, session: zenoh.Session, keys: Keys, n_robots: int, radius_m: float):
+        self.keys, self.n, self.radius_m = keys, n_robots, radius_m
+        self.tx = TickInbox()
+        self.truth = TickInbox()
+        self.subs = [
+            session.declare_subscriber(keys.all_robots("tx"), self.tx.callback(keys, "tx")),
+            session.declare_subscriber(
+                keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER)
+            ),
+        ]
+        qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self.pubs = [session.declare_publisher(keys.robot("rx", i), **qos) for i in range(n_robots)]
+        self.token = session.liveliness().declare_token(keys.service_alive("radio"))
+        self.stop = threading.Event()
+        self.seq = 0
+        self.delivered = 0
+
+    def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
+        everyone = set(range(self.n))
+        for t in range(ticks):
+            if self.stop.is_set():
+                return
+            got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
+            truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
+            sent = self.tx.wait_all(t, everyone, wait_s)
+            if truth is None:
+                continue
+            pos = truth.pos
+            dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+            for i in range(self.n):
+                peers = tuple(
+                    sent[j]
+                    for j in sorted(sent)
+                    if j != i and 0 <= j < self.n and dist[i, j] < self.radius_m
+                )
+                self.seq += 1
+                header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
+                self.pubs[i].put(msg.encode(msg.Rx(header, peers)))
+                self.delivered += len(peers)
+
+    def close(self) -> None:
+        self.token.undeclare()
+        for s in self.subs:
+            s.undeclare()

@@ -1,0 +1,91 @@
+"""The sim server: owns the clock and the dynamics, publishes truth, takes every robot's command.
+
+Lockstep: publish truth(t), wait for cmd(t) of every robot (deadline wait_s), integrate. A robot
+whose command is missing brakes, as a real robot's firmware watchdog makes it do; the miss is
+counted. It records the trajectory for the run directory.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+from tqdm import tqdm
+
+from agent import messages as msg
+from agent.keys import Keys
+from agent.runtime import TickInbox
+from sim.dynamics import point_mass
+from sim.spec import RunSpec
+
+
+def wait_for_tokens(session: zenoh.Session, keys: Keys, names: set[str], timeout_s: float) -> set:
+    """Poll liveliness until every `alive/<name>` token is present; returns the missing ones."""
+    deadline = time.monotonic() + timeout_s
+    missing = set(names)
+    while missing and time.monotonic() < deadline:
+        for reply in session.liveliness().get(f"{keys.prefix}/alive/*", timeout=1.0):
+            if reply.ok is not None:
+                missing.discard(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        if missing:
+            time.sleep(0.05)
+    return missing
+
+
+class SimServer:
+    def __init__(self, spec: RunSpec, session: zenoh.Session):
+        self.spec, self.session = spec, session
+        self.keys = Keys(spec.swarm)
+        sc = spec.scenario
+        self.ids = set(range(sc.n_robots))
+        self.cmds = TickInbox()
+        self.sub = session.declare_subscriber(
+            self.keys.all_robots("cmd"), self.cmds.callback(self.keys, "cmd")
+        )
+        self.pub = session.declare_publisher(
+            self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self.stop = threading.Event()
+        self.misses = 0
+        self.round_s: list[float] = []
+
+    def run(self, progress: bool = False) -> dict:
+        sc, spec = self.spec.scenario, self.spec
+        pos = spec.initial_positions()
+        state = point_mass.State(pos[None].copy(), np.zeros((1, *pos.shape)))
+        params = point_mass.Params(sc.a_max)
+        traj = [state.pos[0].copy()]
+        bar = tqdm(total=spec.ticks, desc="lockstep", unit="tick", disable=not progress)
+        for t in range(spec.ticks):
+            if self.stop.is_set():
+                break
+            started = time.monotonic()
+            header = msg.Header(msg.SIM_SERVER, t, started, t + 1)
+            self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
+            got = self.cmds.wait_all(t, self.ids, spec.wait_s)
+            u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
+            for robot, payload in got.items():
+                cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
+                if cmd is not None and cmd.header.tick == t and 0 <= robot < sc.n_robots:
+                    u[robot] = cmd.accel
+            self.misses += len(self.ids - got.keys())
+            state = point_mass.step(state, u[None], params, sc.dt_s)
+            traj.append(state.pos[0].copy())
+            self.round_s.append(time.monotonic() - started)
+            bar.update(1)
+        bar.close()
+        rounds = np.array(self.round_s) if self.round_s else np.zeros(1)
+        return {
+            "trajectory": np.stack(traj),  # (T + 1, N, D)
+            "final_vel": state.vel[0],
+            "missed_commands": self.misses,
+            "ticks": len(self.round_s),
+            "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
+            "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
+            "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
+        }
+
+    def close(self) -> None:
+        self.sub.undeclare()
