@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
         if role == "sim-server":
             rp.add_argument("--out", type=Path, required=True)
 
-    d = sub.add_parser("demo", help="the quick-start demo: 50 robots, 5 groups, 2D segregation")
+    d = sub.add_parser("demo", help="the quick start: 20 agent processes, 4 groups, 2D segregation")
     d.add_argument("--out", type=Path, default=Path("runs/demo"))
     d.add_argument("--quiet", action="store_true")
     return parser
@@ -297,7 +297,7 @@ def run_launch(args: argparse.Namespace) -> int:
         f" | success {s['success_rate']:.0%}, components {s['final']['components']:.0f}"
         f" | missed commands {rt['missed_commands']}"
     )
-    print(f"wrote {out}/result.json, metrics.png, snapshots.png, trajectory.npz")
+    print(f"wrote {out}/: result.json, metrics.png, snapshots.png, swarm.gif, trajectory.npz")
     return 0
 
 
@@ -335,12 +335,9 @@ def _print_summary(run, path: Path, wall_s: float) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    sim_args = build_parser().parse_args(
-        ["sim", "--controller", "centralized", "--robots", "50", "--groups", "5"]
-        + ["--trials", "8", "--steps", "1500", "--out", str(args.out)]
-        + (["--quiet"] if args.quiet else [])
-    )
-    return run_sim(sim_args)
+    """20 robots in 4 groups, 2D segregation with the shipped GNN: one process per robot."""
+    argv = ["launch", "--robots", "20", "--groups", "4", "--ticks", "1000", "--seed", "1"]
+    return run_launch(build_parser().parse_args([*argv, "--out", str(args.out)]))
 
 
 COMMANDS = {

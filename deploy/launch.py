@@ -22,7 +22,7 @@ from agent.errors import ConfigError
 from agent.transport import free_tcp_port
 from deploy.processes import ProcessGroup, wait_until
 from sim.metrics import evaluate
-from sim.report import plot_metrics, plot_snapshots, write_result
+from sim.report import animate, plot_metrics, plot_snapshots, write_result
 from sim.rollout import Rollout
 from sim.spec import RunSpec
 
@@ -101,5 +101,8 @@ def _report(spec: RunSpec, out: Path, every: int, wall_s: float) -> dict:
     title = f"gnn over {spec.scenario.n_robots} agent processes, {spec.scenario.label}"
     plot_metrics(run, title, out / "metrics.png")
     plot_snapshots(run, title, out / "snapshots.png")
+    # At most ~120 frames whatever the run's length.
+    pick = np.unique(np.linspace(0, len(traj) - 1, min(len(traj), 120)).astype(int))
+    animate(traj[pick], spec.scenario.groups, pick, title, out / "swarm.gif")
     doc = json.loads(path.read_text())
     return {"result": doc, "runtime": stats, "wall_s": wall_s}

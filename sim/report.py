@@ -178,3 +178,36 @@ def plot_snapshots(run: Rollout, title: str, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def animate(
+    frames: np.ndarray, groups: np.ndarray, steps: np.ndarray, title: str, path: Path, fps: int = 15
+) -> Path:
+    """An animated GIF of one trial: frames (T, N, D) at the given steps, one colour per group."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    dim = frames.shape[2]
+    fig = plt.figure(figsize=(5, 5))
+    ax = fig.add_subplot(projection="3d") if dim == 3 else fig.add_subplot()
+    colors = plt.get_cmap("tab10")(groups % 10)
+    lo, hi = frames.reshape(-1, dim).min(axis=0) - 1, frames.reshape(-1, dim).max(axis=0) + 1
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    if dim == 3:
+        ax.set_zlim(lo[2], hi[2])
+    else:
+        ax.set_aspect("equal", adjustable="box")
+    scat = ax.scatter(*frames[0].T, c=colors, s=18)
+
+    def draw(i: int):
+        if dim == 3:
+            scat._offsets3d = tuple(frames[i].T)
+        else:
+            scat.set_offsets(frames[i])
+        ax.set_title(f"{title}\nstep {steps[i]}", fontsize=9)
+        return (scat,)
+
+    anim = FuncAnimation(fig, draw, frames=len(frames), interval=1000 / fps, blit=False)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

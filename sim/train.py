@@ -166,6 +166,20 @@ RECIPES = {
         max_samples_per_round=120_000,
         validation=(ValConfig(10, 2), ValConfig(20, 5), ValConfig(100, 5)),
     ),
+    "wide-big-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE
+        + tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10))),
+        group_relay=True,
+        episodes=600,
+        max_samples_per_round=120_000,
+        validation=(
+            ValConfig(10, 2),
+            ValConfig(20, 5),
+            ValConfig(100, 5),
+            ValConfig(150, 6, trials=5),
+        ),
+    ),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
