@@ -179,7 +179,8 @@ def run_suite(
 
 
 def merge(dirs: list[Path], out_dir: Path) -> dict:
-    """One report from several finished eval directories (e.g. the 2D and the 3D halves)."""
+    """One report from several finished eval directories (e.g. the 2D and the 3D halves); a
+    later directory's rows replace an earlier one's for the same experiment and controller."""
     from agent.errors import ConfigError
 
     docs = []
@@ -194,7 +195,11 @@ def merge(dirs: list[Path], out_dir: Path) -> dict:
         "schema": 1,
         "trials": docs[0]["trials"],
         "policies": {k: v for doc in docs for k, v in doc["policies"].items()},
-        "results": [r for doc in docs for r in doc["results"]],
+        # A later directory replaces an earlier one's rows for the same experiment and
+        # controller (e.g. a re-run of the GNN with a new policy).
+        "results": list(
+            {(r["experiment"], r["controller"]): r for doc in docs for r in doc["results"]}.values()
+        ),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "results.json").write_text(json.dumps(merged, indent=1))

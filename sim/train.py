@@ -180,6 +180,26 @@ RECIPES = {
             ValConfig(150, 6, trials=5),
         ),
     ),
+    # + big swarms and smaller radii (no paper test pair, no generalization pair).
+    "wide-big-radii-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE
+        + tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10)))
+        + tuple(
+            Setting(n, w, 5.0, 10.0, r, goal=False)
+            for n, w, r in ((24, 4, 8.0), (30, 6, 10.0), (36, 3, 8.0), (16, 4, 10.0))
+        ),
+        group_relay=True,
+        episodes=720,
+        max_samples_per_round=100_000,
+        validation=(
+            ValConfig(10, 2),
+            ValConfig(20, 5),
+            ValConfig(100, 5),
+            ValConfig(150, 6, trials=5),
+            ValConfig(20, 5, radius_m=8.0),
+        ),
+    ),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
@@ -277,7 +297,8 @@ def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> di
         run = rollout(sc, GNNController(pol, sc), pos0, v.steps, every=20)
         sts = run.steps_to_success()
         ok = sts >= 0
-        out[f"{v.n_robots}_{v.n_groups}"] = {
+        suffix = "" if v.radius_m == 12.0 else f"_R{v.radius_m:g}"
+        out[f"{v.n_robots}_{v.n_groups}{suffix}"] = {
             "success_rate": float(ok.mean()),
             "median_steps": float(np.median(sts[ok])) if ok.any() else None,
         }

@@ -114,7 +114,8 @@ def test_eval_writes_a_report_for_every_controller(tmp_path, policy_2d, paper_in
     assert len(list((out / "plots").glob("*.png"))) == 3
     merged = tmp_path / "merged"
     assert main(["eval", "--merge", str(out), str(out), "--out", str(merged)]) == 0
-    assert len(json.loads((merged / "results.json").read_text())["results"]) == 6
+    # The same directory twice: its rows replace themselves, one row per experiment/controller.
+    assert len(json.loads((merged / "results.json").read_text())["results"]) == 3
 
 
 def test_eval_refuses_a_filter_that_matches_nothing(capsys):
