@@ -127,21 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def run_sim(args: argparse.Namespace) -> int:
-    # Heavy imports only once the flags are known to be good.
-    from sim.report import plot_metrics, plot_snapshots, write_result
-    from sim.rollout import rollout
-    from sim.scenario import (
-        DEFAULT_DISTANCES_M,
-        Scenario,
-        Task,
-        draw_initial_positions,
-        infer_shape_from_file,
-        load_initial_positions,
-    )
+def _scenario(args: argparse.Namespace):
+    """The Scenario the scenario flags describe, and the sample count of --inits (or None)."""
+    from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task, infer_shape_from_file
 
     task = Task(args.task)
-    n_robots = args.robots
+    n_robots, n_samples = args.robots, None
     if args.inits is not None:
         n_samples, file_dim, file_n = infer_shape_from_file(args.inits)
         if file_dim != args.dim:
@@ -161,6 +152,19 @@ def run_sim(args: argparse.Namespace) -> int:
         d_diff_m=d_diff if args.d_diff is None else args.d_diff,
         radius_m=args.radius,
     )
+    return scenario, n_samples
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    # Heavy imports only once the flags are known to be good.
+    from sim.report import plot_metrics, plot_snapshots, write_result
+    from sim.rollout import rollout
+    from sim.scenario import (
+        draw_initial_positions,
+        load_initial_positions,
+    )
+
+    scenario, n_samples = _scenario(args)
     if args.inits is not None:
         trials = args.trials or min(PAPER_EVAL_TRIALS, n_samples)
         pos0 = load_initial_positions(args.inits, scenario, trials)
@@ -264,20 +268,9 @@ def run_eval(args: argparse.Namespace) -> int:
 def run_launch(args: argparse.Namespace) -> int:
     from agent import policy
     from deploy.launch import launch
-    from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task
     from sim.spec import RunSpec
 
-    task = Task(args.task)
-    d_same, d_diff = DEFAULT_DISTANCES_M[task]
-    scenario = Scenario(
-        n_robots=args.robots or 20,
-        n_groups=args.groups,
-        dim=args.dim,
-        task=task,
-        d_same_m=d_same if args.d_same is None else args.d_same,
-        d_diff_m=d_diff if args.d_diff is None else args.d_diff,
-        radius_m=args.radius,
-    )
+    scenario, _ = _scenario(args)
     path = args.policy or policy.shipped_path(scenario.dim)
     policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
     spec = RunSpec(

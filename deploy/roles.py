@@ -35,34 +35,31 @@ def run_router(listen: str) -> int:
     return 0
 
 
-def run_coordinator(spec: RunSpec, connect: str) -> int:
-    from coordinator.injector import Coordinator
-
+def _run_node(spec: RunSpec, connect: str, make_node) -> int:
+    """Open a client session, build the node, run its bounded loop, always close both."""
     stop = _stop_event()
-    sc = spec.scenario
     with open_session(ZenohSettings(connect=(connect,))) as session:
-        node = Coordinator(session, Keys(spec.swarm), sc.n_robots, sc.dim)
+        node = make_node(session, Keys(spec.swarm))
         node.stop = stop
         try:
             node.run(spec.ticks, spec.wait_s)
         finally:
             node.close()
     return 0
+
+
+def run_coordinator(spec: RunSpec, connect: str) -> int:
+    from coordinator.injector import Coordinator
+
+    sc = spec.scenario
+    return _run_node(spec, connect, lambda s, k: Coordinator(s, k, sc.n_robots, sc.dim))
 
 
 def run_radio(spec: RunSpec, connect: str) -> int:
     from sim.radio import Radio
 
-    stop = _stop_event()
     sc = spec.scenario
-    with open_session(ZenohSettings(connect=(connect,))) as session:
-        node = Radio(session, Keys(spec.swarm), sc.n_robots, sc.radius_m)
-        node.stop = stop
-        try:
-            node.run(spec.ticks, spec.wait_s)
-        finally:
-            node.close()
-    return 0
+    return _run_node(spec, connect, lambda s, k: Radio(s, k, sc.n_robots, sc.radius_m))
 
 
 def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
