@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", type=Path, help="run directory (default runs/train-<time>)")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    t.add_argument(
+        "--export-only",
+        action="store_true",
+        help="export the best validated state of DIR/checkpoint.pt and stop",
+    )
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
@@ -224,7 +229,13 @@ def _controller(args: argparse.Namespace, scenario) -> tuple:
 def run_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from sim.train import DEFAULT_RECIPE, QUICK, RECIPES, train
+    from sim.train import DEFAULT_RECIPE, QUICK, RECIPES, export_checkpoint, train
+
+    if args.export_only:
+        if args.out is None:
+            raise ConfigError("export-only: name the run directory with --out")
+        print(f"wrote {export_checkpoint(args.out)}")
+        return 0
 
     recipe = args.recipe or DEFAULT_RECIPE[args.dim or 2]
     if recipe not in RECIPES:

@@ -433,4 +433,35 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
 
 
 # The recipe the shipped policy of each dimension was trained with (docs/training.md).
-DEFAULT_RECIPE = {2: "wide-group-relay", 3: "test3d-group-relay"}
+DEFAULT_RECIPE = {2: "wide-big-radii-group-relay", 3: "test3d-group-relay"}
+
+
+def export_checkpoint(out_dir: Path) -> Path:
+    """Export the best validated state of a (possibly unfinished) run to out_dir/policy.pt."""
+    from agent.errors import ConfigError
+
+    ckpt = out_dir / "checkpoint.pt"
+    if not ckpt.is_file():
+        raise ConfigError(f"train: no checkpoint in {str(out_dir)!r}")
+    saved = torch.load(ckpt, weights_only=False)
+    best = saved["best"]
+    if best["state"] is None:
+        raise ConfigError(f"train: {str(ckpt)!r} has no validated state yet")
+    doc = dict(saved["config"])
+    doc["settings"] = tuple(Setting(**x) for x in doc["settings"])
+    doc["validation"] = tuple(ValConfig(**x) for x in doc["validation"])
+    cfg = TrainConfig(**doc)
+    model = policy_mod.build(
+        cfg.dim,
+        cfg.exchanges,
+        architecture=cfg.architecture,
+        hidden=cfg.hidden,
+        group_relay=cfg.group_relay,
+    )
+    model.load_state_dict(best["state"])
+    metrics = {
+        "validation": best["metrics"],
+        "best_episode": best["episode"],
+        "exported_at_episode": saved["episode"],
+    }
+    return policy_mod.export(model, manifest_for(cfg, metrics), out_dir / "policy.pt")

@@ -57,3 +57,20 @@ def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
 
     with pytest.raises(ConfigError, match="another configuration"):
         trainer.train(replace(tiny, episodes=8, lr=1e-3), tmp_path, resume=True, progress=False)
+
+
+def test_the_best_state_of_an_unfinished_run_can_be_exported(tmp_path):
+    tiny = replace(
+        trainer.RECIPES["paper"],
+        episodes=4,
+        parallel=2,
+        episode_steps=20,
+        updates_per_episode=2,
+        validate_every=2,
+        validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
+    )
+    trainer.train(tiny, tmp_path, progress=False)
+    (tmp_path / "policy.pt").unlink()
+    path = trainer.export_checkpoint(tmp_path)
+    pol = policy_mod.load(path, dim=2)
+    assert pol.manifest.metrics["exported_at_episode"] == 4
