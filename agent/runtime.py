@@ -8,11 +8,11 @@ than `watchdog_ticks` control periods makes it command braking and report it on 
 
 from __future__ import annotations
 
-import signal
 import threading
 import time
 from dataclasses import dataclass
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -59,8 +59,6 @@ class _Latest:
 
 def _peek_tick(payload: bytes) -> int | None:
     """The tick of a payload without full validation (that happens in the loop)."""
-    import msgpack
-
     try:
         body = msgpack.unpackb(payload, raw=False)
         tick = body.get("t") if isinstance(body, dict) else None
@@ -171,16 +169,6 @@ class LockstepAgent:
         self.token.undeclare()
         for sub in self.subs:
             sub.undeclare()
-
-
-def install_stop_handlers(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT end the loop at the next tick boundary (not mid-message)."""
-
-    def handler(signum, frame):
-        stop.set()
-
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
 
 
 class TickInbox:
