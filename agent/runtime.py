@@ -27,7 +27,11 @@ class LoopSettings:
     a_max: float = 1.0
     wait_s: float = 5.0  # lockstep: how long to wait for this tick's pose or bundle
     first_wait_s: float = 60.0  # for tick 0, while the other processes start
-    watchdog_ticks: int = 3
+    watchdog_ticks: int = 3  # a pose older than this many periods makes the robot brake
+    # Override for lockstep, where sim time stands still between rounds: a pose is only stale
+    # when the round's deadline has passed (the sim server brakes the robot then anyway).
+    watchdog_override_s: float | None = None
+    gone_s: float = 80.0  # with no pose for this long the loop ends
 
 
 class _Latest:
@@ -117,27 +121,36 @@ class LockstepAgent:
     def run(self, max_ticks: int | None = None) -> None:
         tick = 0
         dim = self.core.dim
+        s = self.settings
+        watchdog_s = s.watchdog_override_s or s.watchdog_ticks * s.dt_s  # stale pose age
+        last_pose_at = time.monotonic()
+        braking = False
         while not self.stop.is_set() and (max_ticks is None or tick < max_ticks):
-            wait = self.settings.first_wait_s if tick == 0 else self.settings.wait_s
+            # Wait in slices of the watchdog period, so a stale pose brakes within it.
+            wait = watchdog_s if tick > 0 else s.first_wait_s
             payload = self.mocap.wait_for(tick, wait)
             if payload is None:
                 if self.mocap.newest > tick:  # we fell behind: join the newest tick
                     tick = self.mocap.newest
                     continue
-                if tick - self.last_pose_tick > self.settings.watchdog_ticks:
+                if tick > 0 and time.monotonic() - last_pose_at >= watchdog_s and not braking:
                     self.counters["watchdog"] += 1
                     self.brake(tick, self.vel_est)
+                    braking = True
+                if tick > 0 and time.monotonic() - last_pose_at > s.gone_s:
+                    return  # no pose for so long that the run is gone: leave (bounded)
                 continue
             pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=dim)
             if pose is None or pose.header.tick != tick:
                 self.counters["dropped"] += 1
                 continue
+            last_pose_at, braking = time.monotonic(), False
             vel = pose.vel if pose.vel is not None else self.vel_est
             self.last_pose_tick, self.vel_est = tick, vel
             blocks, group_blocks = self.core.outgoing()
             tx = msg.Tx(self._header(tick), self.core.group, pose.pos, vel, blocks, group_blocks)
             self.pub_tx.put(msg.encode(tx))
-            bundle_payload = self.rx.wait_for(tick, self.settings.wait_s)
+            bundle_payload = self.rx.wait_for(tick, s.wait_s)
             peers = self._peers(bundle_payload, tick)
             u = self.core.step(pose.pos, vel, peers)
             self._send_cmd(tick, u)

@@ -116,7 +116,12 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                         core,
                         session,
                         Keys(spec.swarm),
-                        LoopSettings(dt_s=sc.dt_s, a_max=sc.a_max, wait_s=spec.wait_s),
+                        LoopSettings(
+                            dt_s=sc.dt_s,
+                            a_max=sc.a_max,
+                            wait_s=spec.wait_s,
+                            watchdog_override_s=spec.wait_s,
+                        ),
                     )
                     agent.stop = stop
                     try:

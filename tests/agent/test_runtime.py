@@ -1,0 +1,66 @@
+"""The onboard loop over real Zenoh on loopback: an agent whose mocap stops brakes in time."""
+
+import threading
+import time
+
+import numpy as np
+
+from agent import messages as m
+from agent import policy as policy_mod
+from agent.core import AgentCore
+from agent.keys import Keys
+from agent.runtime import LockstepAgent, LoopSettings
+from agent.transport import ZenohSettings, free_tcp_port, open_session
+
+
+def test_an_agent_whose_mocap_stops_brakes_within_three_periods():
+    port, keys, dt = free_tcp_port(), Keys("wd"), 0.05
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    cmds: list[tuple[float, m.Cmd]] = []
+    statuses: list[m.Status] = []
+
+    def on_cmd(sample):
+        cmd, _ = m.decode(bytes(sample.payload.to_bytes()), "cmd", sender=0, dim=2)
+        cmds.append((time.monotonic(), cmd))
+
+    def on_status(sample):
+        status, _ = m.decode(bytes(sample.payload.to_bytes()), "status", sender=0)
+        statuses.append(status)
+
+    with (
+        open_session(ZenohSettings.loopback_router(port)),
+        open_session(ZenohSettings.loopback_client(port)) as world,
+        open_session(ZenohSettings.loopback_client(port)) as onboard,
+    ):
+        world.declare_subscriber(keys.robot("cmd", 0), on_cmd)
+        world.declare_subscriber(keys.robot("status", 0), on_status)
+        mocap = world.declare_publisher(keys.robot("mocap", 0))
+        rx = world.declare_publisher(keys.robot("rx", 0))
+        core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
+        agent = LockstepAgent(core, onboard, keys, LoopSettings(dt_s=dt, wait_s=2.0))
+        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 50}, daemon=True)
+        runner.start()
+        time.sleep(0.5)  # let the subscriptions reach the router
+        vel = np.array([0.4, -0.2])
+        for t in range(5):  # five good ticks, then the mocap stops
+            h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
+            mocap.put(m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), vel)))
+            rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
+            deadline = time.monotonic() + 2.0
+            while len(cmds) <= t and time.monotonic() < deadline:
+                time.sleep(0.005)
+        last_pose = time.monotonic()
+        deadline = last_pose + 2.0
+        while time.monotonic() < deadline and not any(s and s.state == "braking" for s in statuses):
+            time.sleep(0.005)
+        agent.stop.set()
+        runner.join(timeout=5.0)
+        agent.close()
+    assert not runner.is_alive()
+    assert [c.header.tick for _, c in cmds[:5]] == [0, 1, 2, 3, 4]
+    brakes = [(at, c) for at, c in cmds[5:] if c is not None and c.header.tick == 5]
+    assert brakes, "no braking command after the mocap stopped"
+    at, brake = brakes[0]
+    assert at - last_pose <= 3 * dt + 0.1  # within three periods (+ scheduling slack)
+    np.testing.assert_allclose(brake.accel, np.clip(-vel / dt, -1, 1))  # decelerates
+    assert any(s.state == "braking" and s.counters["watchdog"] == 1 for s in statuses if s)
