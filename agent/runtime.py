@@ -226,13 +226,46 @@ class TickInbox:
 
         return on_sample
 
-    def wait_all(self, tick: int, senders: set[int], timeout_s: float) -> dict[int, bytes]:
-        """Payloads of `tick` once all senders have sent, or what came by the deadline."""
+    def wait_all(self, tick: int, senders, timeout_s: float) -> dict[int, bytes]:
+        """Payloads of `tick` once all senders have sent, or what came by the deadline.
+
+        senders: a set, or a callable giving the current set (e.g. the live robots): it is
+        asked again every 20 ms, so a robot that dies mid-round is not waited for."""
+        expected = senders if callable(senders) else (lambda: senders)
         deadline = time.monotonic() + timeout_s
         with self.cond:
-            while not senders <= self.by_tick.get(tick, {}).keys():
+            while not expected() <= self.by_tick.get(tick, {}).keys():
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
-                self.cond.wait(left)
+                self.cond.wait(min(left, 0.02))
             return self.by_tick.pop(tick, {})
+
+
+class LiveRobots:
+    """Robot ids whose liveliness token `alive/<id>` is present, kept by a Zenoh subscriber."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.keys = keys
+        self.lock = threading.Lock()
+        self.ids: set[int] = set()
+        self.sub = session.liveliness().declare_subscriber(
+            f"{keys.prefix}/alive/*", self._on_change, history=True
+        )
+
+    def _on_change(self, sample: zenoh.Sample) -> None:
+        robot = self.keys.robot_id(str(sample.key_expr), "alive")
+        if robot is None:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.ids.discard(robot)
+            else:
+                self.ids.add(robot)
+
+    def __call__(self) -> set[int]:
+        with self.lock:
+            return set(self.ids)
+
+    def close(self) -> None:
+        self.sub.undeclare()

@@ -124,6 +124,10 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                         ),
                     )
                     agent.stop = stop
+                    kill_at = spec.kill_tick(robot)
+                    if kill_at is not None:  # fault plan: crash at that tick, no clean shutdown
+                        agent.run(max_ticks=min(kill_at, spec.ticks))
+                        os._exit(9)
                     try:
                         agent.run(max_ticks=spec.ticks)
                     finally:

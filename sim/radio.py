@@ -13,7 +13,7 @@ import zenoh
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import TickInbox
+from agent.runtime import LiveRobots, TickInbox
 
 
 class Radio:
@@ -29,6 +29,7 @@ class Radio:
         ]
         qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self.pubs = [session.declare_publisher(keys.robot("rx", i), **qos) for i in range(n_robots)]
+        self.live = LiveRobots(session, keys)
         self.token = session.liveliness().declare_token(keys.service_alive("radio"))
         self.stop = threading.Event()
         self.seq = 0
@@ -41,7 +42,7 @@ class Radio:
                 return
             got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
             truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
-            sent = self.tx.wait_all(t, everyone, wait_s)
+            sent = self.tx.wait_all(t, lambda: self.live() & everyone, wait_s)
             if truth is None:
                 continue
             pos = truth.pos
@@ -58,6 +59,7 @@ class Radio:
                 self.delivered += len(peers)
 
     def close(self) -> None:
+        self.live.close()
         self.token.undeclare()
         for s in self.subs:
             s.undeclare()

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import TickInbox
+from agent.runtime import LiveRobots, TickInbox
 from sim.dynamics import point_mass
 from sim.spec import RunSpec
 
@@ -47,6 +47,7 @@ class SimServer:
         self.pub = session.declare_publisher(
             self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self.live = LiveRobots(session, self.keys)
         self.stop = threading.Event()
         self.misses = 0
         self.round_s: list[float] = []
@@ -64,7 +65,8 @@ class SimServer:
             started = time.monotonic()
             header = msg.Header(msg.SIM_SERVER, t, started, t + 1)
             self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
-            got = self.cmds.wait_all(t, self.ids, spec.wait_s)
+            # Only the live robots are waited for; a dead robot's command is missing: it brakes.
+            got = self.cmds.wait_all(t, lambda: self.live() & self.ids, spec.wait_s)
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
             for robot, payload in got.items():
                 cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
@@ -88,4 +90,5 @@ class SimServer:
         }
 
     def close(self) -> None:
+        self.live.close()
         self.sub.undeclare()

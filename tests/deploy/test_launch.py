@@ -61,3 +61,28 @@ def test_the_run_directory_has_the_foundation_outputs(run12):
 def test_no_process_of_the_run_is_left(run12):
     _, out, _ = run12
     assert processes_mentioning(str(out / "spec.json")) == []
+
+
+def test_a_killed_agent_brakes_and_the_swarm_carries_on(tmp_path):
+    faults = ({"kind": "kill", "at_tick": 40, "robots": [2]},)
+    spec = RunSpec(
+        Scenario(6, 2), 120, str(policy_mod.shipped_path(2)), seed=5, wait_s=5.0, faults=faults
+    )
+    res = launch(spec, tmp_path, progress=False)
+    traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
+    assert res["runtime"]["ticks"] == 120  # the run did not hang on the dead agent
+    # Robot 2's commands are missing from tick 40 on (a few rounds may wait out the deadline
+    # before the liveliness token is gone); the others kept commanding.
+    assert 80 <= res["runtime"]["missed_commands"] <= 80 + 6
+    step = np.linalg.norm(np.diff(traj[:, 2], axis=0), axis=1)
+    assert step[-20:].max() < 1e-6  # braked to a standstill
+    others = [0, 1, 3, 4, 5]
+    assert np.linalg.norm(traj[120, others] - traj[40, others], axis=-1).max() > 0.05  # moving on
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
+def test_a_bad_fault_plan_is_refused_naming_the_field():
+    from agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"faults\[0\]: robots"):
+        RunSpec(Scenario(6, 2), 10, "p.pt", faults=({"kind": "kill", "at_tick": 1, "robots": [9]},))
