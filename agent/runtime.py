@@ -32,6 +32,7 @@ class LoopSettings:
     # when the round's deadline has passed (the sim server brakes the robot then anyway).
     watchdog_override_s: float | None = None
     gone_s: float = 80.0  # with no pose for this long the loop ends
+    linger_s: float = 0.5  # at shutdown, between the last command and withdrawing the token
 
 
 class _Latest:
@@ -179,6 +180,9 @@ class LockstepAgent:
         """Clean shutdown: a stop command first, then close what was declared."""
         # For the next tick: the command of the last one must stand as it was sent.
         self._send_cmd(self.last_pose_tick + 1, np.zeros(self.core.dim))
+        # Liveliness is not ordered with data: a token withdrawn at once can overtake the last
+        # command, and the sim server would stop waiting for it. Give the data a head start.
+        time.sleep(self.settings.linger_s)
         self.token.undeclare()
         for sub in self.subs:
             sub.undeclare()
@@ -229,8 +233,8 @@ class TickInbox:
     def wait_all(self, tick: int, senders, timeout_s: float) -> dict[int, bytes]:
         """Payloads of `tick` once all senders have sent, or what came by the deadline.
 
-        senders: a set, or a callable giving the current set (e.g. the live robots): it is
-        asked again every 20 ms, so a robot that dies mid-round is not waited for."""
+        senders: a set, or a callable giving the current set (e.g. the robots not seen dead):
+        it is asked again every 20 ms, so a robot that dies mid-round is not waited for."""
         expected = senders if callable(senders) else (lambda: senders)
         deadline = time.monotonic() + timeout_s
         with self.cond:
@@ -243,12 +247,15 @@ class TickInbox:
 
 
 class LiveRobots:
-    """Robot ids whose liveliness token `alive/<id>` is present, kept by a Zenoh subscriber."""
+    """Which robots have been seen to die: a liveliness DELETE of `alive/<id>` puts the robot
+    in `gone`, a PUT (a restart) takes it out. Waiting for "all but the gone ones" rather than
+    "the ones whose token has arrived" has no start-up race: a token that is still on its way
+    never makes a live robot's command look missing."""
 
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.keys = keys
         self.lock = threading.Lock()
-        self.ids: set[int] = set()
+        self.gone: set[int] = set()
         self.sub = session.liveliness().declare_subscriber(
             f"{keys.prefix}/alive/*", self._on_change, history=True
         )
@@ -259,13 +266,14 @@ class LiveRobots:
             return
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
-                self.ids.discard(robot)
+                self.gone.add(robot)
             else:
-                self.ids.add(robot)
+                self.gone.discard(robot)
 
-    def __call__(self) -> set[int]:
+    def expected(self, robots: set[int]) -> set[int]:
+        """The robots of `robots` that have not been seen to die."""
         with self.lock:
-            return set(self.ids)
+            return robots - self.gone
 
     def close(self) -> None:
         self.sub.undeclare()

@@ -42,7 +42,7 @@ class Radio:
                 return
             got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
             truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
-            sent = self.tx.wait_all(t, lambda: self.live() & everyone, wait_s)
+            sent = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s)
             if truth is None:
                 continue
             pos = truth.pos

@@ -50,6 +50,7 @@ class SimServer:
         self.live = LiveRobots(session, self.keys)
         self.stop = threading.Event()
         self.misses = 0
+        self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
         self.round_s: list[float] = []
 
     def run(self, progress: bool = False) -> dict:
@@ -65,14 +66,17 @@ class SimServer:
             started = time.monotonic()
             header = msg.Header(msg.SIM_SERVER, t, started, t + 1)
             self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
-            # Only the live robots are waited for; a dead robot's command is missing: it brakes.
-            got = self.cmds.wait_all(t, lambda: self.live() & self.ids, spec.wait_s)
+            # The robots not seen dead are waited for (asked again while waiting, so a robot that
+            # dies mid-round is dropped at once). A missing command makes the robot brake.
+            got = self.cmds.wait_all(t, lambda: self.live.expected(self.ids), spec.wait_s)
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
             for robot, payload in got.items():
                 cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
                 if cmd is not None and cmd.header.tick == t and 0 <= robot < sc.n_robots:
                     u[robot] = cmd.accel
-            self.misses += len(self.ids - got.keys())
+            missing = self.ids - got.keys()
+            self.misses += len(missing)
+            self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
@@ -83,6 +87,7 @@ class SimServer:
             "trajectory": np.stack(traj),  # (T + 1, N, D)
             "final_vel": state.vel[0],
             "missed_commands": self.misses,
+            "missed_first": self.missed_first,
             "ticks": len(self.round_s),
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
