@@ -38,8 +38,9 @@ def test_quick_training_improves_on_an_untrained_policy(tmp_path):
     assert trained.manifest.metrics["validation"]
 
 
-def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
-    tiny = replace(
+def tiny_config() -> trainer.TrainConfig:
+    """A training run of seconds: 4 episodes of 20 steps, validated on 2 small trials."""
+    return replace(
         trainer.RECIPES["paper"],
         episodes=4,
         parallel=2,
@@ -48,6 +49,10 @@ def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
         validate_every=2,
         validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
     )
+
+
+def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
+    tiny = tiny_config()
     trainer.train(tiny, tmp_path, progress=False)
     saved = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     assert saved["episode"] == 4
@@ -60,15 +65,7 @@ def test_checkpoints_resume_and_refuse_another_configuration(tmp_path):
 
 
 def test_the_best_state_of_an_unfinished_run_can_be_exported(tmp_path):
-    tiny = replace(
-        trainer.RECIPES["paper"],
-        episodes=4,
-        parallel=2,
-        episode_steps=20,
-        updates_per_episode=2,
-        validate_every=2,
-        validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
-    )
+    tiny = tiny_config()
     trainer.train(tiny, tmp_path, progress=False)
     (tmp_path / "policy.pt").unlink()
     path = trainer.export_checkpoint(tmp_path)
