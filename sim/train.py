@@ -137,6 +137,13 @@ WIDE_MIXTURE_3D = tuple(
     Setting(n, w, goal=False, **TEST_DISTANCES)
     for n, w in ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
 )
+BIG_SWARMS = tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10)))
+VALIDATION_BIG = (
+    ValConfig(10, 2),
+    ValConfig(20, 5),
+    ValConfig(100, 5),
+    ValConfig(150, 6, trials=5),
+)
 TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
 VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
 # The 2D recipe of the shipped policy: test densities, degree-mean exchanges, linear path, fixed
@@ -166,25 +173,11 @@ RECIPES = {
         max_samples_per_round=120_000,
         validation=(ValConfig(10, 2), ValConfig(20, 5), ValConfig(100, 5)),
     ),
-    "wide-big-group-relay": replace(
-        TEST_2D,
-        settings=WIDE_MIXTURE
-        + tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10))),
-        group_relay=True,
-        episodes=600,
-        max_samples_per_round=120_000,
-        validation=(
-            ValConfig(10, 2),
-            ValConfig(20, 5),
-            ValConfig(100, 5),
-            ValConfig(150, 6, trials=5),
-        ),
-    ),
     # + big swarms and smaller radii (no paper test pair, no generalization pair).
     "wide-big-radii-group-relay": replace(
         TEST_2D,
         settings=WIDE_MIXTURE
-        + tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10)))
+        + BIG_SWARMS
         + tuple(
             Setting(n, w, 5.0, 10.0, r, goal=False)
             for n, w, r in ((24, 4, 8.0), (30, 6, 10.0), (36, 3, 8.0), (16, 4, 10.0))
@@ -192,13 +185,7 @@ RECIPES = {
         group_relay=True,
         episodes=720,
         max_samples_per_round=100_000,
-        validation=(
-            ValConfig(10, 2),
-            ValConfig(20, 5),
-            ValConfig(100, 5),
-            ValConfig(150, 6, trials=5),
-            ValConfig(20, 5, radius_m=8.0),
-        ),
+        validation=(*VALIDATION_BIG, ValConfig(20, 5, radius_m=8.0)),
     ),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
