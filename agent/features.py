@@ -102,15 +102,80 @@ def squared_distances(
 ) -> np.ndarray:
     """‖r_i − r_j‖² for (B, N, D) positions -> (B, N, N), one coordinate at a time."""
     b, n, dim = pos.shape
-    dist2 = np.zeros((b, n, n)) if out is None else out
-    dist2.fill(0.0)
+    dist2 = np.empty((b, n, n)) if out is None else out
     diff = np.empty((b, n, n)) if scratch is None else scratch
     for k in range(dim):
         col = pos[:, :, k]
-        np.subtract(col[:, :, None], col[:, None, :], out=diff)
-        diff *= diff
-        dist2 += diff
+        target = dist2 if k == 0 else diff
+        np.subtract(col[:, :, None], col[:, None, :], out=target)
+        target *= target
+        if k:
+            dist2 += diff
     return dist2
+
+
+class BatchFeatures:
+    """x for every robot of every trial of batches of one shape, with reused scratch.
+
+    The pair arithmetic runs on chunks of trials that stay in cache, and every buffer lives as
+    long as this object: fresh arrays page-fault on every call (glibc trims them), which made the
+    first version twice as slow. The arrays returned are this object's own and are overwritten
+    by the next call.
+    """
+
+    def __init__(self, b: int, n: int, dim: int) -> None:
+        self.shape = (b, n, dim)
+        self.chunk = min(b, max(1, PAIRS_PER_CHUNK // (n * n)))
+        self.x = np.empty((b, n, n_features(dim)))
+        self.adjacency = np.empty((b, n, n))
+        self.degree = np.empty((b, n))
+        self._dist2 = np.empty((self.chunk, n, n))
+        self._w = np.empty((4, self.chunk, n, n))
+        self._vp1 = np.ones((self.chunk, n, 2 * dim + 1))  # [v | r | 1]
+        self._p1 = np.ones((self.chunk, n, dim + 1))  # [r | 1]
+        self._y = np.empty((self.chunk, n, 2 * dim + 1))
+
+    def __call__(
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        d_matrix: np.ndarray,
+        radius_m: float,
+        goal: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """pos, vel (B, N, D), d_matrix (N, N), goal (D,) or (B, D) or None. Returns x (B, N, F),
+        the adjacency S (B, N, N) used (0/1) and the neighbour counts (B, N)."""
+        if pos.shape != self.shape:
+            raise ValueError(f"BatchFeatures made for {self.shape}, given {pos.shape}")
+        b, _, dim = pos.shape
+        x = self.x
+        for s in range(0, b, self.chunk):
+            p, v = pos[s : s + self.chunk], vel[s : s + self.chunk]
+            m = len(p)
+            dist2 = squared_distances(p, self._dist2[:m], scratch=self._w[0, :m])
+            w = self._w[:, :m]
+            pair_weights(dist2, d_matrix, radius_m, w)
+            near, w3, w4, w5 = w
+            self.adjacency[s : s + m] = near
+            # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block. A column of ones
+            # makes one product give both W x and the row sums Σ_j w_ij. f1 and f2 share the
+            # mask, so they go through one product over [v | r | 1].
+            vp1, p1, y = self._vp1[:m], self._p1[:m], self._y[:m]
+            vp1[..., :dim], vp1[..., dim : 2 * dim], p1[..., :dim] = v, p, p
+            np.matmul(near, vp1, out=y)
+            self.degree[s : s + m] = y[..., -1]
+            x[s : s + m, :, : 2 * dim] = y[..., -1:] * vp1[..., :-1] - y[..., :-1]
+            yp = y[..., : dim + 1]
+            for block, wb in ((2, w3), (3, w4), (4, w5)):
+                np.matmul(wb, p1, out=yp)
+                x[s : s + m, :, block * dim : (block + 1) * dim] = yp[..., -1:] * p - yp[..., :-1]
+        x[..., 5 * dim : 6 * dim] = vel
+        offset = None
+        if goal is not None:
+            g = np.asarray(goal, dtype=float)
+            offset = (g[:, None, :] if g.ndim == 2 else g) - pos
+        x[..., 6 * dim :] = _goal_block(offset, radius_m, vel.shape)
+        return x, self.adjacency, self.degree
 
 
 def batch_features(
@@ -122,34 +187,7 @@ def batch_features(
 ) -> tuple[np.ndarray, np.ndarray]:
     """x for every robot of every trial: pos, vel (B, N, D), d_matrix (N, N), goal (D,) or
     (B, D) or None. Returns x (B, N, F) and the adjacency S (B, N, N) used (0/1)."""
-    b, n, dim = pos.shape
-    x = np.empty((b, n, n_features(dim)))
-    adjacency = np.empty((b, n, n))
-    chunk = min(b, max(1, PAIRS_PER_CHUNK // (n * n)))
-    # Scratch reused chunk after chunk: fresh arrays page-fault on every call (glibc trims them).
-    dist2_buf, w_buf = np.empty((chunk, n, n)), np.empty((4, chunk, n, n))
-    for s in range(0, b, chunk):
-        p, v = pos[s : s + chunk], vel[s : s + chunk]
-        m = len(p)
-        dist2 = squared_distances(p, dist2_buf[:m], scratch=w_buf[0, :m])
-        near, w3, w4, w5 = pair_weights(dist2, d_matrix, radius_m, w_buf[:, :m])
-        adjacency[s : s + chunk] = near
-        # Σ_j w_ij (x_i − x_j) = (Σ_j w_ij)·x_i − (W x)_i for each block. A column of ones
-        # makes one product give both W x and the row sums Σ_j w_ij. f1 and f2 share the mask,
-        # so they go through one product over [v | r | 1].
-        vp1 = np.concatenate([v, p, np.ones(p.shape[:2] + (1,))], axis=2)
-        y = near @ vp1
-        x[s : s + chunk, :, : 2 * dim] = y[..., -1:] * vp1[..., :-1] - y[..., :-1]
-        p1 = vp1[..., dim:]
-        for block, w in ((2, w3), (3, w4), (4, w5)):
-            y = w @ p1
-            x[s : s + chunk, :, block * dim : (block + 1) * dim] = y[..., -1:] * p - y[..., :-1]
-    x[..., 5 * dim : 6 * dim] = vel
-    offset = None
-    if goal is not None:
-        g = np.asarray(goal, dtype=float)
-        offset = (g[:, None, :] if g.ndim == 2 else g) - pos
-    x[..., 6 * dim :] = _goal_block(offset, radius_m, vel.shape)
+    x, adjacency, _ = BatchFeatures(*pos.shape)(pos, vel, d_matrix, radius_m, goal)
     return x, adjacency
 
 

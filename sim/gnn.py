@@ -6,13 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.features import (
-    batch_blocks,
-    batch_features,
-    batch_group_blocks,
-    group_inputs,
-    n_features,
-)
+from agent.features import BatchFeatures, group_inputs, n_features, n_group_inputs
 from agent.policy import Policy
 from sim.scenario import Scenario
 
@@ -20,7 +14,12 @@ from sim.scenario import Scenario
 class BatchObserver:
     """What every robot of a batch feeds its policy, step after step: features, the relayed
     blocks z (and the group blocks G with the group relay), kept from one step to the next.
-    Used by the in-process GNN controller and by the trainer alike."""
+    Used by the in-process GNN controller and by the trainer alike.
+
+    The same maths as `batch_blocks` and `batch_group_blocks` (a test holds them equal), done
+    in one product per step: each robot's state row holds hop k as [z^(k) | G^(k)], so one
+    S(t) @ [hops 0..K−1] relays both, into the other of two reused state buffers.
+    """
 
     def __init__(
         self,
@@ -33,33 +32,81 @@ class BatchObserver:
         self.scenario = scenario
         self.exchanges, self.exchange, self.group_relay = exchanges, exchange, group_relay
         self.goal = goal
-        self.blocks: np.ndarray | None = None  # (B, N, K+1, F)
-        self.group_blocks: np.ndarray | None = None  # (B, N, K+1, W, D+1)
+        self._d_matrix = scenario.d_matrix
+        self._shape: tuple | None = None
 
     @classmethod
     def for_policy(cls, policy: Policy, scenario: Scenario, goal=None) -> BatchObserver:
         m = policy.manifest
         return cls(scenario, m.exchanges, m.exchange, m.group_relay, goal)
 
+    def _allocate(self, b: int, n: int, dim: int) -> None:
+        k, f = self.exchanges, n_features(dim)
+        w = self.scenario.n_groups if self.group_relay else 0
+        self._shape, self._f, self._gw = (b, n, dim), f, w * (dim + 1)
+        self._features = BatchFeatures(b, n, dim)
+        width = f + self._gw  # one hop of a robot's state row
+        # Before t = 0 the blocks are zero.
+        self._states = [np.zeros((b, n, k + 1, width)) for _ in range(2)]
+        self._current = 0
+        self._relayed = np.empty((b, n, k * width))
+        self._inputs = np.empty((b, n, (k + 1) * f + (n_group_inputs(dim, k) if w else 0)))
+        # Which relayed columns are divided by the neighbour count: the group channels always
+        # (a degree-mean diffusion), z only with the "mean" exchange.
+        mean = np.zeros((k, width), dtype=bool)
+        mean[:, f:] = True
+        if self.exchange == "mean":
+            mean[:, :f] = True
+        self._mean_columns = mean.reshape(-1)
+        self._all_mean = bool(self._mean_columns.all())
+        self._robots = np.arange(n)
+
+    @property
+    def blocks(self) -> np.ndarray | None:
+        """z(t) of the last step, (B, N, K+1, F)."""
+        if self._shape is None:
+            return None
+        return self._states[self._current][..., : self._f]
+
+    @property
+    def group_blocks(self) -> np.ndarray | None:
+        """G(t) of the last step, (B, N, K+1, W, D+1), with the group relay."""
+        if self._shape is None or not self.group_relay:
+            return None
+        b, n, dim = self._shape
+        state = self._states[self._current]
+        return state[..., self._f :].reshape(b, n, self.exchanges + 1, -1, dim + 1)
+
     def __call__(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        """Policy inputs (B, N, I) at this step."""
+        """Policy inputs (B, N, I) at this step (this object's buffer, valid until the next
+        call)."""
+        if pos.shape != self._shape:
+            self._allocate(*pos.shape)
         sc = self.scenario
         b, n, dim = pos.shape
-        x, adjacency = batch_features(pos, vel, sc.d_matrix, sc.radius_m, self.goal)
-        if self.blocks is None:  # blocks before t = 0 are zero
-            self.blocks = np.zeros((b, n, self.exchanges + 1, n_features(dim)))
-        self.blocks = batch_blocks(x, adjacency, self.blocks, self.exchange)
-        inputs = self.blocks.reshape(b, n, -1)
+        k, f = self.exchanges, self._f
+        x, adjacency, degree = self._features(pos, vel, self._d_matrix, sc.radius_m, self.goal)
+        prev = self._states[self._current]
+        self._current = 1 - self._current
+        state = self._states[self._current]
+        np.matmul(adjacency, prev[:, :, :k].reshape(b, n, -1), out=self._relayed)
+        inv_degree = 1.0 / np.maximum(degree, 1.0)[..., None]
+        if self._all_mean:
+            self._relayed *= inv_degree
+        elif self._mean_columns.any():
+            self._relayed[..., self._mean_columns] *= inv_degree
+        state[:, :, 1:] = self._relayed.reshape(b, n, k, -1)
+        state[:, :, 0, :f] = x
+        inputs = self._inputs
+        inputs[..., : (k + 1) * f] = state[..., :f].reshape(b, n, -1)
         if not self.group_relay:
             return inputs
-        if self.group_blocks is None:
-            shape = (b, n, self.exchanges + 1, sc.n_groups, dim + 1)
-            self.group_blocks = np.zeros(shape)
-        self.group_blocks = batch_group_blocks(
-            pos, sc.groups, sc.n_groups, adjacency, self.group_blocks
-        )
-        groups = np.broadcast_to(sc.groups, (b, n))
-        return np.concatenate([inputs, group_inputs(self.group_blocks, pos, groups)], axis=-1)
+        own0 = state[:, :, 0, f:].reshape(b, n, sc.n_groups, dim + 1)
+        own0.fill(0.0)
+        own0[:, self._robots, sc.groups, :dim] = pos
+        own0[:, self._robots, sc.groups, dim] = 1.0
+        inputs[..., (k + 1) * f :] = group_inputs(self.group_blocks, pos, sc.groups)
+        return inputs
 
 
 class GNNController:

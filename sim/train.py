@@ -173,6 +173,15 @@ RECIPES = {
         max_samples_per_round=120_000,
         validation=(ValConfig(10, 2), ValConfig(20, 5), ValConfig(100, 5)),
     ),
+    # + two big swarms (no paper test pair, no generalization pair).
+    "wide-big-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE + BIG_SWARMS,
+        group_relay=True,
+        episodes=600,
+        max_samples_per_round=120_000,
+        validation=VALIDATION_BIG,
+    ),
     # + big swarms and smaller radii (no paper test pair, no generalization pair).
     "wide-big-radii-group-relay": replace(
         TEST_2D,
@@ -340,6 +349,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
             saved["history"],
         )
         rng.bit_generator.state = saved["rng"]
+        round_index = saved.get("round", 0)  # the mixture carries on where it stopped
     buffer: list[tuple[np.ndarray, np.ndarray]] = []
     # The buffer keeps the latest rounds of every setting: with only the last round, a mixture
     # forgets the other settings each round (validation followed whichever ran last).
