@@ -18,6 +18,7 @@ from agent.features import (
     robot_features,
     robot_group_blocks,
 )
+from agent.messages import TxBatch
 from agent.policy import Policy
 
 
@@ -69,27 +70,30 @@ class AgentCore:
         group = None if self.group_blocks is None else self.group_blocks[:-1].copy()
         return self.blocks[:-1].copy(), group
 
-    def step(self, pos: np.ndarray, vel: np.ndarray, peers: list[Peer]) -> np.ndarray:
+    def step(self, pos: np.ndarray, vel: np.ndarray, peers: TxBatch | list[Peer]) -> np.ndarray:
         """The command u_i(t) [m/s²] from the robot's pose at t and its peers' tx of tick t.
 
         Peers at or beyond radius_m (by this robot's own view of the poses) are ignored."""
-        near = [p for p in peers if p.robot_id != self.robot_id]
-        if near:
-            peer_pos = np.stack([p.pos for p in near])
-            dist = np.linalg.norm(pos - peer_pos, axis=1)
-            near = [p for p, r in zip(near, dist, strict=True) if 0 < r < self.radius_m]
+        if isinstance(peers, list):
+            peers = TxBatch.from_peers(peers)
         dim, k = self.dim, self.exchanges
-        rel_pos = pos - np.array([p.pos for p in near]).reshape(-1, dim)
-        rel_vel = vel - np.array([p.vel for p in near]).reshape(-1, dim)
-        d = np.array([self.d_same_m if p.group == self.group else self.d_diff_m for p in near])
+        rel_pos = pos - peers.pos.reshape(-1, dim)
+        dist2 = np.einsum("md,md->m", rel_pos, rel_pos)
+        near = (peers.ids != self.robot_id) & (dist2 > 0) & (dist2 < self.radius_m**2)
+        rel_pos = rel_pos[near]
+        rel_vel = vel - peers.vel.reshape(-1, dim)[near]
+        d = np.where(peers.groups[near] == self.group, self.d_same_m, self.d_diff_m)
         goal_offset = None if self.goal is None else self.goal - pos
         x = robot_features(vel, rel_pos, rel_vel, d, self.radius_m, goal_offset)
-        peer_blocks = np.array([p.blocks for p in near]).reshape(-1, k, x.shape[0])
+        peer_blocks = peers.blocks.reshape(-1, k, x.shape[0])[near]
         self.blocks = robot_blocks(x, peer_blocks, self.exchange)
         inputs = self.blocks.reshape(-1)
         if self.group_relay:
             shape = (-1, k, self.n_groups, dim + 1)
-            peer_groups = np.array([p.group_blocks for p in near]).reshape(shape)
+            if peers.group_blocks is None:
+                peer_groups = np.zeros((0, *shape[1:]))
+            else:
+                peer_groups = peers.group_blocks.reshape(shape)[near]
             self.group_blocks = robot_group_blocks(pos, self.group, self.n_groups, peer_groups)
             relay = group_inputs(self.group_blocks, pos, np.asarray(self.group))
             inputs = np.concatenate([inputs, relay])

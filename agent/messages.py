@@ -86,6 +86,48 @@ class Truth:
     vel: np.ndarray  # (N, D)
 
 
+@dataclass(frozen=True)
+class TxBatch:
+    """The tx messages of M peers as arrays: how an agent decodes a bundle at once."""
+
+    ids: np.ndarray  # (M,) int
+    groups: np.ndarray  # (M,) int
+    pos: np.ndarray  # (M, D)
+    vel: np.ndarray  # (M, D)
+    blocks: np.ndarray  # (M, K, F)
+    group_blocks: np.ndarray | None = None  # (M, K, W, D+1)
+    seqs: np.ndarray | None = None  # (M,) the senders' sequence numbers, when decoded
+
+    @classmethod
+    def empty(cls, dim: int, exchanges: int, n_features: int, group_shape=None) -> TxBatch:
+        group = None if group_shape is None else np.zeros((0, exchanges, *group_shape))
+        return cls(
+            np.zeros(0, dtype=int),
+            np.zeros(0, dtype=int),
+            np.zeros((0, dim)),
+            np.zeros((0, dim)),
+            np.zeros((0, exchanges, n_features)),
+            group,
+        )
+
+    @classmethod
+    def from_peers(cls, peers: list) -> TxBatch:
+        """From agent.core.Peer records (tests and in-process callers)."""
+        return cls(
+            np.array([p.robot_id for p in peers], dtype=int),
+            np.array([p.group for p in peers], dtype=int),
+            np.array([p.pos for p in peers]),
+            np.array([p.vel for p in peers]),
+            np.array([p.blocks for p in peers]),
+            None
+            if not peers or peers[0].group_blocks is None
+            else np.array([p.group_blocks for p in peers]),
+        )
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
 Message = Mocap | Tx | Rx | Cmd | Status | Truth
 KINDS: dict[str, type] = {c.__name__.lower(): c for c in (Mocap, Tx, Rx, Cmd, Status, Truth)}
 
@@ -245,3 +287,94 @@ def decode(
         return None, str(bad)
     except (ValueError, TypeError, OverflowError, RecursionError) as exc:
         return None, f"malformed ({type(exc).__name__})"
+
+
+def decode_tx_batch(
+    payloads: tuple[bytes, ...] | list[bytes],
+    tick: int,
+    dim: int,
+    exchanges: int,
+    n_features: int,
+    n_groups: int | None,
+) -> tuple[TxBatch, list[str]]:
+    """The tx payloads of one bundle as arrays, and why each dropped one was dropped.
+
+    The same checks as `decode(payload, "tx", dim=dim)` plus the expected tick and block shapes,
+    without building one message object per peer: a bundle of 90 peers decodes in about a fifth
+    of the time. A sender heard twice counts once (the first payload stands).
+    """
+    shapes = {"p": [dim], "vel": [dim], "z": [exchanges, n_features]}
+    if n_groups is not None:
+        shapes["gz"] = [exchanges, n_groups, dim + 1]
+    meta: list[tuple[int, int, int]] = []
+    chunks: list[bytes] = []
+    drops: list[str] = []
+    seen: set[int] = set()
+    for raw in payloads:
+        try:
+            body = _tx_body(raw, tick, shapes)
+        except _DropError as bad:
+            drops.append(str(bad))
+            continue
+        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+            drops.append(f"malformed ({type(exc).__name__})")
+            continue
+        if body["s"] in seen:
+            drops.append(f"sender {body['s']} twice in one bundle")
+            continue
+        seen.add(body["s"])
+        meta.append((body["s"], body["g"], body["q"]))
+        chunks.extend(body[key][1] for key in shapes)
+    width = sum(math.prod(s) for s in shapes.values())
+    rows = np.frombuffer(b"".join(chunks), dtype=_FLOAT).reshape(len(meta), width)
+    ids, groups, seqs = np.array(meta, dtype=np.int64).reshape(-1, 3).T
+    finite = np.isfinite(rows).all(axis=1)
+    if not finite.all():
+        drops += [f"tx from {s}: not finite" for s in ids[~finite]]
+        rows, ids, groups, seqs = rows[finite], ids[finite], groups[finite], seqs[finite]
+    m = len(ids)
+    cut = np.cumsum([math.prod(s) for s in shapes.values()])[:-1]
+    parts = np.split(rows, cut, axis=1)
+    return (
+        TxBatch(
+            ids,
+            groups,
+            parts[0],
+            parts[1],
+            parts[2].reshape(m, exchanges, n_features),
+            None if n_groups is None else parts[3].reshape(m, exchanges, n_groups, dim + 1),
+            seqs,
+        ),
+        drops,
+    )
+
+
+def _tx_body(raw: Any, tick: int, shapes: dict[str, list[int]]) -> dict:
+    """One tx payload's map, checked, for decode_tx_batch."""
+    if not isinstance(raw, bytes):
+        raise _DropError("tx: payload is not bytes")
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise _DropError(f"tx: payload of {len(raw)} bytes is too large")
+    try:
+        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for malformed input
+        raise _DropError(f"tx: not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise _DropError("tx: not a map")
+    if body.get("v") != SCHEMA or body.get("k") != "tx":
+        raise _DropError(f"tx: schema {body.get('v')!r} kind {body.get('k')!r}")
+    if body.get("t") != tick or isinstance(body.get("t"), bool):
+        raise _DropError(f"tx: tick {body.get('t')!r}, expected {tick}")
+    _int(body.get("s"), "sender", 0, MAX_PEERS * 64)
+    _int(body.get("q"), "seq")
+    _int(body.get("g"), "group", 0, 1023)
+    ts = body.get("ts")
+    if not isinstance(ts, float) or not math.isfinite(ts):
+        raise _DropError("tx: stamp not a finite float")
+    for key, shape in shapes.items():
+        a = body.get(key)
+        if not (isinstance(a, list) and len(a) == 2 and a[0] == shape):
+            raise _DropError(f"tx: {key} is not an array of shape {shape}")
+        if not isinstance(a[1], bytes) or len(a[1]) != math.prod(shape) * _FLOAT.itemsize:
+            raise _DropError(f"tx: {key} has the wrong number of bytes")
+    return body

@@ -17,7 +17,7 @@ import numpy as np
 import zenoh
 
 from agent import messages as msg
-from agent.core import AgentCore, Peer
+from agent.core import AgentCore
 from agent.keys import Keys
 
 
@@ -158,22 +158,25 @@ class LockstepAgent:
             self.counters["ticks"] += 1
             tick += 1
 
-    def _peers(self, payload: bytes | None, tick: int) -> list[Peer]:
+    def _peers(self, payload: bytes | None, tick: int) -> msg.TxBatch:
+        core = self.core
+        gshape = (core.n_groups, core.dim + 1) if core.group_relay else None
+        none = msg.TxBatch.empty(core.dim, core.exchanges, core.policy.manifest.n_features, gshape)
         if payload is None:
-            return []
+            return none
         bundle, _ = msg.decode(payload, "rx", sender=msg.RADIO)
         if bundle is None or bundle.header.tick != tick:
             self.counters["dropped"] += 1
-            return []
-        peers = []
-        for raw in bundle.peers:
-            tx, _ = msg.decode(raw, "tx", dim=self.core.dim)
-            if tx is None or tx.header.tick != tick:
-                self.counters["dropped"] += 1
-                continue
-            peers.append(
-                Peer(tx.header.sender, tx.group, tx.pos, tx.vel, tx.blocks, tx.group_blocks)
-            )
+            return none
+        peers, drops = msg.decode_tx_batch(
+            bundle.peers,
+            tick,
+            core.dim,
+            core.exchanges,
+            core.policy.manifest.n_features,
+            core.n_groups if core.group_relay else None,
+        )
+        self.counters["dropped"] += len(drops)
         return peers
 
     def close(self) -> None:
@@ -197,6 +200,7 @@ class TickInbox:
         self.by_tick: dict[int, dict[int, bytes]] = {}
         self.keep_ticks = keep_ticks
         self.dropped = 0
+        self._waiting = (-1, 0)  # (tick, senders expected) of the loop's current wait
 
     def callback(self, keys: Keys, topic: str):
         def on_sample(sample: zenoh.Sample) -> None:
@@ -208,10 +212,11 @@ class TickInbox:
                 return
             with self.cond:
                 # The first payload per sender and tick stands: a duplicate never replaces it.
-                self.by_tick.setdefault(tick, {}).setdefault(sender, payload)
+                got = self.by_tick.setdefault(tick, {})
+                got.setdefault(sender, payload)
                 for old in [t for t in self.by_tick if t < tick - self.keep_ticks]:
                     del self.by_tick[old]
-                self.cond.notify_all()
+                self._maybe_wake(tick, len(got))
 
         return on_sample
 
@@ -225,10 +230,18 @@ class TickInbox:
                 self.dropped += 1
                 return
             with self.cond:
-                self.by_tick.setdefault(tick, {})[sender] = payload
-                self.cond.notify_all()
+                got = self.by_tick.setdefault(tick, {})
+                got[sender] = payload
+                self._maybe_wake(tick, len(got))
 
         return on_sample
+
+    def _maybe_wake(self, tick: int, count: int) -> None:
+        """Wake the waiting loop once, when its round may be complete (not once per message:
+        with 100 senders that was 100 wake-ups per tick)."""
+        waiting_tick, waiting_count = self._waiting
+        if tick > waiting_tick or (tick == waiting_tick and count >= waiting_count):
+            self.cond.notify_all()
 
     def wait_all(self, tick: int, senders, timeout_s: float) -> dict[int, bytes]:
         """Payloads of `tick` once all senders have sent, or what came by the deadline.
@@ -238,11 +251,16 @@ class TickInbox:
         expected = senders if callable(senders) else (lambda: senders)
         deadline = time.monotonic() + timeout_s
         with self.cond:
-            while not expected() <= self.by_tick.get(tick, {}).keys():
+            while True:
+                want = expected()
+                if want <= self.by_tick.get(tick, {}).keys():
+                    break
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
+                self._waiting = (tick, len(want))
                 self.cond.wait(min(left, 0.02))
+            self._waiting = (-1, 0)
             return self.by_tick.pop(tick, {})
 
 

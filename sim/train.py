@@ -330,7 +330,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
-    episode, beta, round_index = 0, 1.0, 0
+    episode, beta, round_index, earlier_s = 0, 1.0, 0, 0.0
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
     history: list[dict] = []
     ckpt = out_dir / "checkpoint.pt"
@@ -350,6 +350,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         )
         rng.bit_generator.state = saved["rng"]
         round_index = saved.get("round", 0)  # the mixture carries on where it stopped
+        earlier_s = saved.get("wall_s", 0.0)  # training time before the resume
     buffer: list[tuple[np.ndarray, np.ndarray]] = []
     # The buffer keeps the latest rounds of every setting: with only the last round, a mixture
     # forgets the other settings each round (validation followed whichever ran last).
@@ -416,12 +417,13 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
                     "history": history + [entry],
                     "rng": rng.bit_generator.state,
                     "round": round_index,
+                    "wall_s": earlier_s + time.perf_counter() - started,
                 },
                 ckpt,
             )
         history.append(entry)
     bar.close()
-    wall_s = time.perf_counter() - started
+    wall_s = earlier_s + time.perf_counter() - started  # over all resumed parts
     model.load_state_dict(best["state"])
     metrics = {"validation": best["metrics"], "best_episode": best["episode"], "wall_s": wall_s}
     path = policy_mod.export(model, manifest_for(cfg, metrics), out_dir / "policy.pt")

@@ -88,3 +88,56 @@ def test_decode_never_raises_on_random_bytes():
             for kind in m.KINDS:
                 msg, why = m.decode(rng.bytes(size), kind)
                 assert msg is None and why
+
+
+def _tx(sender, tick=7, group=1, blocks=None, seq=1):
+    rng = np.random.default_rng(sender)
+    return m.encode(
+        m.Tx(
+            m.Header(sender, tick, 1.5, seq),
+            group,
+            rng.normal(size=2),
+            rng.normal(size=2),
+            rng.normal(size=(3, 14)) if blocks is None else blocks,
+            rng.normal(size=(3, 5, 3)),
+        )
+    )
+
+
+def test_a_bundle_decodes_to_the_same_arrays_as_message_by_message():
+    payloads = [_tx(s, group=s % 5, seq=10 + s) for s in range(6)]
+    batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5)
+    assert drops == [] and len(batch) == 6
+    for i, raw in enumerate(payloads):
+        one, _ = m.decode(raw, "tx", dim=2)
+        assert batch.ids[i] == one.header.sender and batch.groups[i] == one.group
+        assert batch.seqs[i] == one.header.seq
+        np.testing.assert_array_equal(batch.pos[i], one.pos)
+        np.testing.assert_array_equal(batch.vel[i], one.vel)
+        np.testing.assert_array_equal(batch.blocks[i], one.blocks)
+        np.testing.assert_array_equal(batch.group_blocks[i], one.group_blocks)
+
+
+def test_a_bundle_drops_each_bad_peer_and_keeps_the_rest():
+    nan_blocks = np.full((3, 14), np.nan)
+    payloads = [
+        _tx(0),
+        b"\x93garbage",
+        _tx(1, tick=6),  # another tick
+        _tx(2, blocks=np.zeros((2, 14))),  # wrong block shape
+        _tx(3, blocks=nan_blocks),
+        _tx(0),  # the same sender twice
+        msgpack.packb({"v": 1, "k": "tx"}),
+        _tx(4),
+    ]
+    batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5)
+    assert list(batch.ids) == [0, 4]
+    assert len(drops) == 6
+    assert any("tick 6" in d for d in drops) and any("not finite" in d for d in drops)
+    assert any("twice" in d for d in drops) and any("shape" in d for d in drops)
+
+
+def test_an_empty_bundle_is_an_empty_batch():
+    batch, drops = m.decode_tx_batch([], 0, 3, 3, 21, None)
+    assert len(batch) == 0 and drops == [] and batch.blocks.shape == (0, 3, 21)
+    assert batch.group_blocks is None
