@@ -8,6 +8,7 @@ same code runs everywhere, and it sees nothing but its own pose and its peers' m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,7 +20,9 @@ from agent.features import (
     robot_group_blocks,
 )
 from agent.messages import TxBatch
-from agent.policy import Policy
+
+if TYPE_CHECKING:  # the policy module imports torch; processes without a policy skip it
+    from agent.policy import Policy
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,16 @@ def _port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def launch(spec: RunSpec, out: Path, every: int = 10, progress: bool = True) -> dict:
+def launch(
+    spec: RunSpec,
+    out: Path,
+    every: int = 10,
+    progress: bool = True,
+    plots: bool = True,
+    on_poll=None,
+) -> dict:
+    """Run the swarm and write the run directory. plots=False skips the pictures (benchmarks);
+    on_poll(group) is called about every 0.1 s while the run goes (e.g. to sample memory)."""
     out.mkdir(parents=True, exist_ok=True)
     spec_path = spec.save(out / "spec.json")
     port = free_tcp_port()
@@ -52,11 +61,13 @@ def launch(spec: RunSpec, out: Path, every: int = 10, progress: bool = True) -> 
             extra = ["--out", str(out)] if role == "sim-server" else []
             group.start(role, [*cli, role, *common, *extra])
         server = group.procs["sim-server"]
-        ok = wait_until(
-            lambda: server.poll() is not None or len(group.alive()) < len(group.procs),
-            budget_s,
-            poll_s=0.1,
-        )
+
+        def finished() -> bool:
+            if on_poll is not None:
+                on_poll(group)
+            return server.poll() is not None or len(group.alive()) < len(group.procs)
+
+        ok = wait_until(finished, budget_s, poll_s=0.1)
         wait_until(lambda: server.poll() is not None, 5.0)
         crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
         code = server.poll()
@@ -68,13 +79,17 @@ def launch(spec: RunSpec, out: Path, every: int = 10, progress: bool = True) -> 
             f"crashed: {crashed or 'none'});"
             f" see {logs}"
         )
-    return _report(spec, out, every, wall_s)
+    return _report(spec, out, every, wall_s, started, plots)
 
 
-def _report(spec: RunSpec, out: Path, every: int, wall_s: float) -> dict:
+def _report(
+    spec: RunSpec, out: Path, every: int, wall_s: float, started: float, plots: bool
+) -> dict:
     data = np.load(out / "trajectory.npz")
     traj = data["trajectory"]  # (T + 1, N, D)
     stats = json.loads((out / "runtime.json").read_text())
+    # CLOCK_MONOTONIC is one clock for every process of the machine.
+    stats["startup_s"] = round(stats.pop("first_round_at") - started, 3)
     steps = np.unique(np.r_[np.arange(0, len(traj), every), len(traj) - 1])
     samples = [evaluate(traj[t][None], spec.scenario) for t in steps]
     metrics = {k: np.stack([s[k] for s in samples]) for k in samples[0]}
@@ -98,11 +113,13 @@ def _report(spec: RunSpec, out: Path, every: int, wall_s: float) -> dict:
         "runtime": stats,
     }
     path = write_result(run, "gnn", config, out)
+    doc = json.loads(path.read_text())
+    if not plots:
+        return {"result": doc, "runtime": stats, "wall_s": wall_s}
     title = f"gnn over {spec.scenario.n_robots} agent processes, {spec.scenario.label}"
     plot_metrics(run, title, out / "metrics.png")
     plot_snapshots(run, title, out / "snapshots.png")
     # At most ~120 frames whatever the run's length.
     pick = np.unique(np.linspace(0, len(traj) - 1, min(len(traj), 120)).astype(int))
     animate(traj[pick], spec.scenario.groups, pick, title, out / "swarm.gif")
-    doc = json.loads(path.read_text())
     return {"result": doc, "runtime": stats, "wall_s": wall_s}

@@ -60,6 +60,7 @@ class SimServer:
         params = point_mass.Params(sc.a_max)
         traj = [state.pos[0].copy()]
         bar = tqdm(total=spec.ticks, desc="lockstep", unit="tick", disable=not progress)
+        first_round_at = time.monotonic()
         for t in range(spec.ticks):
             if self.stop.is_set():
                 break
@@ -89,6 +90,7 @@ class SimServer:
             "missed_commands": self.misses,
             "missed_first": self.missed_first,
             "ticks": len(self.round_s),
+            "first_round_at": first_round_at,
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),

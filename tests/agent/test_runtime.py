@@ -3,10 +3,13 @@
 import threading
 import time
 
+import msgpack
 import numpy as np
+import pytest
 
 from agent import messages as m
 from agent import policy as policy_mod
+from agent import runtime
 from agent.core import AgentCore
 from agent.keys import Keys
 from agent.runtime import LockstepAgent, LoopSettings
@@ -64,3 +67,27 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods():
     assert at - last_pose <= 3 * dt + 0.1  # within three periods (+ scheduling slack)
     np.testing.assert_allclose(brake.accel, np.clip(-vel / dt, -1, 1))  # decelerates
     assert any(s.state == "braking" and s.counters["watchdog"] == 1 for s in statuses if s)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xc1",
+        b"\x93\x01\x02",
+        msgpack.packb({"t": -1}),
+        msgpack.packb({"t": True}),
+        msgpack.packb({"t": "7"}),
+        msgpack.packb([7]),
+        b"\xde\xff\xff",
+    ],
+)
+def test_the_tick_peek_drops_garbage(payload):
+    assert runtime._peek_tick(payload) is None
+
+
+def test_the_tick_peek_reads_any_message_and_a_big_bundle():
+    header = m.Header(m.RADIO, 41, 1.0, 2)
+    bundle = m.encode(m.Rx(header, tuple(bytes(800) for _ in range(90))))
+    assert runtime._peek_tick(bundle) == 41
+    assert runtime._peek_tick(m.encode(m.Cmd(header, np.zeros(2)))) == 41

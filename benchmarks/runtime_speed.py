@@ -1,0 +1,127 @@
+"""Runtime benchmark: the distributed swarm in lockstep, one agent process per robot.
+
+    python -m benchmarks.runtime_speed [--robots 10 20 50 100] [--ticks 300]
+        [--out benchmarks/results/runtime_speed.json]
+
+For each N: `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
+server) on loopback, 2D segregation with the shipped policy, N/5 groups of 5 robots... (W = 4 at
+N = 20 as in the demo, 5 otherwise). It records ticks per second and the round time (p50/p99)
+from the sim server, start-up time (launch to the first round), total PSS of every process of the
+run (sampled while it runs, the largest sample), CPU seconds per tick by role, and how the task
+ended (success, components). Targets from issue 4: lockstep ≥ 200 ticks/s at N = 20 and ≥ 40
+at N = 100; PSS ≤ 2 GB and start-up ≤ 10 s at N = 100.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+from agent import policy as policy_mod
+from deploy.launch import launch
+from sim.scenario import Scenario
+from sim.spec import RunSpec
+
+
+class Sampler:
+    """PSS and CPU times of every process of a run, by role, while it runs."""
+
+    def __init__(self, every_s: float = 2.0) -> None:
+        self.every_s, self.last = every_s, 0.0
+        self.pss_max_mb = 0.0
+        self.snapshots: list[tuple[float, dict[int, tuple[str, float]]]] = []
+
+    def __call__(self, group) -> None:
+        procs = []
+        for role, popen in group.procs.items():
+            with contextlib.suppress(psutil.Error):
+                parent = psutil.Process(popen.pid)
+                procs.append((role, parent))
+                procs += [("agent", c) for c in parent.children(recursive=True)]
+        cpu = {}
+        for role, p in procs:
+            with contextlib.suppress(psutil.Error):
+                t = p.cpu_times()
+                cpu[p.pid] = (role, t.user + t.system)
+        now = time.monotonic()
+        self.snapshots.append((now, cpu))
+        if now - self.last < self.every_s:
+            return
+        self.last = now
+        total = 0.0
+        for _, p in procs:
+            with contextlib.suppress(psutil.Error):
+                total += p.memory_full_info().pss / 2**20
+        self.pss_max_mb = max(self.pss_max_mb, total)
+
+    def cpu_cores_by_role(self, since: float) -> dict[str, float]:
+        """Cores used by each role between `since` and the last snapshot (start-up excluded)."""
+        window = [s for s in self.snapshots if s[0] >= since]
+        if len(window) < 2:
+            return {}
+        (t0, first), (t1, last) = window[0], window[-1]
+        out: dict[str, float] = {}
+        for pid, (role, seconds) in last.items():
+            out[role] = out.get(role, 0.0) + seconds - first.get(pid, (role, 0.0))[1]
+        return {role: used / (t1 - t0) for role, used in out.items()}
+
+
+def run_one(n: int, ticks: int, workdir: Path) -> dict:
+    groups = 4 if n == 20 else 5
+    spec = RunSpec(Scenario(n, groups), ticks, str(policy_mod.shipped_path(2)), seed=1)
+    sampler = Sampler()
+    started = time.monotonic()
+    res = launch(spec, workdir / f"n{n}", progress=False, plots=False, on_poll=sampler)
+    rt, summary = res["runtime"], res["result"]["summary"]
+    # Steady state: from one second after the first round on.
+    cores = sampler.cpu_cores_by_role(started + rt["startup_s"] + 1.0)
+    return {
+        "robots": n,
+        "groups": groups,
+        "ticks": rt["ticks"],
+        "ticks_per_s": round(rt["ticks_per_s"], 1),
+        "round_ms_p50": round(rt["round_ms_p50"], 2),
+        "round_ms_p99": round(rt["round_ms_p99"], 2),
+        "startup_s": rt["startup_s"],
+        "pss_total_mb": round(sampler.pss_max_mb, 1),
+        "cpu_ms_per_tick": {k: round(v / rt["ticks_per_s"] * 1e3, 2) for k, v in cores.items()},
+        "cores_used": round(sum(cores.values()), 2),
+        "missed_commands": rt["missed_commands"],
+        "success": summary["success_rate"],
+        "final_components": summary["final"]["components"],
+        "wall_s": round(res["wall_s"], 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=[10, 20, 50, 100])
+    ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="zenswarm-bench-") as tmp:
+        for n in args.robots:
+            rows.append(run_one(n, args.ticks, Path(tmp)))
+            print(json.dumps(rows[-1]), flush=True)
+    result = {
+        "benchmark": "runtime_speed",
+        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "clock": "lockstep",
+        "cpus": psutil.cpu_count(),
+        "load_before": [round(x, 2) for x in psutil.getloadavg()],
+        "runs": rows,
+        "targets": {"ticks_per_s": {"20": 200, "100": 40}, "pss_mb_100": 2048, "startup_s": 10},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
