@@ -296,13 +296,19 @@ def decode_tx_batch(
     exchanges: int,
     n_features: int,
     n_groups: int | None,
+    oldest_tick: int | None = None,
+    key_senders: list[int] | None = None,
 ) -> tuple[TxBatch, list[str]]:
     """The tx payloads of one bundle as arrays, and why each dropped one was dropped.
 
     The same checks as `decode(payload, "tx", dim=dim)` plus the expected tick and block shapes,
     without building one message object per peer: a bundle of 90 peers decodes in about a fifth
-    of the time. A sender heard twice counts once (the first payload stands).
+    of the time. A sender heard twice counts once (the first payload stands). Payloads of
+    ticks oldest_tick..tick are kept (a delayed radio), older or newer ones dropped. With
+    key_senders (the ids the payloads' keys name, when read straight off `tx/<id>`), a payload
+    whose sender id differs from its key's is dropped.
     """
+    oldest = tick if oldest_tick is None else oldest_tick
     shapes = {"p": [dim], "vel": [dim], "z": [exchanges, n_features]}
     if n_groups is not None:
         shapes["gz"] = [exchanges, n_groups, dim + 1]
@@ -310,9 +316,11 @@ def decode_tx_batch(
     chunks: list[bytes] = []
     drops: list[str] = []
     seen: set[int] = set()
-    for raw in payloads:
+    for n, raw in enumerate(payloads):
         try:
-            body = _tx_body(raw, tick, shapes)
+            body = _tx_body(raw, oldest, tick, shapes)
+            if key_senders is not None and body["s"] != key_senders[n]:
+                raise _DropError(f"tx: sender {body['s']} on the key of {key_senders[n]}")
         except _DropError as bad:
             drops.append(str(bad))
             continue
@@ -349,7 +357,7 @@ def decode_tx_batch(
     )
 
 
-def _tx_body(raw: Any, tick: int, shapes: dict[str, list[int]]) -> dict:
+def _tx_body(raw: Any, oldest: int, tick: int, shapes: dict[str, list[int]]) -> dict:
     """One tx payload's map, checked, for decode_tx_batch."""
     if not isinstance(raw, bytes):
         raise _DropError("tx: payload is not bytes")
@@ -363,8 +371,9 @@ def _tx_body(raw: Any, tick: int, shapes: dict[str, list[int]]) -> dict:
         raise _DropError("tx: not a map")
     if body.get("v") != SCHEMA or body.get("k") != "tx":
         raise _DropError(f"tx: schema {body.get('v')!r} kind {body.get('k')!r}")
-    if body.get("t") != tick or isinstance(body.get("t"), bool):
-        raise _DropError(f"tx: tick {body.get('t')!r}, expected {tick}")
+    t = body.get("t")
+    if not isinstance(t, int) or isinstance(t, bool) or not oldest <= t <= tick:
+        raise _DropError(f"tx: tick {t!r}, expected {oldest}..{tick}")
     _int(body.get("s"), "sender", 0, MAX_PEERS * 64)
     _int(body.get("q"), "seq")
     _int(body.get("g"), "group", 0, 1023)

@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from agent import messages as msg
+from agent.estimation import VelocityEstimator
 from agent.keys import Keys
 
 if TYPE_CHECKING:
@@ -36,6 +37,9 @@ class LoopSettings:
     watchdog_override_s: float | None = None
     gone_s: float = 80.0  # with no pose for this long the loop ends
     linger_s: float = 0.5  # at shutdown, between the last command and withdrawing the token
+    max_peer_age_ticks: int = 3  # peer messages older than this are dropped, not aggregated
+    estimator: str = "measured"  # velocity from mocap ("measured") or from positions ("kalman")
+    status_every: int = 100  # ticks between status/<id> reports
 
 
 class _Latest:
@@ -83,8 +87,20 @@ def _peek_tick(payload: bytes) -> int | None:
 
 
 class LockstepAgent:
-    def __init__(self, core: AgentCore, session: zenoh.Session, keys: Keys, settings: LoopSettings):
+    """The lockstep loop. With `direct_roster` (the ids of the swarm) there is no radio: the
+    agent subscribes to every `tx/*` itself, waits for the live robots' tx of the tick and keeps
+    the peers within R by its own view (AgentCore does that)."""
+
+    def __init__(
+        self,
+        core: AgentCore,
+        session: zenoh.Session,
+        keys: Keys,
+        settings: LoopSettings,
+        direct_roster: set[int] | None = None,
+    ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
+        self.roster = None if direct_roster is None else set(direct_roster) - {core.robot_id}
         self.id = core.robot_id
         self.counters = {"dropped": 0, "watchdog": 0, "ticks": 0}
         self.seq = 0
@@ -92,6 +108,9 @@ class LockstepAgent:
         self.mocap, self.rx = _Latest(), _Latest()
         self.last_pose_tick = -1
         self.vel_est = np.zeros(core.dim)
+        self.kalman = (
+            VelocityEstimator(core.dim, settings.dt_s) if settings.estimator == "kalman" else None
+        )
 
         def store(box: _Latest):
             def on_sample(sample: zenoh.Sample) -> None:
@@ -105,10 +124,15 @@ class LockstepAgent:
             return on_sample
 
         qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
-        self.subs = [
-            session.declare_subscriber(keys.robot("mocap", self.id), store(self.mocap)),
-            session.declare_subscriber(keys.robot("rx", self.id), store(self.rx)),
-        ]
+        self.subs = [session.declare_subscriber(keys.robot("mocap", self.id), store(self.mocap))]
+        if self.roster is None:
+            self.subs.append(session.declare_subscriber(keys.robot("rx", self.id), store(self.rx)))
+        else:
+            self.heard = TickInbox()
+            self.subs.append(
+                session.declare_subscriber(keys.all_robots("tx"), self.heard.callback(keys, "tx"))
+            )
+            self.live = LiveRobots(session, keys)
         self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
         self.pub_cmd = session.declare_publisher(keys.robot("cmd", self.id), **qos)
         self.pub_status = session.declare_publisher(keys.robot("status", self.id))
@@ -125,9 +149,10 @@ class LockstepAgent:
         """Command the deceleration that stops the robot (within the acceleration bound)."""
         s = self.settings
         self._send_cmd(tick, np.clip(-vel / s.dt_s, -s.a_max, s.a_max))
-        self.pub_status.put(
-            msg.encode(msg.Status(self._header(tick), "braking", dict(self.counters)))
-        )
+        self._status(tick, "braking")
+
+    def _status(self, tick: int, state: str) -> None:
+        self.pub_status.put(msg.encode(msg.Status(self._header(tick), state, dict(self.counters))))
 
     def run(self, max_ticks: int | None = None) -> None:
         tick = 0
@@ -156,17 +181,30 @@ class LockstepAgent:
                 self.counters["dropped"] += 1
                 continue
             last_pose_at, braking = time.monotonic(), False
-            vel = pose.vel if pose.vel is not None else self.vel_est
+            pos, vel = pose.pos, pose.vel
+            if self.kalman is not None:  # velocity (and a smoothed position) from positions
+                pos, vel = self.kalman.step(pose.pos)
+            elif vel is None:
+                vel = self.vel_est
             self.last_pose_tick, self.vel_est = tick, vel
             blocks, group_blocks = self.core.outgoing()
-            tx = msg.Tx(self._header(tick), self.core.group, pose.pos, vel, blocks, group_blocks)
+            tx = msg.Tx(self._header(tick), self.core.group, pos, vel, blocks, group_blocks)
             self.pub_tx.put(msg.encode(tx))
-            bundle_payload = self.rx.wait_for(tick, s.wait_s)
-            peers = self._peers(bundle_payload, tick)
-            u = self.core.step(pose.pos, vel, peers)
+            if self.roster is None:
+                peers = self._peers(self.rx.wait_for(tick, s.wait_s), tick)
+            else:
+                heard = self.heard.wait_all(tick, self._live_peers, s.wait_s)
+                heard.pop(self.id, None)
+                peers = self._decode_peers(list(heard.values()), tick, list(heard))
+            u = self.core.step(pos, vel, peers)
             self._send_cmd(tick, u)
             self.counters["ticks"] += 1
+            if tick % s.status_every == 0:
+                self._status(tick, "braking" if braking else "running")
             tick += 1
+
+    def _live_peers(self) -> set[int]:
+        return self.live.expected(self.roster)
 
     def _peers(self, payload: bytes | None, tick: int) -> msg.TxBatch:
         core = self.core
@@ -178,13 +216,19 @@ class LockstepAgent:
         if bundle is None or bundle.header.tick != tick:
             self.counters["dropped"] += 1
             return none
+        return self._decode_peers(bundle.peers, tick)
+
+    def _decode_peers(self, payloads, tick: int, key_senders=None) -> msg.TxBatch:
+        core = self.core
         peers, drops = msg.decode_tx_batch(
-            bundle.peers,
+            payloads,
             tick,
             core.dim,
             core.exchanges,
             core.policy.manifest.n_features,
             core.n_groups if core.group_relay else None,
+            oldest_tick=tick - self.settings.max_peer_age_ticks,
+            key_senders=key_senders,
         )
         self.counters["dropped"] += len(drops)
         return peers
@@ -199,6 +243,8 @@ class LockstepAgent:
         self.token.undeclare()
         for sub in self.subs:
             sub.undeclare()
+        if self.roster is not None:
+            self.live.close()
 
 
 class TickInbox:

@@ -109,11 +109,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     la = sub.add_parser("launch", help="a swarm of agent processes over loopback Zenoh")
+    la.add_argument(
+        "--config", type=Path, help="a swarm file (TOML); the run flags below then stay unset"
+    )
     _add_scenario_flags(la)
     la.add_argument("--ticks", type=_positive_int, default=600)
     la.add_argument("--policy", type=Path, help="default: the shipped policy")
-    la.add_argument("--every", type=_positive_int, default=10, help="metrics every K ticks")
     la.add_argument("--wait", type=float, default=5.0, help="lockstep deadline per round [s]")
+    la.add_argument("--radio", choices=["radio", "direct"], default="radio")
+    la.add_argument("--radio-delay", type=int, default=0, help="radio delay [ticks]")
+    la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
+    la.add_argument("--estimator", choices=["measured", "kalman"], default="measured")
+    la.add_argument("--mocap-noise", type=float, default=0.0, help="mocap noise, 1 sigma [m]")
+    la.add_argument("--every", type=_positive_int, default=10, help="metrics every K ticks")
     la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
     la.add_argument("--quiet", action="store_true")
 
@@ -123,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
         rp = sub.add_parser(role, help=f"(internal) the {role} process of a run")
         rp.add_argument("--spec", type=Path, required=True)
         rp.add_argument("--connect", required=True)
-        if role == "sim-server":
+        if role in ("sim-server", "radio"):
             rp.add_argument("--out", type=Path, required=True)
 
     d = sub.add_parser("demo", help="the quick start: 20 agent processes, 4 groups, 2D segregation")
@@ -276,22 +284,46 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+# Flags of `launch` that a swarm file replaces; they cannot be given with --config.
+RUN_FLAGS = [
+    *("task", "dim", "robots", "groups", "radius", "d_same", "d_diff", "seed", "inits"),
+    *("ticks", "policy", "wait", "radio", "radio_delay", "radio_loss", "estimator"),
+    "mocap_noise",
+]
+
+
 def run_launch(args: argparse.Namespace) -> int:
     from agent import policy
     from deploy.launch import launch
     from sim.spec import RunSpec
 
-    scenario, _ = _scenario(args)
-    path = args.policy or policy.shipped_path(scenario.dim)
-    policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
-    spec = RunSpec(
-        scenario,
-        args.ticks,
-        str(path),
-        seed=args.seed,
-        inits=str(args.inits) if args.inits else None,
-        wait_s=args.wait,
-    )
+    if args.config is not None:
+        from deploy.swarmfile import load_spec
+
+        defaults = build_parser().parse_args(["launch"])
+        given = [f for f in RUN_FLAGS if getattr(args, f) != getattr(defaults, f)]
+        if given:
+            flags = ", ".join("--" + f.replace("_", "-") for f in given)
+            raise ConfigError(f"config: {flags} cannot be combined with a swarm file")
+        spec = load_spec(args.config)
+        scenario = spec.scenario
+    else:
+        scenario, _ = _scenario(args)
+        path = args.policy or policy.shipped_path(scenario.dim)
+        policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
+        spec = RunSpec(
+            scenario,
+            args.ticks,
+            str(path),
+            seed=args.seed,
+            inits=str(args.inits) if args.inits else None,
+            wait_s=args.wait,
+            radio=args.radio,
+            radio_delay_ticks=args.radio_delay,
+            radio_loss=args.radio_loss,
+            estimator=args.estimator,
+            mocap_noise_m=args.mocap_noise,
+        )
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)
     s, rt = res["result"]["summary"], res["runtime"]
@@ -315,7 +347,7 @@ def run_role(args: argparse.Namespace) -> int:
     if args.command == "coordinator":
         return roles.run_coordinator(spec, args.connect)
     if args.command == "radio":
-        return roles.run_radio(spec, args.connect)
+        return roles.run_radio(spec, args.connect, args.out)
     if args.command == "agents":
         return roles.run_agents(spec, args.connect)
     return roles.run_sim_server(spec, args.connect, args.out)
@@ -340,8 +372,11 @@ def _print_summary(run, path: Path, wall_s: float) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """20 robots in 4 groups, 2D segregation with the shipped GNN: one process per robot."""
-    argv = ["launch", "--robots", "20", "--groups", "4", "--ticks", "1000", "--seed", "1"]
-    return run_launch(build_parser().parse_args([*argv, "--out", str(args.out)]))
+    from importlib import resources
+
+    swarm = Path(str(resources.files("deploy") / "swarms" / "demo.toml"))
+    argv = ["launch", "--config", str(swarm), "--out", str(args.out)]
+    return run_launch(build_parser().parse_args(argv + (["--quiet"] if args.quiet else [])))
 
 
 COMMANDS = {

@@ -57,8 +57,8 @@ def launch(
         group.start("router", [*cli, "router", "--listen", endpoint])
         if not wait_until(lambda: _port_open(port), 20.0):
             raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
-        for role in ROLES:
-            extra = ["--out", str(out)] if role == "sim-server" else []
+        for role in (r for r in ROLES if r != "radio" or spec.radio == "radio"):
+            extra = ["--out", str(out)] if role in ("sim-server", "radio") else []
             group.start(role, [*cli, role, *common, *extra])
         server = group.procs["sim-server"]
 
@@ -90,6 +90,9 @@ def _report(
     stats = json.loads((out / "runtime.json").read_text())
     # CLOCK_MONOTONIC is one clock for every process of the machine.
     stats["startup_s"] = round(stats.pop("first_round_at") - started, 3)
+    radio = out / "radio.json"
+    if radio.is_file():
+        stats["radio"] = json.loads(radio.read_text())  # deliveries made and lost on purpose
     steps = np.unique(np.r_[np.arange(0, len(traj), every), len(traj) - 1])
     samples = [evaluate(traj[t][None], spec.scenario) for t in steps]
     metrics = {k: np.stack([s[k] for s in samples]) for k in samples[0]}
@@ -109,6 +112,14 @@ def _report(
         "inits": spec.inits,
         "policy": spec.policy,
         "clock": "lockstep",
+        "radio": {
+            "mode": spec.radio,
+            "delay_ticks": spec.radio_delay_ticks,
+            "loss": spec.radio_loss,
+            "seed": spec.radio_seed,
+        },
+        "estimator": spec.estimator,
+        "mocap_noise_m": spec.mocap_noise_m,
         "wall_s": round(wall_s, 2),
         "runtime": stats,
     }

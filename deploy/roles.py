@@ -52,14 +52,34 @@ def run_coordinator(spec: RunSpec, connect: str) -> int:
     from coordinator.injector import Coordinator
 
     sc = spec.scenario
-    return _run_node(spec, connect, lambda s, k: Coordinator(s, k, sc.n_robots, sc.dim))
+    return _run_node(
+        spec,
+        connect,
+        lambda s, k: Coordinator(s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed),
+    )
 
 
-def run_radio(spec: RunSpec, connect: str) -> int:
+def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
     from sim.radio import Radio
 
     sc = spec.scenario
-    return _run_node(spec, connect, lambda s, k: Radio(s, k, sc.n_robots, sc.radius_m))
+
+    def make(session, keys):
+        return Radio(
+            session,
+            keys,
+            sc.n_robots,
+            sc.radius_m,
+            spec.radio_delay_ticks,
+            spec.radio_loss,
+            spec.radio_seed,
+        )
+
+    radios = []
+    code = _run_node(spec, connect, lambda s, k: radios.append(make(s, k)) or radios[-1])
+    stats = {"delivered": radios[0].delivered, "lost": radios[0].lost} if radios else {}
+    (out / "radio.json").write_text(json.dumps(stats))
+    return code
 
 
 def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
@@ -67,7 +87,8 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
 
     stop = _stop_event()
     keys = Keys(spec.swarm)
-    names = {str(i) for i in range(spec.scenario.n_robots)} | {"radio", "coordinator"}
+    services = {"coordinator"} | ({"radio"} if spec.radio == "radio" else set())
+    names = {str(i) for i in range(spec.scenario.n_robots)} | services
     with open_session(ZenohSettings(connect=(connect,))) as session:
         server = SimServer(spec, session)
         server.stop = stop
@@ -121,7 +142,10 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                             a_max=sc.a_max,
                             wait_s=spec.wait_s,
                             watchdog_override_s=spec.wait_s,
+                            max_peer_age_ticks=spec.max_peer_age_ticks,
+                            estimator=spec.estimator,
                         ),
+                        direct_roster=set(range(sc.n_robots)) if spec.radio == "direct" else None,
                     )
                     agent.stop = stop
                     kill_at = spec.kill_tick(robot)

@@ -1,7 +1,10 @@
 """The simulated radio: the only path between agents in simulation.
 
 Lockstep: once it holds truth(t) and every agent's tx(t) (or the deadline passed), it sends each
-agent i one bundle `rx/<i>` with the raw tx payloads of the peers j with ‖r_i − r_j‖ < R.
+agent i one bundle `rx/<i>` with the raw tx payloads of the peers j with ‖r_i − r_j‖ < R at t.
+With a delay of d ticks the bundle of tick t carries the tx of tick t − d (range still judged
+at t, when the message arrives); with a loss rate p each delivery j -> i is dropped with
+probability p, independently (seeded).
 """
 
 from __future__ import annotations
@@ -17,8 +20,19 @@ from agent.runtime import LiveRobots, TickInbox
 
 
 class Radio:
-    def __init__(self, session: zenoh.Session, keys: Keys, n_robots: int, radius_m: float):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        n_robots: int,
+        radius_m: float,
+        delay_ticks: int = 0,
+        loss: float = 0.0,
+        seed: int = 0,
+    ):
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
+        self.delay_ticks, self.loss = delay_ticks, loss
+        self.rng = np.random.default_rng(seed)
         self.tx = TickInbox()
         self.truth = TickInbox()
         self.subs = [
@@ -34,25 +48,32 @@ class Radio:
         self.stop = threading.Event()
         self.seq = 0
         self.delivered = 0
+        self.lost = 0
 
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
         everyone = set(range(self.n))
+        history: dict[int, dict[int, bytes]] = {}  # tick -> sender -> tx payload
         for t in range(ticks):
             if self.stop.is_set():
                 return
             got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
             truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
-            sent = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s)
+            history[t] = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s)
+            sent = history.pop(t - self.delay_ticks, {})
+            for old in [k for k in history if k < t - self.delay_ticks]:
+                del history[old]
             if truth is None:
                 continue
             pos = truth.pos
-            dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+            near = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) < self.radius_m
+            np.fill_diagonal(near, False)
+            senders = sorted(j for j in sent if 0 <= j < self.n)
+            heard = near.copy()
+            if self.loss > 0:
+                heard &= self.rng.random(near.shape) >= self.loss
+                self.lost += int((near & ~heard)[:, senders].sum())
             for i in range(self.n):
-                peers = tuple(
-                    sent[j]
-                    for j in sorted(sent)
-                    if j != i and 0 <= j < self.n and dist[i, j] < self.radius_m
-                )
+                peers = tuple(sent[j] for j in senders if heard[i, j])
                 self.seq += 1
                 header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
                 self.pubs[i].put(msg.encode(msg.Rx(header, peers)))

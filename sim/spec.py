@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from agent.errors import ConfigError
+from agent.estimation import ESTIMATORS
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
 SPEC_SCHEMA = 1
 FAULT_KINDS = ("kill",)  # issue 5 adds the rest of the taxonomy
+RADIO_MODES = ("radio", "direct")
 
 
 @dataclass(frozen=True)
@@ -28,8 +30,40 @@ class RunSpec:
     # Fault plan: e.g. ({"kind": "kill", "at_tick": 50, "robots": [2]},). A killed agent
     # crashes at that tick (no clean shutdown); its robot brakes, the others carry on.
     faults: tuple = ()
+    # The simulated radio: "radio" (a radio process enforces R, delay and loss) or "direct"
+    # (no radio: agents subscribe to every tx and keep the peers within R themselves).
+    radio: str = "radio"
+    radio_delay_ticks: int = 0  # a tx of tick t reaches its receivers at tick t + delay
+    radio_loss: float = 0.0  # each delivery (sender -> receiver, per tick) lost with this rate
+    radio_seed: int = 0
+    max_peer_age_ticks: int = 3  # an agent drops peer messages older than this
+    estimator: str = "measured"  # velocity: "measured" (mocap's) or "kalman" (from positions)
+    mocap_noise_m: float = 0.0  # Gaussian position noise of the coordinator's mocap [m]
 
     def __post_init__(self) -> None:
+        if not isinstance(self.ticks, int) or self.ticks < 1:
+            raise ConfigError(f"clock: ticks {self.ticks!r} must be at least 1")
+        if not self.wait_s > 0:
+            raise ConfigError(f"clock: wait_s {self.wait_s!r} must be positive")
+        if self.radio not in RADIO_MODES:
+            raise ConfigError(f"radio: mode {self.radio!r} (choose from {', '.join(RADIO_MODES)})")
+        if not isinstance(self.radio_delay_ticks, int) or self.radio_delay_ticks < 0:
+            raise ConfigError(f"radio: delay_ticks {self.radio_delay_ticks!r} must be ≥ 0")
+        if not 0.0 <= self.radio_loss < 1.0:
+            raise ConfigError(f"radio: loss {self.radio_loss!r} must lie in [0, 1)")
+        if self.radio == "direct" and (self.radio_delay_ticks or self.radio_loss):
+            raise ConfigError("radio: delay and loss need the radio process (mode 'radio')")
+        if self.radio_delay_ticks > self.max_peer_age_ticks:
+            raise ConfigError(
+                f"radio: delay_ticks {self.radio_delay_ticks} exceeds max_peer_age_ticks"
+                f" {self.max_peer_age_ticks}: every message would be dropped as too old"
+            )
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(
+                f"estimator: {self.estimator!r} (choose from {', '.join(ESTIMATORS)})"
+            )
+        if not self.mocap_noise_m >= 0.0:
+            raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
         for i, fault in enumerate(self.faults):
             where = f"faults[{i}]"
             if not isinstance(fault, dict) or fault.get("kind") not in FAULT_KINDS:

@@ -432,7 +432,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
 
 
 # The recipe the shipped policy of each dimension was trained with (docs/training.md).
-DEFAULT_RECIPE = {2: "wide-group-relay", 3: "test3d-group-relay"}
+DEFAULT_RECIPE = {2: "wide-big-group-relay", 3: "test3d-group-relay"}
 
 
 def export_checkpoint(out_dir: Path) -> Path:

@@ -121,3 +121,12 @@ def test_eval_writes_a_report_for_every_controller(tmp_path, policy_2d, paper_in
 def test_eval_refuses_a_filter_that_matches_nothing(capsys):
     assert main(["eval", "--only", "no such experiment"]) == 2
     assert "no experiment name contains" in capsys.readouterr().err
+
+
+def test_launch_refuses_run_flags_beside_a_swarm_file(capsys):
+    from pathlib import Path
+
+    demo = Path(__file__).parents[2] / "deploy" / "swarms" / "demo.toml"
+    assert main(["launch", "--config", str(demo), "--robots", "30", "--radio-loss", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert "--robots, --radio-loss cannot be combined with a swarm file" in err

@@ -1,5 +1,6 @@
 """A swarm of real agent processes over loopback Zenoh (slow: `make test` runs them)."""
 
+import contextlib
 import os
 
 import numpy as np
@@ -29,14 +30,17 @@ def processes_mentioning(text: str) -> list[int]:
     return found
 
 
-@pytest.fixture(scope="module")
-def run12(tmp_path_factory):
-    out = tmp_path_factory.mktemp("launch12")
-    spec = RunSpec(Scenario(12, 3), 300, str(policy_mod.shipped_path(2)), seed=3)
+@pytest.fixture(scope="module", params=["radio", "direct"])
+def run12(tmp_path_factory, request):
+    out = tmp_path_factory.mktemp(f"launch12-{request.param}")
+    spec = RunSpec(
+        Scenario(12, 3), 300, str(policy_mod.shipped_path(2)), seed=3, radio=request.param
+    )
     return spec, out, launch(spec, out, progress=False)
 
 
 def test_distributed_run_reproduces_the_in_process_rollout(run12):
+    """With the radio process and in direct mode (agents keep the peers within R)."""
     spec, out, res = run12
     sc = spec.scenario
     traj = np.load(out / "trajectory.npz")["trajectory"]
@@ -86,3 +90,77 @@ def test_a_bad_fault_plan_is_refused_naming_the_field():
 
     with pytest.raises(ConfigError, match=r"faults\[0\]: robots"):
         RunSpec(Scenario(6, 2), 10, "p.pt", faults=({"kind": "kill", "at_tick": 1, "robots": [9]},))
+
+
+def test_a_lossy_delayed_radio_still_segregates_and_counts_its_losses(tmp_path):
+    spec = RunSpec(
+        Scenario(12, 3),
+        500,
+        str(policy_mod.shipped_path(2)),
+        seed=3,
+        radio_delay_ticks=1,
+        radio_loss=0.3,
+        radio_seed=4,
+    )
+    res = launch(spec, tmp_path, progress=False, plots=False)
+    radio = res["runtime"]["radio"]
+    assert 0.25 < radio["lost"] / (radio["lost"] + radio["delivered"]) < 0.35
+    assert res["result"]["summary"]["success_rate"] == 1.0
+    assert res["result"]["config"]["radio"]["delay_ticks"] == 1
+
+
+def test_velocity_from_the_kalman_filter_still_reaches_the_task(tmp_path):
+    spec = RunSpec(
+        Scenario(12, 3),
+        500,
+        str(policy_mod.shipped_path(2)),
+        seed=3,
+        estimator="kalman",
+        mocap_noise_m=0.002,
+    )
+    res = launch(spec, tmp_path, progress=False, plots=False)
+    assert res["result"]["summary"]["success_rate"] == 1.0
+    assert res["runtime"]["missed_commands"] == 0
+
+
+def test_ctrl_c_stops_every_process_of_the_run(tmp_path):
+    """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does): it exits 130 and every process
+    it started, agents included, is gone. Processes are found by PID (descendants), never by
+    name, and whatever a failure leaves behind is killed by PID in the finalizer."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "8", "--groups", "2"]
+    proc = subprocess.Popen(
+        [*argv, "--ticks", "100000", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    seen: set[psutil.Process] = set()
+    try:
+        launcher = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 60
+        # Wait until the run is up: 5 role processes and 8 agents forked by the fork server.
+        while time.monotonic() < deadline and len(seen) < 5 + 8:
+            seen |= set(launcher.children(recursive=True))
+            time.sleep(0.2)
+        assert len(seen) >= 13, f"the run did not start: {len(seen)} processes"
+        time.sleep(1.0)
+        seen |= set(launcher.children(recursive=True))
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+        assert b"interrupted" in proc.stderr.read()
+        _, alive = psutil.wait_procs(list(seen), timeout=10)
+        assert alive == [], f"left behind: {[p.pid for p in alive]}"
+    finally:
+        for p in [*seen, psutil.Process(proc.pid) if proc.poll() is None else None]:
+            if p is not None:
+                with contextlib.suppress(psutil.Error):
+                    p.kill()
+        proc.wait(timeout=10)

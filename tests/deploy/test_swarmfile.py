@@ -1,0 +1,91 @@
+"""Swarm files: a TOML run description with a schema version; bad files are refused in one line."""
+
+from pathlib import Path
+
+import pytest
+
+from agent.errors import ConfigError
+from deploy.swarmfile import load_spec
+
+DEMO = Path(__file__).parents[2] / "deploy" / "swarms" / "demo.toml"
+
+
+def write(tmp_path, text):
+    path = tmp_path / "swarm.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_demo_swarm_file_describes_the_demo():
+    spec = load_spec(DEMO)
+    sc = spec.scenario
+    assert (sc.n_robots, sc.n_groups, sc.dim, spec.ticks, spec.seed) == (20, 4, 2, 1000, 1)
+    assert spec.radio == "radio" and spec.swarm == "demo" and spec.policy.endswith("_2d.pt")
+
+
+def test_every_section_reaches_the_run_spec(tmp_path):
+    spec = load_spec(
+        write(
+            tmp_path,
+            """schema = 1
+[swarm]
+robots = 30
+groups = 3
+task = "aggregation"
+[params]
+radius_m = 8
+[clock]
+ticks = 50
+wait_s = 2.5
+[radio]
+delay_ticks = 2
+loss = 0.3
+seed = 9
+[mocap]
+noise_m = 0.01
+estimator = "kalman"
+[[faults]]
+kind = "kill"
+at_tick = 20
+robots = [3, 7]
+""",
+        )
+    )
+    sc = spec.scenario
+    assert (sc.n_robots, sc.n_groups, sc.task.value, sc.radius_m) == (30, 3, "aggregation", 8.0)
+    assert (sc.d_same_m, sc.d_diff_m) == (10.0, 5.0)  # the task's defaults
+    assert (spec.ticks, spec.wait_s, spec.radio_delay_ticks, spec.radio_loss) == (50, 2.5, 2, 0.3)
+    assert (spec.radio_seed, spec.estimator, spec.mocap_noise_m) == (9, "kalman", 0.01)
+    assert spec.kill_tick(7) == 20 and spec.kill_tick(4) is None
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[swarm]\nrobots = 5", "schema = None, expected 1"),
+        ("schema = 2\n[swarm]\nrobots = 5", "schema = 2"),
+        ("schema = 1\n[swarm]\ngroups = 2", "swarm.robots is missing"),
+        ("schema = 1\n[swarm]\nrobots = '5'", "swarm.robots = '5' must be a int"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[radios]\nloss = 0.1", "unknown section [radios]"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay = 1", "unknown key radio.delay"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[radio]\nloss = 1.5", "loss 1.5 must lie in"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'fast'", "clock.mode = 'fast'"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[mocap]\nestimator = 'ekf'", "estimator: 'ekf'"),
+        ("schema = 1\n[swarm]\nrobots = 5\ntask = 'sort'", "swarm.task = 'sort'"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[policy]\nfile = 'no.pt'", "no such file"),
+        ("schema = 1\n[swarm\nrobots = 5", "not TOML"),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[[faults]]\nkind = 'melt'\nat_tick = 1\nrobots = [1]",
+            "faults[0]: kind",
+        ),
+    ],
+)
+def test_a_bad_swarm_file_is_refused_naming_the_field(tmp_path, text, message):
+    with pytest.raises(ConfigError) as err:
+        load_spec(write(tmp_path, text))
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_missing_swarm_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_spec(tmp_path / "nope.toml")
