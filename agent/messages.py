@@ -97,6 +97,7 @@ class TxBatch:
     blocks: np.ndarray  # (M, K, F)
     group_blocks: np.ndarray | None = None  # (M, K, W, D+1)
     seqs: np.ndarray | None = None  # (M,) the senders' sequence numbers, when decoded
+    stamps: np.ndarray | None = None  # (M,) their send times [s, sender's monotonic clock]
 
     @classmethod
     def empty(cls, dim: int, exchanges: int, n_features: int, group_shape=None) -> TxBatch:
@@ -126,6 +127,11 @@ class TxBatch:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def take(self, keep: np.ndarray) -> TxBatch:
+        """The peers where keep (a boolean mask over them) is true."""
+        pick = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        return TxBatch(**{f: None if v is None else v[keep] for f, v in pick.items()})
 
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth
@@ -316,6 +322,7 @@ def decode_tx_batch(
     chunks: list[bytes] = []
     drops: list[str] = []
     seen: set[int] = set()
+    stamps: list[float] = []
     for n, raw in enumerate(payloads):
         try:
             body = _tx_body(raw, oldest, tick, shapes)
@@ -332,14 +339,17 @@ def decode_tx_batch(
             continue
         seen.add(body["s"])
         meta.append((body["s"], body["g"], body["q"]))
+        stamps.append(body["ts"])
         chunks.extend(body[key][1] for key in shapes)
     width = sum(math.prod(s) for s in shapes.values())
     rows = np.frombuffer(b"".join(chunks), dtype=_FLOAT).reshape(len(meta), width)
     ids, groups, seqs = np.array(meta, dtype=np.int64).reshape(-1, 3).T
+    stamp = np.array(stamps, dtype=float)
     finite = np.isfinite(rows).all(axis=1)
     if not finite.all():
         drops += [f"tx from {s}: not finite" for s in ids[~finite]]
         rows, ids, groups, seqs = rows[finite], ids[finite], groups[finite], seqs[finite]
+        stamp = stamp[finite]
     m = len(ids)
     cut = np.cumsum([math.prod(s) for s in shapes.values()])[:-1]
     parts = np.split(rows, cut, axis=1)
@@ -352,6 +362,7 @@ def decode_tx_batch(
             parts[2].reshape(m, exchanges, n_features),
             None if n_groups is None else parts[3].reshape(m, exchanges, n_groups, dim + 1),
             seqs,
+            stamp,
         ),
         drops,
     )

@@ -40,6 +40,7 @@ class LoopSettings:
     max_peer_age_ticks: int = 3  # peer messages older than this are dropped, not aggregated
     estimator: str = "measured"  # velocity from mocap ("measured") or from positions ("kalman")
     status_every: int = 100  # ticks between status/<id> reports
+    rate_hz: float = 20.0  # realtime: the loop's rate on the wall clock
 
 
 class _Latest:
@@ -57,6 +58,23 @@ class _Latest:
             for old in [t for t in self.payloads if t < self.newest - 4]:
                 del self.payloads[old]
             self.cond.notify_all()
+
+    def wait_newer(self, tick: int, timeout_s: float) -> tuple[int, bytes | None]:
+        """Realtime: the newest tick after `tick` and its payload, or (tick, None) at the
+        deadline."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while self.newest <= tick:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return tick, None
+                self.cond.wait(left)
+            return self.newest, self.payloads.get(self.newest)
+
+    def latest(self) -> tuple[int, bytes | None]:
+        """The newest tick and its payload (realtime: the freshest data, whatever its tick)."""
+        with self.cond:
+            return self.newest, self.payloads.get(self.newest)
 
     def wait_for(self, tick: int, timeout_s: float) -> bytes | None:
         deadline = time.monotonic() + timeout_s
@@ -218,8 +236,12 @@ class LockstepAgent:
             return none
         return self._decode_peers(bundle.peers, tick)
 
-    def _decode_peers(self, payloads, tick: int, key_senders=None) -> msg.TxBatch:
+    def _decode_peers(
+        self, payloads, tick: int, key_senders=None, oldest: int | None = None
+    ) -> msg.TxBatch:
         core = self.core
+        if oldest is None:
+            oldest = tick - self.settings.max_peer_age_ticks
         peers, drops = msg.decode_tx_batch(
             payloads,
             tick,
@@ -227,7 +249,7 @@ class LockstepAgent:
             core.exchanges,
             core.policy.manifest.n_features,
             core.n_groups if core.group_relay else None,
-            oldest_tick=tick - self.settings.max_peer_age_ticks,
+            oldest_tick=oldest,
             key_senders=key_senders,
         )
         self.counters["dropped"] += len(drops)
@@ -245,6 +267,95 @@ class LockstepAgent:
             sub.undeclare()
         if self.roster is not None:
             self.live.close()
+
+
+class RealtimeAgent(LockstepAgent):
+    """The same agent on the wall clock. The sim server (or a real mocap system) publishes
+    poses at rate_hz; the agent steps as soon as a new pose arrives, with the freshest bundle it
+    holds, dropping peers older than max_peer_age_ticks periods. With no new pose for
+    watchdog_ticks periods it brakes. It measures how late after the pose's stamp it woke, the
+    age of the pose and of every peer message it uses, and mocap-to-command latency (from the
+    pose's measurement stamp to the command's send)."""
+
+    def __init__(self, *args, n_robots: int = 1, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.n_robots = n_robots
+        self.samples: dict[str, list[float]] = {
+            "wake_after_pose_ms": [],
+            "period_ms": [],
+            "peer_age_ms": [],
+            "mocap_to_cmd_ms": [],
+        }
+
+    def _sample(self, name: str, values) -> None:
+        bucket = self.samples[name]
+        if len(bucket) < 20_000:  # bounded: a long run keeps its first 20k of each
+            bucket.extend(values)
+
+    def run(self, max_ticks: int | None = None) -> None:
+        s = self.settings
+        period = 1.0 / s.rate_hz
+        watchdog_s = s.watchdog_ticks * period
+        max_age_s = s.max_peer_age_ticks * period
+        core = self.core
+        gshape = (core.n_groups, core.dim + 1) if core.group_relay else None
+        nf = core.policy.manifest.n_features
+        pose_tick, braking, k = -1, False, 0
+        pos = vel = None
+        pose_stamp = last_step = last_pose_at = time.monotonic()
+        while not self.stop.is_set() and (max_ticks is None or k < max_ticks):
+            wait = s.first_wait_s if pos is None else period
+            tick, payload = self.mocap.wait_newer(pose_tick, wait)
+            woke = time.monotonic()
+            if payload is None:  # no new pose within a period
+                if pos is None or woke - last_pose_at > s.gone_s:
+                    return  # never started, or gone for good: leave (bounded)
+                if woke - pose_stamp > watchdog_s:
+                    if not braking:
+                        self.counters["watchdog"] += 1
+                        braking = True
+                    self.brake(k, self.vel_est)
+                continue
+            pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
+            pose_tick = tick
+            if pose is None:
+                self.counters["dropped"] += 1
+                continue
+            k += 1
+            braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
+            self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
+            if pos is not None:
+                self._sample("period_ms", [(woke - last_step) * 1e3])
+            last_step = woke
+            pos, vel = pose.pos, pose.vel
+            if self.kalman is not None:
+                pos, vel = self.kalman.step(pose.pos)
+            elif vel is None:
+                vel = self.vel_est
+            self.vel_est = vel
+            blocks, group_blocks = core.outgoing()
+            tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
+            self.pub_tx.put(msg.encode(tx))
+            peers = msg.TxBatch.empty(core.dim, core.exchanges, nf, gshape)
+            _, bundle_payload = self.rx.latest()
+            if bundle_payload is not None:
+                bundle, _ = msg.decode(bundle_payload, "rx", sender=msg.RADIO)
+                if bundle is None:
+                    self.counters["dropped"] += 1
+                else:  # any tick: freshness is judged by each message's age
+                    peers = self._decode_peers(bundle.peers, 2**62, oldest=0)
+                    age = woke - peers.stamps
+                    fresh = age <= max_age_s
+                    self.counters["stale"] = self.counters.get("stale", 0) + int((~fresh).sum())
+                    peers = peers.take(fresh)
+                    self._sample("peer_age_ms", (age[fresh] * 1e3).tolist())
+            u = core.step(pos, vel, peers)
+            self._send_cmd(tick, u)
+            self._sample("mocap_to_cmd_ms", [(time.monotonic() - pose_stamp) * 1e3])
+            self.counters["ticks"] += 1
+            self.last_pose_tick = tick
+            if k % s.status_every == 0:
+                self._status(tick, "running")
 
 
 class TickInbox:
@@ -299,6 +410,23 @@ class TickInbox:
         if tick > waiting_tick or (tick == waiting_tick and count >= waiting_count):
             self.cond.notify_all()
 
+    def wait_newer(self, tick: int, timeout_s: float) -> tuple[int, dict[int, bytes]]:
+        """Realtime: the newest tick after `tick` and its payloads, once there is one (or
+        (tick, {}) at the deadline); older ticks are discarded."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not any(t > tick for t in self.by_tick):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return tick, {}
+                self._waiting = (tick + 1, 1)
+                self.cond.wait(min(left, 0.02))
+            self._waiting = (-1, 0)
+            newest = max(self.by_tick)
+            got = self.by_tick.pop(newest)
+            self.by_tick = {t: v for t, v in self.by_tick.items() if t > newest}
+            return newest, got
+
     def wait_all(self, tick: int, senders, timeout_s: float) -> dict[int, bytes]:
         """Payloads of `tick` once all senders have sent, or what came by the deadline.
 
@@ -318,6 +446,42 @@ class TickInbox:
                 self.cond.wait(min(left, 0.02))
             self._waiting = (-1, 0)
             return self.by_tick.pop(tick, {})
+
+
+class LatestBySender:
+    """Realtime: the newest payload of each sender on `<topic>/*` and when it arrived (sim
+    server: commands; radio: tx). The callback only stores."""
+
+    def __init__(self, keys: Keys, topic: str) -> None:
+        self.keys, self.topic = keys, topic
+        self.lock = threading.Lock()
+        self.latest: dict[int, tuple[float, bytes]] = {}
+        self.dropped = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        sender = self.keys.robot_id(str(sample.key_expr), self.topic)
+        if sender is None:
+            self.dropped += 1
+            return
+        payload = bytes(sample.payload.to_bytes())
+        with self.lock:
+            self.latest[sender] = (time.monotonic(), payload)
+
+    def wait_count_since(self, since: float, count: int, timeout_s: float) -> None:
+        """Wait (polling every 2 ms, at most timeout_s) until `count` senders have sent
+        since the monotonic time `since`."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if sum(at >= since for at, _ in self.latest.values()) >= count:
+                    return
+            time.sleep(0.002)
+
+    def fresh(self, max_age_s: float) -> dict[int, bytes]:
+        """The payloads that arrived within the last max_age_s seconds."""
+        now = time.monotonic()
+        with self.lock:
+            return {k: p for k, (at, p) in self.latest.items() if now - at <= max_age_s}
 
 
 class LiveRobots:

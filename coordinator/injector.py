@@ -40,11 +40,21 @@ class Coordinator:
         self.stop = threading.Event()
         self.seq = 0
 
-    def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
-        for t in range(ticks):
+    def run(
+        self, ticks: int, wait_s: float, first_wait_s: float = 60.0, realtime: bool = False
+    ) -> None:
+        """Lockstep: every tick in turn. Realtime: whatever truth is newest, as it comes."""
+        t = -1
+        for n in range(ticks):
             if self.stop.is_set():
                 return
-            got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
+            wait = first_wait_s if n == 0 else wait_s
+            if realtime:
+                t, got = self.truth.wait_newer(t, wait)
+            else:
+                t, got = n, self.truth.wait_all(n, {msg.SIM_SERVER}, wait)
+            if realtime and not got and n > 0:
+                return  # the sim server has stopped
             truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
             if truth is None:
                 continue

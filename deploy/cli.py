@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--ticks", type=_positive_int, default=600)
     la.add_argument("--policy", type=Path, help="default: the shipped policy")
     la.add_argument("--wait", type=float, default=5.0, help="lockstep deadline per round [s]")
+    la.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    la.add_argument("--rate", type=float, default=20.0, help="realtime rate [Hz]; dt = 1/rate")
     la.add_argument("--radio", choices=["radio", "direct"], default="radio")
     la.add_argument("--radio-delay", type=int, default=0, help="radio delay [ticks]")
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
@@ -131,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
         rp = sub.add_parser(role, help=f"(internal) the {role} process of a run")
         rp.add_argument("--spec", type=Path, required=True)
         rp.add_argument("--connect", required=True)
-        if role in ("sim-server", "radio"):
+        if role in ("sim-server", "radio", "agents"):
             rp.add_argument("--out", type=Path, required=True)
 
     d = sub.add_parser("demo", help="the quick start: 20 agent processes, 4 groups, 2D segregation")
@@ -288,7 +290,7 @@ def run_eval(args: argparse.Namespace) -> int:
 RUN_FLAGS = [
     *("task", "dim", "robots", "groups", "radius", "d_same", "d_diff", "seed", "inits"),
     *("ticks", "policy", "wait", "radio", "radio_delay", "radio_loss", "estimator"),
-    "mocap_noise",
+    *("mocap_noise", "clock", "rate"),
 ]
 
 
@@ -308,7 +310,13 @@ def run_launch(args: argparse.Namespace) -> int:
         spec = load_spec(args.config)
         scenario = spec.scenario
     else:
+        from dataclasses import replace
+
         scenario, _ = _scenario(args)
+        if args.clock == "realtime":
+            if not 0 < args.rate <= 1000:
+                raise ConfigError(f"rate: {args.rate!r} Hz must lie in (0, 1000]")
+            scenario = replace(scenario, dt_s=1.0 / args.rate)
         path = args.policy or policy.shipped_path(scenario.dim)
         policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
         spec = RunSpec(
@@ -323,15 +331,24 @@ def run_launch(args: argparse.Namespace) -> int:
             radio_loss=args.radio_loss,
             estimator=args.estimator,
             mocap_noise_m=args.mocap_noise,
+            clock=args.clock,
+            rate_hz=args.rate,
         )
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)
     s, rt = res["result"]["summary"], res["runtime"]
+    if spec.clock == "lockstep":
+        timing = f"{rt['ticks_per_s']:.0f} ticks/s, round p50 {rt['round_ms_p50']:.1f} ms"
+    else:
+        timing = (
+            f"realtime {spec.rate_hz:g} Hz, sim lateness p99 {rt['sim_late_ms_p99']:.1f} ms,"
+            f" mocap-to-command p99 {rt.get('mocap_to_cmd_ms_p99', 0):.1f} ms,"
+            f" peer age p99 {rt.get('peer_age_ms_p99', 0):.1f} ms"
+        )
     print(
         f"{scenario.n_robots} agent processes, {rt['ticks']} ticks in {res['wall_s']:.1f} s"
-        f" ({rt['ticks_per_s']:.0f} ticks/s, round p50 {rt['round_ms_p50']:.1f} ms)"
-        f" | success {s['success_rate']:.0%}, components {s['final']['components']:.0f}"
-        f" | missed commands {rt['missed_commands']}"
+        f" ({timing}) | success {s['success_rate']:.0%},"
+        f" components {s['final']['components']:.0f} | missed commands {rt['missed_commands']}"
     )
     print(f"wrote {out}/: result.json, metrics.png, snapshots.png, swarm.gif, trajectory.npz")
     return 0
@@ -349,7 +366,7 @@ def run_role(args: argparse.Namespace) -> int:
     if args.command == "radio":
         return roles.run_radio(spec, args.connect, args.out)
     if args.command == "agents":
-        return roles.run_agents(spec, args.connect)
+        return roles.run_agents(spec, args.connect, args.out)
     return roles.run_sim_server(spec, args.connect, args.out)
 
 

@@ -47,6 +47,8 @@ def launch(
     on_poll(group) is called about every 0.1 s while the run goes (e.g. to sample memory)."""
     out.mkdir(parents=True, exist_ok=True)
     spec_path = spec.save(out / "spec.json")
+    for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples
+        stale.unlink()
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cli = [sys.executable, "-m", "deploy.cli"]
@@ -58,7 +60,7 @@ def launch(
         if not wait_until(lambda: _port_open(port), 20.0):
             raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
         for role in (r for r in ROLES if r != "radio" or spec.radio == "radio"):
-            extra = ["--out", str(out)] if role in ("sim-server", "radio") else []
+            extra = ["--out", str(out)] if role in ("sim-server", "radio", "agents") else []
             group.start(role, [*cli, role, *common, *extra])
         server = group.procs["sim-server"]
 
@@ -90,6 +92,18 @@ def _report(
     stats = json.loads((out / "runtime.json").read_text())
     # CLOCK_MONOTONIC is one clock for every process of the machine.
     stats["startup_s"] = round(stats.pop("first_round_at") - started, 3)
+    samples = sorted((out / "agents").glob("*.npz")) if (out / "agents").is_dir() else []
+    if samples:  # realtime: the agents' timing, pooled over all of them
+        pooled: dict[str, list] = {}
+        for f in samples:
+            with np.load(f) as agent_samples:
+                for key in agent_samples.files:
+                    pooled.setdefault(key, []).append(agent_samples[key])
+        for key, parts in pooled.items():
+            values = np.concatenate(parts) if parts else np.zeros(0)
+            if len(values):
+                stats[f"{key}_p50"] = round(float(np.percentile(values, 50)), 3)
+                stats[f"{key}_p99"] = round(float(np.percentile(values, 99)), 3)
     radio = out / "radio.json"
     if radio.is_file():
         stats["radio"] = json.loads(radio.read_text())  # deliveries made and lost on purpose
@@ -111,7 +125,8 @@ def _report(
         "seed": spec.seed,
         "inits": spec.inits,
         "policy": spec.policy,
-        "clock": "lockstep",
+        "clock": spec.clock,
+        "rate_hz": spec.rate_hz if spec.clock == "realtime" else None,
         "radio": {
             "mode": spec.radio,
             "delay_ticks": spec.radio_delay_ticks,

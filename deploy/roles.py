@@ -42,7 +42,11 @@ def _run_node(spec: RunSpec, connect: str, make_node) -> int:
         node = make_node(session, Keys(spec.swarm))
         node.stop = stop
         try:
-            node.run(spec.ticks, spec.wait_s)
+            if spec.clock == "realtime" and hasattr(node, "run_realtime"):
+                period = 1.0 / spec.rate_hz
+                node.run_realtime(spec.ticks, spec.wait_s, spec.max_peer_age_ticks * period, period)
+            else:
+                node.run(spec.ticks, spec.wait_s, realtime=spec.clock == "realtime")
         finally:
             node.close()
     return 0
@@ -73,6 +77,7 @@ def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
             spec.radio_delay_ticks,
             spec.radio_loss,
             spec.radio_seed,
+            realtime=spec.clock == "realtime",
         )
 
     radios = []
@@ -97,7 +102,7 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
             if missing:
                 print(f"sim-server: never saw {sorted(missing)}", flush=True)
                 return 3
-            stats = server.run()
+            stats = server.run_realtime() if spec.clock == "realtime" else server.run()
         finally:
             server.close()
     np.savez(
@@ -107,12 +112,12 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
     return 0
 
 
-def run_agents(spec: RunSpec, connect: str) -> int:
+def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     """The fork server: load torch and the policy once, then one child process per robot, each
     with its own Zenoh session opened after the fork."""
     from agent import policy as policy_mod
     from agent.core import AgentCore
-    from agent.runtime import LockstepAgent, LoopSettings
+    from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 
     sc = spec.scenario
     pol = policy_mod.load(spec.policy, dim=sc.dim)
@@ -133,7 +138,10 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                     sc.radius_m,
                 )
                 with open_session(ZenohSettings(connect=(connect,))) as session:
-                    agent = LockstepAgent(
+                    realtime = spec.clock == "realtime"
+                    loop = RealtimeAgent if realtime else LockstepAgent
+                    extra = {"n_robots": sc.n_robots} if realtime else {}
+                    agent = loop(
                         core,
                         session,
                         Keys(spec.swarm),
@@ -141,11 +149,15 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                             dt_s=sc.dt_s,
                             a_max=sc.a_max,
                             wait_s=spec.wait_s,
-                            watchdog_override_s=spec.wait_s,
+                            # Lockstep: sim time stands still between rounds, a pose is stale
+                            # only once the round's deadline has passed.
+                            watchdog_override_s=None if realtime else spec.wait_s,
                             max_peer_age_ticks=spec.max_peer_age_ticks,
                             estimator=spec.estimator,
+                            rate_hz=spec.rate_hz,
                         ),
                         direct_roster=set(range(sc.n_robots)) if spec.radio == "direct" else None,
+                        **extra,
                     )
                     agent.stop = stop
                     kill_at = spec.kill_tick(robot)
@@ -156,6 +168,9 @@ def run_agents(spec: RunSpec, connect: str) -> int:
                         agent.run(max_ticks=spec.ticks)
                     finally:
                         agent.close()
+                    if realtime:  # timing samples for the run's stats
+                        (out / "agents").mkdir(exist_ok=True)
+                        np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
                 code = 0
             finally:
                 os._exit(code)

@@ -5,7 +5,7 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
     [swarm]   name, robots, groups, dim, task, seed, inits, trial
     [params]  d_same_m, d_diff_m, radius_m
     [policy]  file                      (default: the shipped policy of the dimension)
-    [clock]   mode ("lockstep"), ticks, wait_s
+    [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate)
     [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
     [[faults]] kind, at_tick, robots
@@ -38,7 +38,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
     },
     "params": {"d_same_m": _NUMBER, "d_diff_m": _NUMBER, "radius_m": _NUMBER},
     "policy": {"file": (str,)},
-    "clock": {"mode": (str,), "ticks": (int,), "wait_s": _NUMBER},
+    "clock": {"mode": (str,), "ticks": (int,), "wait_s": _NUMBER, "rate_hz": _NUMBER},
     "radio": {
         "mode": (str,),
         "delay_ticks": (int,),
@@ -48,7 +48,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
     },
     "mocap": {"noise_m": _NUMBER, "estimator": (str,)},
 }
-CLOCK_MODES = ("lockstep",)
+CLOCK_MODES = ("lockstep", "realtime")
 
 
 def _check(doc: dict, where: str) -> None:
@@ -108,8 +108,13 @@ def load_spec(path: Path):
     if n_robots is None:
         raise ConfigError(f"{where}: swarm.robots is missing")
     d_same, d_diff = DEFAULT_DISTANCES_M[task]
+    rate_hz = float(clock.get("rate_hz", 20.0))
+    realtime = clock.get("mode", "lockstep") == "realtime"
+    if not 0 < rate_hz <= 1000:
+        raise ConfigError(f"{where}: clock.rate_hz = {rate_hz!r} must lie in (0, 1000]")
     scenario = Scenario(
         n_robots=n_robots,
+        dt_s=1.0 / rate_hz if realtime else 0.05,
         n_groups=swarm.get("groups", 5),
         dim=dim,
         task=task,
@@ -142,4 +147,6 @@ def load_spec(path: Path):
         max_peer_age_ticks=radio.get("max_peer_age_ticks", 3),
         estimator=mocap.get("estimator", "measured"),
         mocap_noise_m=float(mocap.get("noise_m", 0.0)),
+        clock=clock.get("mode", "lockstep"),
+        rate_hz=rate_hz,
     )

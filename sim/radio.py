@@ -10,13 +10,14 @@ probability p, independently (seeded).
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import zenoh
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import LiveRobots, TickInbox
+from agent.runtime import LatestBySender, LiveRobots, TickInbox
 
 
 class Radio:
@@ -29,14 +30,17 @@ class Radio:
         delay_ticks: int = 0,
         loss: float = 0.0,
         seed: int = 0,
+        realtime: bool = False,
     ):
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
         self.delay_ticks, self.loss = delay_ticks, loss
         self.rng = np.random.default_rng(seed)
-        self.tx = TickInbox()
+        self.tx = TickInbox()  # lockstep: tx by tick
+        self.latest = LatestBySender(keys, "tx")  # realtime: the newest tx of each sender
+        on_tx = self.latest.on_sample if realtime else self.tx.callback(keys, "tx")
         self.truth = TickInbox()
         self.subs = [
-            session.declare_subscriber(keys.all_robots("tx"), self.tx.callback(keys, "tx")),
+            session.declare_subscriber(keys.all_robots("tx"), on_tx),
             session.declare_subscriber(
                 keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER)
             ),
@@ -62,22 +66,43 @@ class Radio:
             sent = history.pop(t - self.delay_ticks, {})
             for old in [k for k in history if k < t - self.delay_ticks]:
                 del history[old]
-            if truth is None:
-                continue
-            pos = truth.pos
-            near = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) < self.radius_m
-            np.fill_diagonal(near, False)
-            senders = sorted(j for j in sent if 0 <= j < self.n)
-            heard = near.copy()
-            if self.loss > 0:
-                heard &= self.rng.random(near.shape) >= self.loss
-                self.lost += int((near & ~heard)[:, senders].sum())
-            for i in range(self.n):
-                peers = tuple(sent[j] for j in senders if heard[i, j])
-                self.seq += 1
-                header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
-                self.pubs[i].put(msg.encode(msg.Rx(header, peers)))
-                self.delivered += len(peers)
+            if truth is not None:
+                self._deliver(t, truth, sent)
+
+    def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
+        """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)."""
+        pos = truth.pos
+        near = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) < self.radius_m
+        np.fill_diagonal(near, False)
+        senders = sorted(j for j in sent if 0 <= j < self.n)
+        heard = near.copy()
+        if self.loss > 0:
+            heard &= self.rng.random(near.shape) >= self.loss
+            self.lost += int((near & ~heard)[:, senders].sum())
+        for i in range(self.n):
+            peers = tuple(sent[j] for j in senders if heard[i, j])
+            self.seq += 1
+            header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
+            self.pubs[i].put(msg.encode(msg.Rx(header, peers)))
+            self.delivered += len(peers)
+
+    def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
+        """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
+        max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
+        arrived or half a period has passed. No added delay: the network's own is the delay."""
+        t = -1
+        for n in range(ticks):
+            if self.stop.is_set():
+                return
+            t, got = self.truth.wait_newer(t, 60.0 if n == 0 else wait_s)
+            arrived = time.monotonic()
+            if not got:
+                return  # the sim server has stopped
+            truth, _ = msg.decode(got[msg.SIM_SERVER], "truth", sender=msg.SIM_SERVER)
+            if truth is not None:
+                live = len(self.live.expected(set(range(self.n))))
+                self.latest.wait_count_since(arrived, live, 0.5 * period)
+                self._deliver(t, truth, self.latest.fresh(max_age_s))
 
     def close(self) -> None:
         self.live.close()

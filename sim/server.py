@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import LiveRobots, TickInbox
+from agent.runtime import LatestBySender, LiveRobots, TickInbox
 from sim.dynamics import point_mass
 from sim.spec import RunSpec
 
@@ -40,10 +40,11 @@ class SimServer:
         self.keys = Keys(spec.swarm)
         sc = spec.scenario
         self.ids = set(range(sc.n_robots))
-        self.cmds = TickInbox()
-        self.sub = session.declare_subscriber(
-            self.keys.all_robots("cmd"), self.cmds.callback(self.keys, "cmd")
-        )
+        self.cmds = TickInbox()  # lockstep: commands by tick
+        self.latest = LatestBySender(self.keys, "cmd")  # realtime: each robot's newest
+        realtime = spec.clock == "realtime"
+        on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd")
+        self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
         self.pub = session.declare_publisher(
             self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -94,6 +95,56 @@ class SimServer:
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
+        }
+
+    def run_realtime(self, progress: bool = False) -> dict:
+        """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
+        (one older than 3 periods counts as missing: the robot brakes), publish truth."""
+        sc, spec = self.spec.scenario, self.spec
+        period = 1.0 / spec.rate_hz
+        state = point_mass.State(
+            spec.initial_positions()[None].copy(), np.zeros((1, sc.n_robots, sc.dim))
+        )
+        params = point_mass.Params(sc.a_max)
+        traj, late = [state.pos[0].copy()], []
+        bar = tqdm(total=spec.ticks, desc="realtime", unit="tick", disable=not progress)
+        start = first_round_at = time.monotonic()
+        for t in range(spec.ticks):
+            scheduled = start + t * period
+            if self.stop.wait(max(0.0, scheduled - time.monotonic())):
+                break
+            late.append(time.monotonic() - scheduled)
+            if t > 0:
+                u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
+                fresh = self.latest.fresh(3 * period)
+                for robot, payload in fresh.items():
+                    cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
+                    if cmd is not None and 0 <= robot < sc.n_robots:
+                        u[robot] = cmd.accel
+                missing = self.ids - fresh.keys()
+                self.misses += len(missing)
+                self.missed_first.extend(
+                    (t, r) for r in sorted(missing)[: 20 - len(self.missed_first)]
+                )
+                state = point_mass.step(state, u[None], params, sc.dt_s)
+                traj.append(state.pos[0].copy())
+            header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), t + 1)
+            self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
+            bar.update(1)
+        bar.close()
+        late_ms = np.array(late or [0.0]) * 1e3
+        wall = max(time.monotonic() - start, 1e-9)
+        return {
+            "trajectory": np.stack(traj),
+            "final_vel": state.vel[0],
+            "missed_commands": self.misses,
+            "missed_first": self.missed_first,
+            "ticks": len(traj) - 1,
+            "first_round_at": first_round_at,
+            "ticks_per_s": float(len(late) / wall),
+            "rate_hz": spec.rate_hz,
+            "sim_late_ms_p50": float(np.percentile(late_ms, 50)),
+            "sim_late_ms_p99": float(np.percentile(late_ms, 99)),
         }
 
     def close(self) -> None:

@@ -15,6 +15,7 @@ from sim.scenario import Scenario, draw_initial_positions, load_initial_position
 SPEC_SCHEMA = 1
 FAULT_KINDS = ("kill",)  # issue 5 adds the rest of the taxonomy
 RADIO_MODES = ("radio", "direct")
+CLOCKS = ("lockstep", "realtime")
 
 
 @dataclass(frozen=True)
@@ -39,12 +40,28 @@ class RunSpec:
     max_peer_age_ticks: int = 3  # an agent drops peer messages older than this
     estimator: str = "measured"  # velocity: "measured" (mocap's) or "kalman" (from positions)
     mocap_noise_m: float = 0.0  # Gaussian position noise of the coordinator's mocap [m]
+    # "lockstep" (one message round per tick, reproducible) or "realtime" (every process on the
+    # wall clock at rate_hz; the sim integrates dt = 1/rate_hz, so scenario.dt_s must match).
+    clock: str = "lockstep"
+    rate_hz: float = 20.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.ticks, int) or self.ticks < 1:
             raise ConfigError(f"clock: ticks {self.ticks!r} must be at least 1")
         if not self.wait_s > 0:
             raise ConfigError(f"clock: wait_s {self.wait_s!r} must be positive")
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"clock: mode {self.clock!r} (choose from {', '.join(CLOCKS)})")
+        if not 0 < self.rate_hz <= 1000:
+            raise ConfigError(f"clock: rate_hz {self.rate_hz!r} must lie in (0, 1000]")
+        if self.clock == "realtime":
+            if abs(self.scenario.dt_s * self.rate_hz - 1.0) > 1e-9:
+                raise ConfigError(
+                    f"clock: realtime at {self.rate_hz:g} Hz needs dt_s = {1 / self.rate_hz:g},"
+                    f" the scenario has {self.scenario.dt_s:g}"
+                )
+            if self.radio_delay_ticks:
+                raise ConfigError("radio: delay_ticks is lockstep only (realtime has its own)")
         if self.radio not in RADIO_MODES:
             raise ConfigError(f"radio: mode {self.radio!r} (choose from {', '.join(RADIO_MODES)})")
         if not isinstance(self.radio_delay_ticks, int) or self.radio_delay_ticks < 0:

@@ -164,3 +164,26 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path):
                 with contextlib.suppress(psutil.Error):
                     p.kill()
         proc.wait(timeout=10)
+
+
+def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path):
+    from dataclasses import replace
+
+    sc = replace(Scenario(8, 2), dt_s=1 / 20)
+    spec = RunSpec(sc, 300, str(policy_mod.shipped_path(2)), seed=3, clock="realtime")
+    res = launch(spec, tmp_path, progress=False, plots=False)
+    rt = res["runtime"]
+    assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
+    assert rt["sim_late_ms_p99"] < 10.0  # 20% of the 50 ms period
+    assert 0 < rt["peer_age_ms_p50"] < rt["peer_age_ms_p99"] <= 150.0  # ≤ max_peer_age_ticks
+    assert 0 < rt["mocap_to_cmd_ms_p50"] < 50.0
+    assert res["result"]["config"]["clock"] == "realtime"
+    assert res["result"]["summary"]["success_rate"] == 1.0
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
+def test_realtime_needs_the_matching_integration_step():
+    from agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"needs dt_s = 0\.02"):
+        RunSpec(Scenario(8, 2), 10, "p.pt", clock="realtime", rate_hz=50.0)
