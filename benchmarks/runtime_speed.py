@@ -1,15 +1,18 @@
-"""Runtime benchmark: the distributed swarm in lockstep, one agent process per robot.
+"""Runtime benchmark: the distributed swarm, one agent process per robot, lockstep and realtime.
 
     python -m benchmarks.runtime_speed [--robots 10 20 50 100] [--ticks 300]
-        [--out benchmarks/results/runtime_speed.json]
+        [--realtime 100@20 20@50 20@20] [--out benchmarks/results/runtime_speed.json]
 
-For each N: `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
-server) on loopback, 2D segregation with the shipped policy, N/5 groups of 5 robots... (W = 4 at
-N = 20 as in the demo, 5 otherwise). It records ticks per second and the round time (p50/p99)
-from the sim server, start-up time (launch to the first round), total PSS of every process of the
-run (sampled while it runs, the largest sample), CPU seconds per tick by role, and how the task
-ended (success, components). Targets from issue 4: lockstep ≥ 200 ticks/s at N = 20 and ≥ 40
-at N = 100; PSS ≤ 2 GB and start-up ≤ 10 s at N = 100.
+Each run is `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
+server) on loopback: 2D segregation with the shipped policy, W = 5 groups (4 at N = 20, as in
+the demo). Lockstep runs record ticks per second and the round time (p50/p99); realtime runs the
+sim server's lateness, how long after a pose's stamp the agents woke, the age of the peer
+messages they used and mocap-to-command latency. Every run also records start-up time (launch
+to the first round), total PSS of every process (sampled while it runs, the largest sample),
+CPU per tick by role (steady state) and how the task ended. Targets of issue 4: lockstep
+≥ 200 ticks/s at N = 20 and ≥ 40 at N = 100; realtime p99 lateness < 20% of the period and p99
+peer age < 2 periods (N = 100 at 20 Hz, N = 20 at 50 Hz); mocap-to-command p99 ≤ 5 ms at N = 20;
+PSS ≤ 2 GB and start-up ≤ 10 s at N = 100.
 """
 
 from __future__ import annotations
@@ -72,22 +75,32 @@ class Sampler:
         return {role: used / (t1 - t0) for role, used in out.items()}
 
 
-def run_one(n: int, ticks: int, workdir: Path) -> dict:
+def run_one(n: int, ticks: int, workdir: Path, rate_hz: float | None = None) -> dict:
+    """One lockstep run, or a realtime one at rate_hz."""
     groups = 4 if n == 20 else 5
-    spec = RunSpec(Scenario(n, groups), ticks, str(policy_mod.shipped_path(2)), seed=1)
+    sc = Scenario(n, groups) if rate_hz is None else Scenario(n, groups, dt_s=1.0 / rate_hz)
+    clock = {} if rate_hz is None else {"clock": "realtime", "rate_hz": rate_hz}
+    spec = RunSpec(sc, ticks, str(policy_mod.shipped_path(2)), seed=1, **clock)
     sampler = Sampler()
     started = time.monotonic()
-    res = launch(spec, workdir / f"n{n}", progress=False, plots=False, on_poll=sampler)
+    name = f"n{n}" + ("" if rate_hz is None else f"-{rate_hz:g}hz")
+    res = launch(spec, workdir / name, progress=False, plots=False, on_poll=sampler)
     rt, summary = res["runtime"], res["result"]["summary"]
     # Steady state: from one second after the first round on.
     cores = sampler.cpu_cores_by_role(started + rt["startup_s"] + 1.0)
+    timing = {
+        k: round(v, 2)
+        for k, v in rt.items()
+        if k.endswith(("_p50", "_p99")) and isinstance(v, float)
+    }
     return {
+        "clock": spec.clock,
+        "rate_hz": rate_hz,
         "robots": n,
         "groups": groups,
         "ticks": rt["ticks"],
         "ticks_per_s": round(rt["ticks_per_s"], 1),
-        "round_ms_p50": round(rt["round_ms_p50"], 2),
-        "round_ms_p99": round(rt["round_ms_p99"], 2),
+        **timing,
         "startup_s": rt["startup_s"],
         "pss_total_mb": round(sampler.pss_max_mb, 1),
         "cpu_ms_per_tick": {k: round(v / rt["ticks_per_s"] * 1e3, 2) for k, v in cores.items()},
@@ -103,6 +116,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 20, 50, 100])
     ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument(
+        "--realtime",
+        nargs="*",
+        default=["100@20", "20@50", "20@20"],
+        metavar="N@HZ",
+        help="realtime runs after the lockstep ones (default: 100@20 20@50 20@20)",
+    )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
     rows = []
@@ -110,14 +130,23 @@ def main() -> None:
         for n in args.robots:
             rows.append(run_one(n, args.ticks, Path(tmp)))
             print(json.dumps(rows[-1]), flush=True)
+        for item in args.realtime:
+            n, hz = item.split("@")
+            rows.append(run_one(int(n), args.ticks, Path(tmp), float(hz)))
+            print(json.dumps(rows[-1]), flush=True)
     result = {
         "benchmark": "runtime_speed",
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "clock": "lockstep",
         "cpus": psutil.cpu_count(),
         "load_before": [round(x, 2) for x in psutil.getloadavg()],
         "runs": rows,
-        "targets": {"ticks_per_s": {"20": 200, "100": 40}, "pss_mb_100": 2048, "startup_s": 10},
+        "targets": {
+            "lockstep_ticks_per_s": {"20": 200, "100": 40},
+            "pss_mb_100": 2048,
+            "startup_s_100": 10,
+            "realtime": "p99 lateness < 20% of the period, p99 peer age < 2 periods",
+            "mocap_to_cmd_ms_p99_n20": 5,
+        },
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
