@@ -181,6 +181,24 @@ class Policy:
         u = h @ self.w2.T + self.b2 + y[..., self._hidden :]
         return np.clip(u, -self.manifest.a_max, self.manifest.a_max)
 
+    def act_into(self, z: np.ndarray, work: dict[str, np.ndarray]) -> np.ndarray:
+        """The same as `act` for a big batch z (M, I), in reused buffers (`work`, filled on the
+        first call): fresh multi-megabyte temporaries page-fault on every call, which made the
+        batched simulator's forward pass three times slower. Returns work's own (M, D) array."""
+        m = len(z)
+        if work.get("y") is None or len(work["y"]) != m:
+            work["y"] = np.empty((m, self._w_in.shape[1]))
+            work["h"] = np.empty((m, self._hidden))
+            work["u"] = np.empty((m, self.w2.shape[0]))
+        y, h, u = work["y"], work["h"], work["u"]
+        np.matmul(z, self._w_in, out=y)
+        np.add(y[:, : self._hidden], self.b1, out=h)
+        np.tanh(h, out=h)
+        np.matmul(h, self.w2.T, out=u)
+        u += self.b2
+        u += y[:, self._hidden :]
+        return np.clip(u, -self.manifest.a_max, self.manifest.a_max, out=u)
+
     def act_torch(self, z: np.ndarray) -> np.ndarray:
         """The same through the TorchScript module (the artifact itself)."""
         with torch.inference_mode():

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.features import BatchFeatures, group_inputs, n_features, n_group_inputs
+from agent.features import BatchFeatures, n_features, n_group_inputs
 from agent.policy import Policy
 from sim.scenario import Scenario
 
@@ -60,6 +60,7 @@ class BatchObserver:
         self._mean_columns = mean.reshape(-1)
         self._all_mean = bool(self._mean_columns.all())
         self._robots = np.arange(n)
+        self._group_inputs = np.empty((b, n, k, 2, dim + 1))
 
     @property
     def blocks(self) -> np.ndarray | None:
@@ -98,14 +99,26 @@ class BatchObserver:
         state[:, :, 1:] = self._relayed.reshape(b, n, k, -1)
         state[:, :, 0, :f] = x
         inputs = self._inputs
-        inputs[..., : (k + 1) * f] = state[..., :f].reshape(b, n, -1)
+        z_view = inputs[..., : (k + 1) * f].view()
+        z_view.shape = (b, n, k + 1, f)  # a view (raises rather than copy)
+        z_view[...] = state[..., :f]
         if not self.group_relay:
             return inputs
         own0 = state[:, :, 0, f:].reshape(b, n, sc.n_groups, dim + 1)
         own0.fill(0.0)
         own0[:, self._robots, sc.groups, :dim] = pos
         own0[:, self._robots, sc.groups, dim] = 1.0
-        inputs[..., (k + 1) * f :] = group_inputs(self.group_blocks, pos, sc.groups)
+        # group_inputs, in place: per hop [own group's w·c − w·r_i, w, the others' the same].
+        relayed = self.group_blocks[:, :, 1:]  # (B, N, K, W, D+1)
+        g = self._group_inputs
+        g[:, :, :, 0] = relayed[:, self._robots, :, sc.groups].transpose(1, 0, 2, 3)
+        total = g[:, :, :, 1]
+        np.copyto(total, relayed[:, :, :, 0])
+        for w in range(1, sc.n_groups):
+            total += relayed[:, :, :, w]
+        total -= g[:, :, :, 0]
+        g[..., :dim] -= g[..., dim:] * pos[:, :, None, None, :]
+        inputs[..., (k + 1) * f :] = g.reshape(b, n, -1)
         return inputs
 
 
@@ -117,6 +130,9 @@ class GNNController:
         self.observe = BatchObserver.for_policy(
             policy, scenario, goal if goal is not None else scenario.goal
         )
+        self._work: dict[str, np.ndarray] = {}
 
     def __call__(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        return self.policy.act(self.observe(pos, vel))
+        z = self.observe(pos, vel)
+        u = self.policy.act_into(z.reshape(-1, z.shape[-1]), self._work)
+        return u.reshape(*z.shape[:-1], -1).copy()
