@@ -30,12 +30,15 @@ def processes_mentioning(text: str) -> list[int]:
     return found
 
 
+def spec12(ticks: int, **options) -> RunSpec:
+    """12 robots in 3 groups, seed 3, the shipped 2D policy."""
+    return RunSpec(Scenario(12, 3), ticks, str(policy_mod.shipped_path(2)), seed=3, **options)
+
+
 @pytest.fixture(scope="module", params=["radio", "direct"])
 def run12(tmp_path_factory, request):
     out = tmp_path_factory.mktemp(f"launch12-{request.param}")
-    spec = RunSpec(
-        Scenario(12, 3), 300, str(policy_mod.shipped_path(2)), seed=3, radio=request.param
-    )
+    spec = spec12(300, radio=request.param)
     return spec, out, launch(spec, out, progress=False)
 
 
@@ -93,15 +96,7 @@ def test_a_bad_fault_plan_is_refused_naming_the_field():
 
 
 def test_a_lossy_delayed_radio_still_segregates_and_counts_its_losses(tmp_path):
-    spec = RunSpec(
-        Scenario(12, 3),
-        500,
-        str(policy_mod.shipped_path(2)),
-        seed=3,
-        radio_delay_ticks=1,
-        radio_loss=0.3,
-        radio_seed=4,
-    )
+    spec = spec12(500, radio_delay_ticks=1, radio_loss=0.3, radio_seed=4)
     res = launch(spec, tmp_path, progress=False, plots=False)
     radio = res["runtime"]["radio"]
     assert 0.25 < radio["lost"] / (radio["lost"] + radio["delivered"]) < 0.35
@@ -110,14 +105,7 @@ def test_a_lossy_delayed_radio_still_segregates_and_counts_its_losses(tmp_path):
 
 
 def test_velocity_from_the_kalman_filter_still_reaches_the_task(tmp_path):
-    spec = RunSpec(
-        Scenario(12, 3),
-        500,
-        str(policy_mod.shipped_path(2)),
-        seed=3,
-        estimator="kalman",
-        mocap_noise_m=0.002,
-    )
+    spec = spec12(500, estimator="kalman", mocap_noise_m=0.002)
     res = launch(spec, tmp_path, progress=False, plots=False)
     assert res["result"]["summary"]["success_rate"] == 1.0
     assert res["runtime"]["missed_commands"] == 0
