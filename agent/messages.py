@@ -177,7 +177,9 @@ def _int(obj: Any, name: str, lo: int = 0, hi: int = 2**53) -> int:
 
 
 def encode(msg: Message) -> bytes:
-    """The msgpack bytes of a message."""
+    """The bytes of a message: msgpack, or for tx the fixed binary record (below)."""
+    if isinstance(msg, Tx):
+        return _encode_tx(msg)
     h = msg.header
     body: dict[str, Any] = {
         "v": SCHEMA,
@@ -189,14 +191,6 @@ def encode(msg: Message) -> bytes:
     }
     if isinstance(msg, Mocap):
         body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
-    elif isinstance(msg, Tx):
-        body |= {
-            "g": int(msg.group),
-            "p": _pack_array(msg.pos),
-            "vel": _pack_array(msg.vel),
-            "z": _pack_array(msg.blocks),
-            "gz": _pack_array(msg.group_blocks),
-        }
     elif isinstance(msg, Rx):
         body |= {"peers": list(msg.peers)}
     elif isinstance(msg, Cmd):
@@ -215,6 +209,8 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
         raise _DropError("payload is not bytes")
     if len(payload) > MAX_MESSAGE_BYTES:
         raise _DropError(f"payload of {len(payload)} bytes is too large")
+    if kind == "tx":
+        return _decode_tx(bytes(payload), sender, dim)
     try:
         body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for malformed input
@@ -247,17 +243,6 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
 
     if kind == "mocap":
         return Mocap(header, vec("pos", "p"), vec("vel", "vel", optional=True))
-    if kind == "tx":
-        blocks = _array(body.get("z"), "blocks", 2)
-        gz = None if body.get("gz") is None else _array(body.get("gz"), "group_blocks", 3)
-        return Tx(
-            header,
-            _int(body.get("g"), "group", 0, 1023),
-            vec("pos", "p"),
-            vec("vel", "vel"),
-            blocks,
-            gz,
-        )
     if kind == "rx":
         peers = body.get("peers")
         if not isinstance(peers, list) or len(peers) > MAX_PEERS:
@@ -295,6 +280,105 @@ def decode(
         return None, f"malformed ({type(exc).__name__})"
 
 
+# The tx message is a fixed binary record, not msgpack: an agent decodes up to ~100 of them per
+# tick, and a bundle of records of one shape decodes in one numpy call (a msgpack map per peer
+# cost 4–6 µs each). Little-endian: a 48-byte header, then float64 pos (D), vel (D), blocks
+# (K·F) and group blocks (K·W·(D+1), W = 0 without the group relay).
+TX_MAGIC = b"ZSTX"
+_TX_HEADER = np.dtype(
+    [
+        ("magic", "S4"),
+        ("schema", "<u2"),
+        ("reserved", "<u2"),
+        ("sender", "<i4"),
+        ("tick", "<i8"),
+        ("stamp", "<f8"),
+        ("seq", "<i8"),
+        ("group", "<i4"),
+        ("dim", "<u2"),
+        ("k", "<u2"),
+        ("f", "<u2"),
+        ("w", "<u2"),
+    ]
+)
+TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
+MAX_TX_SENDER = 1 << 20
+
+
+def _tx_floats(dim: int, k: int, f: int, w: int) -> int:
+    return 2 * dim + k * f + k * w * (dim + 1)
+
+
+def _tx_dtype(dim: int, k: int, f: int, w: int) -> np.dtype:
+    return np.dtype(_TX_HEADER.descr + [("x", "<f8", (_tx_floats(dim, k, f, w),))])
+
+
+def _encode_tx(msg: Tx) -> bytes:
+    h = msg.header
+    k, f = msg.blocks.shape
+    g = msg.group_blocks
+    w = 0 if g is None else g.shape[1]
+    head = np.zeros((), _TX_HEADER)
+    head["magic"], head["schema"], head["sender"], head["tick"] = TX_MAGIC, SCHEMA, h.sender, h.tick
+    head["stamp"], head["seq"], head["group"] = h.stamp_s, h.seq, msg.group
+    head["dim"], head["k"], head["f"], head["w"] = len(msg.pos), k, f, w
+    parts = [msg.pos, msg.vel, msg.blocks.ravel()] + ([] if g is None else [g.ravel()])
+    return head.tobytes() + np.concatenate(parts).astype(_FLOAT).tobytes()
+
+
+def _tx_rows(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list[str | None]:
+    """Why each decoded tx record is bad (None where it is good), vectorized over records."""
+    dim, k, f, w = shape
+    checks = [
+        (rows["magic"] != TX_MAGIC, "not a tx record"),
+        (rows["schema"] != SCHEMA, "wrong schema"),
+        (
+            (rows["dim"] != dim) | (rows["k"] != k) | (rows["f"] != f) | (rows["w"] != w),
+            f"shapes differ from D={dim} K={k} F={f} W={w}",
+        ),
+        ((rows["sender"] < 0) | (rows["sender"] > MAX_TX_SENDER), "bad sender id"),
+        ((rows["tick"] < 0) | (rows["seq"] < 0), "negative tick or seq"),
+        ((rows["group"] < 0) | (rows["group"] > 1023), "bad group"),
+        (~np.isfinite(rows["stamp"]) | ~np.isfinite(rows["x"]).all(axis=1), "not finite"),
+    ]
+    why: list[str | None] = [None] * len(rows)
+    for bad, reason in checks:
+        for i in np.flatnonzero(bad):
+            why[i] = why[i] or f"tx: {reason}"
+    return why
+
+
+def _decode_tx(payload: bytes, sender: int | None, dim: int | None) -> Tx:
+    if len(payload) < _TX_HEADER.itemsize or payload[:4] != TX_MAGIC:
+        raise _DropError("tx: not a tx record")
+    head = np.frombuffer(payload, _TX_HEADER, count=1)[0]
+    shape = (int(head["dim"]), int(head["k"]), int(head["f"]), int(head["w"]))
+    if _tx_floats(*shape) > MAX_ARRAY_ELEMENTS or shape[0] == 0 or shape[1] == 0:
+        raise _DropError(f"tx: absurd shape {shape}")
+    if dim is not None and shape[0] != dim:
+        raise _DropError(f"tx: dimension {shape[0]}, expected {dim}")
+    dtype = _tx_dtype(*shape)
+    if len(payload) != dtype.itemsize:
+        raise _DropError(f"tx: {len(payload)} bytes for a record of {dtype.itemsize}")
+    row = np.frombuffer(payload, dtype)
+    why = _tx_rows(row, shape)[0]
+    if why:
+        raise _DropError(why)
+    r = row[0]
+    if sender is not None and int(r["sender"]) != sender:
+        raise _DropError(f"sender {int(r['sender'])} does not match its key ({sender})")
+    d, k, f, w = shape
+    x = r["x"]
+    return Tx(
+        Header(int(r["sender"]), int(r["tick"]), float(r["stamp"]), int(r["seq"])),
+        int(r["group"]),
+        x[:d].copy(),
+        x[d : 2 * d].copy(),
+        x[2 * d : 2 * d + k * f].reshape(k, f).copy(),
+        x[2 * d + k * f :].reshape(k, w, d + 1).copy() if w else None,
+    )
+
+
 def decode_tx_batch(
     payloads: tuple[bytes, ...] | list[bytes],
     tick: int,
@@ -305,96 +389,56 @@ def decode_tx_batch(
     oldest_tick: int | None = None,
     key_senders: list[int] | None = None,
 ) -> tuple[TxBatch, list[str]]:
-    """The tx payloads of one bundle as arrays, and why each dropped one was dropped.
+    """The tx records of one bundle as arrays, and why each dropped one was dropped.
 
-    The same checks as `decode(payload, "tx", dim=dim)` plus the expected tick and block shapes,
-    without building one message object per peer: a bundle of 90 peers decodes in about a fifth
-    of the time. A sender heard twice counts once (the first payload stands). Payloads of
-    ticks oldest_tick..tick are kept (a delayed radio), older or newer ones dropped. With
-    key_senders (the ids the payloads' keys name, when read straight off `tx/<id>`), a payload
-    whose sender id differs from its key's is dropped.
+    The same checks as `decode(payload, "tx", dim=dim)` plus the expected tick and block
+    shapes, in one numpy pass over the bundle. A sender heard twice counts once (the first
+    payload stands). Records of ticks oldest_tick..tick are kept (a delayed radio), older or
+    newer ones dropped. With key_senders (the ids the payloads' keys name, when read straight
+    off `tx/<id>`), a record whose sender differs from its key's is dropped.
     """
     oldest = tick if oldest_tick is None else oldest_tick
-    shapes = {"p": [dim], "vel": [dim], "z": [exchanges, n_features]}
-    if n_groups is not None:
-        shapes["gz"] = [exchanges, n_groups, dim + 1]
-    meta: list[tuple[int, int, int]] = []
-    chunks: list[bytes] = []
+    shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
+    dtype = _tx_dtype(*shape)
     drops: list[str] = []
-    seen: set[int] = set()
-    stamps: list[float] = []
+    good, where = [], []
     for n, raw in enumerate(payloads):
-        try:
-            body = _tx_body(raw, oldest, tick, shapes)
-            if key_senders is not None and body["s"] != key_senders[n]:
-                raise _DropError(f"tx: sender {body['s']} on the key of {key_senders[n]}")
-        except _DropError as bad:
-            drops.append(str(bad))
-            continue
-        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
-            drops.append(f"malformed ({type(exc).__name__})")
-            continue
-        if body["s"] in seen:
-            drops.append(f"sender {body['s']} twice in one bundle")
-            continue
-        seen.add(body["s"])
-        meta.append((body["s"], body["g"], body["q"]))
-        stamps.append(body["ts"])
-        chunks.extend(body[key][1] for key in shapes)
-    width = sum(math.prod(s) for s in shapes.values())
-    rows = np.frombuffer(b"".join(chunks), dtype=_FLOAT).reshape(len(meta), width)
-    ids, groups, seqs = np.array(meta, dtype=np.int64).reshape(-1, 3).T
-    stamp = np.array(stamps, dtype=float)
-    finite = np.isfinite(rows).all(axis=1)
-    if not finite.all():
-        drops += [f"tx from {s}: not finite" for s in ids[~finite]]
-        rows, ids, groups, seqs = rows[finite], ids[finite], groups[finite], seqs[finite]
-        stamp = stamp[finite]
-    m = len(ids)
-    cut = np.cumsum([math.prod(s) for s in shapes.values()])[:-1]
-    parts = np.split(rows, cut, axis=1)
+        if isinstance(raw, bytes) and len(raw) == dtype.itemsize:
+            good.append(raw)
+            where.append(n)
+        else:
+            size = len(raw) if isinstance(raw, bytes) else type(raw).__name__
+            drops.append(f"tx: {size} bytes for a record of {dtype.itemsize}")
+    rows = np.frombuffer(b"".join(good), dtype)
+    why = _tx_rows(rows, shape)
+    ticks = rows["tick"]
+    for i in np.flatnonzero((ticks < oldest) | (ticks > tick)):
+        why[i] = why[i] or f"tx: tick {int(ticks[i])}, expected {oldest}..{tick}"
+    if key_senders is not None:
+        keyed = np.array([key_senders[n] for n in where], dtype=np.int64)
+        for i in np.flatnonzero(rows["sender"] != keyed):
+            why[i] = why[i] or f"tx: sender {int(rows['sender'][i])} on the key of {keyed[i]}"
+    seen: set[int] = set()
+    for i, sender in enumerate(rows["sender"].tolist()):
+        if why[i] is None:
+            if sender in seen:
+                why[i] = f"tx: sender {sender} twice in one bundle"
+            seen.add(sender)
+    keep = np.array([w is None for w in why], dtype=bool)
+    drops += [w for w in why if w is not None]
+    rows = rows[keep]
+    d, k, f, w = shape
+    x, m = rows["x"], len(rows)
     return (
         TxBatch(
-            ids,
-            groups,
-            parts[0],
-            parts[1],
-            parts[2].reshape(m, exchanges, n_features),
-            None if n_groups is None else parts[3].reshape(m, exchanges, n_groups, dim + 1),
-            seqs,
-            stamp,
+            rows["sender"].astype(np.int64),
+            rows["group"].astype(np.int64),
+            x[:, :d],
+            x[:, d : 2 * d],
+            x[:, 2 * d : 2 * d + k * f].reshape(m, k, f),
+            None if n_groups is None else x[:, 2 * d + k * f :].reshape(m, k, w, d + 1),
+            rows["seq"].astype(np.int64),
+            rows["stamp"].astype(float),
         ),
         drops,
     )
-
-
-def _tx_body(raw: Any, oldest: int, tick: int, shapes: dict[str, list[int]]) -> dict:
-    """One tx payload's map, checked, for decode_tx_batch."""
-    if not isinstance(raw, bytes):
-        raise _DropError("tx: payload is not bytes")
-    if len(raw) > MAX_MESSAGE_BYTES:
-        raise _DropError(f"tx: payload of {len(raw)} bytes is too large")
-    try:
-        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several types for malformed input
-        raise _DropError(f"tx: not msgpack ({type(exc).__name__})") from None
-    if not isinstance(body, dict):
-        raise _DropError("tx: not a map")
-    if body.get("v") != SCHEMA or body.get("k") != "tx":
-        raise _DropError(f"tx: schema {body.get('v')!r} kind {body.get('k')!r}")
-    t = body.get("t")
-    if not isinstance(t, int) or isinstance(t, bool) or not oldest <= t <= tick:
-        raise _DropError(f"tx: tick {t!r}, expected {oldest}..{tick}")
-    _int(body.get("s"), "sender", 0, MAX_PEERS * 64)
-    _int(body.get("q"), "seq")
-    _int(body.get("g"), "group", 0, 1023)
-    ts = body.get("ts")
-    if not isinstance(ts, float) or not math.isfinite(ts):
-        raise _DropError("tx: stamp not a finite float")
-    for key, shape in shapes.items():
-        a = body.get(key)
-        if not (isinstance(a, list) and len(a) == 2 and a[0] == shape):
-            raise _DropError(f"tx: {key} is not an array of shape {shape}")
-        if not isinstance(a[1], bytes) or len(a[1]) != math.prod(shape) * _FLOAT.itemsize:
-            raise _DropError(f"tx: {key} has the wrong number of bytes")
-    return body

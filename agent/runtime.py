@@ -90,6 +90,11 @@ class _Latest:
 def _peek_tick(payload: bytes) -> int | None:
     """The tick of a payload without decoding it all (the loop validates it): the header keys
     come first, so a bundle of 90 peers is not unpacked on Zenoh's thread (3 µs instead of 14)."""
+    if payload[:4] == msg.TX_MAGIC:  # a binary tx record
+        if len(payload) < msg.TX_TICK_OFFSET + 8:
+            return None
+        tick = int.from_bytes(payload[msg.TX_TICK_OFFSET : msg.TX_TICK_OFFSET + 8], "little")
+        return tick if tick < 2**62 else None
     try:
         unpacker = msgpack.Unpacker(raw=False, max_buffer_size=len(payload) + 16)
         unpacker.feed(payload)

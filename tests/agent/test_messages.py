@@ -134,10 +134,39 @@ def test_a_bundle_drops_each_bad_peer_and_keeps_the_rest():
     assert list(batch.ids) == [0, 4]
     assert len(drops) == 6
     assert any("tick 6" in d for d in drops) and any("not finite" in d for d in drops)
-    assert any("twice" in d for d in drops) and any("shape" in d for d in drops)
+    assert any("twice" in d for d in drops) and any("bytes for a record" in d for d in drops)
 
 
 def test_an_empty_bundle_is_an_empty_batch():
     batch, drops = m.decode_tx_batch([], 0, 3, 3, 21, None)
     assert len(batch) == 0 and drops == [] and batch.blocks.shape == (0, 3, 21)
     assert batch.group_blocks is None
+
+
+def test_bad_tx_records_are_dropped_with_a_reason():
+    good = _tx(3)
+    huge = bytearray(good)
+    huge[44:46] = (60000).to_bytes(2, "little")  # the header claims F = 60000
+    nan = bytearray(good)
+    nan[-8:] = np.array([np.nan]).tobytes()
+    cases = [
+        (good[:40], "not a tx record"),
+        (good[:-8], "bytes for a record"),
+        (b"XXXX" + good[4:], "not a tx record"),
+        (bytes(huge), "absurd shape"),
+        (bytes(nan), "not finite"),
+    ]
+    for payload, reason in cases:
+        got, why = m.decode(payload, "tx", dim=2)
+        assert got is None and reason in why, (reason, why)
+    got, why = m.decode(good, "tx", sender=4)
+    assert got is None and "does not match its key" in why
+    assert m.decode(good, "tx", sender=3)[0].header.sender == 3
+
+
+def test_a_bundle_of_90_records_decodes_without_a_per_peer_message_object():
+    payloads = [_tx(s, group=s % 5) for s in range(90)]
+    batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5, key_senders=list(range(90)))
+    assert drops == [] and len(batch) == 90 and batch.group_blocks.shape == (90, 3, 5, 3)
+    batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5, key_senders=[0] * 90)
+    assert len(batch) == 1 and len(drops) == 89 and "on the key of 0" in drops[0]
