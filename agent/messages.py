@@ -7,6 +7,7 @@ the message, or None and the reason it was dropped, so a loop can count drops an
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -309,6 +310,7 @@ def _tx_floats(dim: int, k: int, f: int, w: int) -> int:
     return 2 * dim + k * f + k * w * (dim + 1)
 
 
+@functools.lru_cache(maxsize=64)
 def _tx_dtype(dim: int, k: int, f: int, w: int) -> np.dtype:
     return np.dtype(_TX_HEADER.descr + [("x", "<f8", (_tx_floats(dim, k, f, w),))])
 
