@@ -34,6 +34,7 @@ class ZenohSettings:
     listen: tuple[str, ...] = ()
     config_file: Path | None = None
     extra: dict = field(default_factory=dict)  # further JSON5 settings: key path -> value
+    mode_given: bool = True  # False: a config file's own mode stands
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -53,10 +54,20 @@ class ZenohSettings:
         return cls(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
 
     def config(self) -> zenoh.Config:
-        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.config_file:
+            try:
+                conf = zenoh.Config.from_file(str(self.config_file))
+            except zenoh.ZError as exc:
+                raise ConfigError(f"zenoh config: {str(self.config_file)!r}: {exc}") from None
+        else:
+            conf = zenoh.Config()
+        # A config file keeps its own mode and endpoints unless flags name them.
+        if not self.config_file or self.mode_given:
+            conf.insert_json5("mode", json.dumps(self.mode))
+        if not self.config_file or self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if not self.config_file or self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         # Never discover by multicast: only the endpoints named here are ever contacted.
         conf.insert_json5("scouting/multicast/enabled", "false")
         if self.mode != "client":

@@ -127,6 +127,15 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
     la.add_argument("--quiet", action="store_true")
 
+    ag = sub.add_parser("agent", help="one robot's onboard agent (what runs on a robot's computer)")
+    ag.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
+    ag.add_argument("--id", type=int, required=True, help="this robot's id, 0..N-1")
+    ag.add_argument("--group", type=int, help="its group (default: from the swarm file)")
+    ag.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
+    ag.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
+    ag.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
+    ag.add_argument("--mode", choices=["client", "peer"], help="Zenoh mode (default: client)")
+
     r = sub.add_parser("router", help="(internal) a Zenoh router for a run")
     r.add_argument("--listen", required=True)
     for role in ("coordinator", "radio", "agents", "sim-server"):
@@ -354,6 +363,31 @@ def run_launch(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_agent(args: argparse.Namespace) -> int:
+    """One agent on its own: the swarm file for the task, Zenoh settings from the flags."""
+    from agent.transport import ZenohSettings
+    from deploy import roles
+    from deploy.swarmfile import load_spec
+
+    spec = load_spec(args.config)
+    n = spec.scenario.n_robots
+    if not 0 <= args.id < n:
+        raise ConfigError(f"id: {args.id} is not a robot of this swarm (0..{n - 1})")
+    group = int(spec.scenario.groups[args.id]) if args.group is None else args.group
+    if not 0 <= group < spec.scenario.n_groups:
+        raise ConfigError(f"group: {group} is not in 0..{spec.scenario.n_groups - 1}")
+    if not (args.zenoh_config or args.connect or args.listen):
+        raise ConfigError("zenoh: give --zenoh-config, --connect or --listen (no multicast)")
+    zenoh = ZenohSettings(
+        mode=args.mode or "client",
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        config_file=args.zenoh_config,
+        mode_given=args.mode is not None or args.zenoh_config is None,
+    )
+    return roles.run_one_agent(spec, args.id, group, zenoh)
+
+
 def run_role(args: argparse.Namespace) -> int:
     from deploy import roles
     from sim.spec import RunSpec
@@ -402,6 +436,7 @@ COMMANDS = {
     "eval": run_eval,
     "launch": run_launch,
     "demo": run_demo,
+    "agent": run_agent,
     **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},
 }
 

@@ -114,12 +114,52 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
     return 0
 
 
+def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session):
+    """The lockstep or realtime loop of one robot's agent, as the spec says."""
+    from agent.core import AgentCore
+    from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
+
+    sc = spec.scenario
+    core = AgentCore(robot, group, sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m)
+    realtime = spec.clock == "realtime"
+    loop = RealtimeAgent if realtime else LockstepAgent
+    extra = {"n_robots": sc.n_robots} if realtime else {}
+    settings = LoopSettings(
+        dt_s=sc.dt_s,
+        a_max=sc.a_max,
+        wait_s=spec.wait_s,
+        # Lockstep: sim time stands still between rounds, a pose is stale only once the round's
+        # deadline has passed.
+        watchdog_override_s=None if realtime else spec.wait_s,
+        max_peer_age_ticks=spec.max_peer_age_ticks,
+        estimator=spec.estimator,
+        rate_hz=spec.rate_hz,
+    )
+    roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
+    return loop(core, session, Keys(spec.swarm), settings, direct_roster=roster, **extra)
+
+
+def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -> int:
+    """`zenswarm agent`: one robot's agent in this process, until the run ends or SIGTERM /
+    SIGINT (then a stop command first, then Zenoh closed)."""
+    from agent import policy as policy_mod
+
+    stop = _stop_event()
+    pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
+    with open_session(zenoh) as session:
+        agent = _agent_loop(spec, robot, group, pol, session)
+        agent.stop = stop
+        try:
+            agent.run(max_ticks=spec.ticks)
+        finally:
+            agent.close()
+    return 0
+
+
 def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     """The fork server: load torch and the policy once, then one child process per robot, each
     with its own Zenoh session opened after the fork."""
     from agent import policy as policy_mod
-    from agent.core import AgentCore
-    from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 
     sc = spec.scenario
     pol = policy_mod.load(spec.policy, dim=sc.dim)
@@ -130,37 +170,8 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
             code = 1
             try:
                 stop = _stop_event()
-                core = AgentCore(
-                    robot,
-                    int(sc.groups[robot]),
-                    sc.n_groups,
-                    pol,
-                    sc.d_same_m,
-                    sc.d_diff_m,
-                    sc.radius_m,
-                )
                 with open_session(ZenohSettings(connect=(connect,))) as session:
-                    realtime = spec.clock == "realtime"
-                    loop = RealtimeAgent if realtime else LockstepAgent
-                    extra = {"n_robots": sc.n_robots} if realtime else {}
-                    agent = loop(
-                        core,
-                        session,
-                        Keys(spec.swarm),
-                        LoopSettings(
-                            dt_s=sc.dt_s,
-                            a_max=sc.a_max,
-                            wait_s=spec.wait_s,
-                            # Lockstep: sim time stands still between rounds, a pose is stale
-                            # only once the round's deadline has passed.
-                            watchdog_override_s=None if realtime else spec.wait_s,
-                            max_peer_age_ticks=spec.max_peer_age_ticks,
-                            estimator=spec.estimator,
-                            rate_hz=spec.rate_hz,
-                        ),
-                        direct_roster=set(range(sc.n_robots)) if spec.radio == "direct" else None,
-                        **extra,
-                    )
+                    agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session)
                     agent.stop = stop
                     kill_at = spec.kill_tick(robot)
                     if kill_at is not None:  # fault plan: crash at that tick, no clean shutdown
@@ -170,7 +181,7 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
                         agent.run(max_ticks=spec.ticks)
                     finally:
                         agent.close()
-                    if realtime:  # timing samples for the run's stats
+                    if spec.clock == "realtime":  # timing samples for the run's stats
                         (out / "agents").mkdir(exist_ok=True)
                         np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
                 code = 0
