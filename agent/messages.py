@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -133,6 +134,29 @@ class TxBatch:
         """The peers where keep (a boolean mask over them) is true."""
         pick = {f: getattr(self, f) for f in self.__dataclass_fields__}
         return TxBatch(**{f: None if v is None else v[keep] for f, v in pick.items()})
+
+
+def first_seq() -> int:
+    """Where a process starts its sequence numbers: microseconds of the wall clock, so that a
+    restarted process continues above what it sent before (receivers drop seq ≤ the last)."""
+    return time.time_ns() // 1000
+
+
+class SeqGuard:
+    """Replay and reordering protection: per sender, a sequence number must exceed the last
+    one accepted (or, with allow_equal, equal it: the same message forwarded again)."""
+
+    def __init__(self) -> None:
+        self.last: dict[int, int] = {}
+        self.rejected = 0
+
+    def accept(self, sender: int, seq: int, allow_equal: bool = False) -> bool:
+        last = self.last.get(sender, -1)
+        if seq > last or (allow_equal and seq == last):
+            self.last[sender] = seq
+            return True
+        self.rejected += 1
+        return False
 
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth

@@ -126,7 +126,8 @@ class LockstepAgent:
         self.roster = None if direct_roster is None else set(direct_roster) - {core.robot_id}
         self.id = core.robot_id
         self.counters = {"dropped": 0, "watchdog": 0, "ticks": 0}
-        self.seq = 0
+        self.seq = msg.first_seq()
+        self.guard = msg.SeqGuard()  # mocap, bundles and peers: replayed or reordered -> dropped
         self.stop = threading.Event()
         self.mocap, self.rx = _Latest(), _Latest()
         self.last_pose_tick = -1
@@ -203,6 +204,9 @@ class LockstepAgent:
             if pose is None or pose.header.tick != tick:
                 self.counters["dropped"] += 1
                 continue
+            if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
+                self._count("replayed")
+                continue
             last_pose_at, braking = time.monotonic(), False
             pos, vel = pose.pos, pose.vel
             if self.kalman is not None:  # velocity (and a smoothed position) from positions
@@ -239,6 +243,9 @@ class LockstepAgent:
         if bundle is None or bundle.header.tick != tick:
             self.counters["dropped"] += 1
             return none
+        if not self.guard.accept(msg.RADIO, bundle.header.seq):
+            self._count("replayed")
+            return none
         return self._decode_peers(bundle.peers, tick)
 
     def _decode_peers(
@@ -258,7 +265,21 @@ class LockstepAgent:
             key_senders=key_senders,
         )
         self.counters["dropped"] += len(drops)
+        # A peer's tx may come again (realtime: the radio's latest), never an older one.
+        fresh = np.array(
+            [
+                self.guard.accept(int(i), int(q), allow_equal=True)
+                for i, q in zip(peers.ids, peers.seqs, strict=True)
+            ],
+            dtype=bool,
+        )
+        if not fresh.all():
+            self._count("replayed", int((~fresh).sum()))
+            peers = peers.take(fresh)
         return peers
+
+    def _count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
 
     def close(self) -> None:
         """Clean shutdown: a stop command first, then close what was declared."""
@@ -326,6 +347,9 @@ class RealtimeAgent(LockstepAgent):
             if pose is None:
                 self.counters["dropped"] += 1
                 continue
+            if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
+                self._count("replayed")
+                continue
             k += 1
             braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
             self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
@@ -347,6 +371,8 @@ class RealtimeAgent(LockstepAgent):
                 bundle, _ = msg.decode(bundle_payload, "rx", sender=msg.RADIO)
                 if bundle is None:
                     self.counters["dropped"] += 1
+                elif not self.guard.accept(msg.RADIO, bundle.header.seq, allow_equal=True):
+                    self._count("replayed")
                 else:  # any tick: freshness is judged by each message's age
                     peers = self._decode_peers(bundle.peers, 2**62, oldest=0)
                     age = woke - peers.stamps

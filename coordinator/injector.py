@@ -38,7 +38,7 @@ class Coordinator:
         ]
         self.token = session.liveliness().declare_token(keys.service_alive("coordinator"))
         self.stop = threading.Event()
-        self.seq = 0
+        self.seq = msg.first_seq()
 
     def run(
         self, ticks: int, wait_s: float, first_wait_s: float = 60.0, realtime: bool = False

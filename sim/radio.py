@@ -50,7 +50,7 @@ class Radio:
         self.live = LiveRobots(session, keys)
         self.token = session.liveliness().declare_token(keys.service_alive("radio"))
         self.stop = threading.Event()
-        self.seq = 0
+        self.seq = msg.first_seq()
         self.delivered = 0
         self.lost = 0
 

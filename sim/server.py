@@ -53,6 +53,8 @@ class SimServer:
         self.misses = 0
         self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
         self.round_s: list[float] = []
+        self.seq0 = msg.first_seq()
+        self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
 
     def run(self, progress: bool = False) -> dict:
         sc, spec = self.spec.scenario, self.spec
@@ -66,16 +68,16 @@ class SimServer:
             if self.stop.is_set():
                 break
             started = time.monotonic()
-            header = msg.Header(msg.SIM_SERVER, t, started, t + 1)
+            header = msg.Header(msg.SIM_SERVER, t, started, self.seq0 + t)
             self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
             # The robots not seen dead are waited for (asked again while waiting, so a robot that
             # dies mid-round is dropped at once). A missing command makes the robot brake.
             got = self.cmds.wait_all(t, lambda: self.live.expected(self.ids), spec.wait_s)
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
             for robot, payload in got.items():
-                cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
-                if cmd is not None and cmd.header.tick == t and 0 <= robot < sc.n_robots:
-                    u[robot] = cmd.accel
+                accel = self._command(robot, payload, tick=t)
+                if accel is not None:
+                    u[robot] = accel
             missing = self.ids - got.keys()
             self.misses += len(missing)
             self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
@@ -90,12 +92,26 @@ class SimServer:
             "final_vel": state.vel[0],
             "missed_commands": self.misses,
             "missed_first": self.missed_first,
+            "replayed_commands": self.guard.rejected,
             "ticks": len(self.round_s),
             "first_round_at": first_round_at,
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
+
+    def _command(self, robot: int, payload: bytes, tick: int | None = None):
+        """The acceleration a command payload gives, or None: bad, of another tick, from no
+        robot of this swarm, or replayed (its seq below the last one taken)."""
+        sc = self.spec.scenario
+        cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
+        if cmd is None or not 0 <= robot < sc.n_robots:
+            return None
+        if tick is not None and cmd.header.tick != tick:
+            return None
+        if not self.guard.accept(robot, cmd.header.seq, allow_equal=True):
+            return None
+        return cmd.accel
 
     def run_realtime(self, progress: bool = False) -> dict:
         """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
@@ -118,9 +134,9 @@ class SimServer:
                 u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
                 fresh = self.latest.fresh(3 * period)
                 for robot, payload in fresh.items():
-                    cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
-                    if cmd is not None and 0 <= robot < sc.n_robots:
-                        u[robot] = cmd.accel
+                    accel = self._command(robot, payload)
+                    if accel is not None:
+                        u[robot] = accel
                 missing = self.ids - fresh.keys()
                 self.misses += len(missing)
                 self.missed_first.extend(
@@ -128,7 +144,7 @@ class SimServer:
                 )
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
-            header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), t + 1)
+            header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), self.seq0 + t)
             self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
             bar.update(1)
         bar.close()

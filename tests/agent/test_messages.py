@@ -170,3 +170,14 @@ def test_a_bundle_of_90_records_decodes_without_a_per_peer_message_object():
     assert drops == [] and len(batch) == 90 and batch.group_blocks.shape == (90, 3, 5, 3)
     batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5, key_senders=[0] * 90)
     assert len(batch) == 1 and len(drops) == 89 and "on the key of 0" in drops[0]
+
+
+def test_replayed_and_reordered_sequence_numbers_are_refused():
+    guard = m.SeqGuard()
+    assert guard.accept(3, 10) and guard.accept(3, 11) and guard.accept(4, 1)
+    assert not guard.accept(3, 11) and not guard.accept(3, 5)  # replayed, out of order
+    assert guard.accept(3, 11, allow_equal=True)  # the same message forwarded again
+    assert guard.rejected == 2
+    # A restarted process starts above what it sent before.
+    before = m.first_seq() + 1000
+    assert m.first_seq() > before - 1000
