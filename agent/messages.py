@@ -8,6 +8,7 @@ the message, or None and the reason it was dropped, so a loop can count drops an
 from __future__ import annotations
 
 import functools
+import hmac
 import math
 import time
 from dataclasses import dataclass, field
@@ -134,6 +135,64 @@ class TxBatch:
         """The peers where keep (a boolean mask over them) is true."""
         pick = {f: getattr(self, f) for f in self.__dataclass_fields__}
         return TxBatch(**{f: None if v is None else v[keep] for f, v in pick.items()})
+
+
+TAG_BYTES = 32  # HMAC-SHA256
+KEY_ENV, KEY_FILE_ENV = "ZENSWARM_SWARM_KEY", "ZENSWARM_SWARM_KEY_FILE"
+
+
+class Signer:
+    """Message authentication with a swarm key: every payload carries HMAC-SHA256 over all its
+    bytes (sender id and sequence number are inside them) as its last 32 bytes. It proves that
+    a holder of the key sent the message; it does not hide it (no encryption)."""
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) < 16:
+            from agent.errors import ConfigError
+
+            raise ConfigError(f"swarm key: {len(key)} bytes is too short (at least 16)")
+        self._key = key
+        self.rejected = 0
+
+    @classmethod
+    def from_environment(cls, key_file: str | None = None) -> Signer | None:
+        """The swarm key of this process: key_file, else $ZENSWARM_SWARM_KEY_FILE (a path),
+        else $ZENSWARM_SWARM_KEY (the key itself); None when there is none (no authentication).
+        Never from a command-line value."""
+        import os
+
+        from agent.errors import ConfigError
+
+        path = key_file or os.environ.get(KEY_FILE_ENV)
+        if path:
+            try:
+                return cls(open(path, "rb").read().strip())
+            except OSError as exc:
+                raise ConfigError(f"swarm key: cannot read {path!r} ({exc.strerror})") from None
+        value = os.environ.get(KEY_ENV)
+        return cls(value.encode()) if value else None
+
+    def sign(self, payload: bytes) -> bytes:
+        return payload + hmac.digest(self._key, payload, "sha256")
+
+    def verify(self, payload: bytes) -> bytes | None:
+        """The payload without its tag, or None (counted) when the tag is missing or wrong."""
+        if len(payload) < TAG_BYTES:
+            self.rejected += 1
+            return None
+        body, tag = payload[:-TAG_BYTES], payload[-TAG_BYTES:]
+        if hmac.compare_digest(hmac.digest(self._key, body, "sha256"), tag):
+            return body
+        self.rejected += 1
+        return None
+
+
+def seal(payload: bytes, signer: Signer | None) -> bytes:
+    return payload if signer is None else signer.sign(payload)
+
+
+def open_sealed(payload: bytes, signer: Signer | None) -> bytes | None:
+    return payload if signer is None else signer.verify(payload)
 
 
 def first_seq() -> int:
@@ -414,6 +473,7 @@ def decode_tx_batch(
     n_groups: int | None,
     oldest_tick: int | None = None,
     key_senders: list[int] | None = None,
+    signer: Signer | None = None,
 ) -> tuple[TxBatch, list[str]]:
     """The tx records of one bundle as arrays, and why each dropped one was dropped.
 
@@ -421,7 +481,8 @@ def decode_tx_batch(
     shapes, in one numpy pass over the bundle. A sender heard twice counts once (the first
     payload stands). Records of ticks oldest_tick..tick are kept (a delayed radio), older or
     newer ones dropped. With key_senders (the ids the payloads' keys name, when read straight
-    off `tx/<id>`), a record whose sender differs from its key's is dropped.
+    off `tx/<id>`), a record whose sender differs from its key's is dropped. With a signer, each
+    record must carry its sender's valid tag (the radio forwards them untouched).
     """
     oldest = tick if oldest_tick is None else oldest_tick
     shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
@@ -429,6 +490,11 @@ def decode_tx_batch(
     drops: list[str] = []
     good, where = [], []
     for n, raw in enumerate(payloads):
+        if signer is not None and isinstance(raw, bytes):  # each peer signed its own record
+            raw = signer.verify(raw)
+            if raw is None:
+                drops.append("tx: no valid authentication tag")
+                continue
         if isinstance(raw, bytes) and len(raw) == dtype.itemsize:
             good.append(raw)
             where.append(n)

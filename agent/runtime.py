@@ -121,8 +121,10 @@ class LockstepAgent:
         keys: Keys,
         settings: LoopSettings,
         direct_roster: set[int] | None = None,
+        signer: msg.Signer | None = None,
     ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
+        self.signer = signer  # with a swarm key: only authenticated messages are used
         self.roster = None if direct_roster is None else set(direct_roster) - {core.robot_id}
         self.id = core.robot_id
         self.counters = {"dropped": 0, "watchdog": 0, "ticks": 0}
@@ -138,7 +140,10 @@ class LockstepAgent:
 
         def store(box: _Latest):
             def on_sample(sample: zenoh.Sample) -> None:
-                payload = bytes(sample.payload.to_bytes())
+                payload = msg.open_sealed(bytes(sample.payload.to_bytes()), self.signer)
+                if payload is None:
+                    self.counters["forged"] = self.counters.get("forged", 0) + 1
+                    return
                 tick = _peek_tick(payload)
                 if tick is None:
                     self.counters["dropped"] += 1
@@ -154,7 +159,9 @@ class LockstepAgent:
         else:
             self.heard = TickInbox()
             self.subs.append(
-                session.declare_subscriber(keys.all_robots("tx"), self.heard.callback(keys, "tx"))
+                session.declare_subscriber(
+                    keys.all_robots("tx"), self.heard.callback(keys, "tx", signer)
+                )
             )
             self.live = LiveRobots(session, keys)
         self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
@@ -167,7 +174,7 @@ class LockstepAgent:
         return msg.Header(self.id, tick, time.monotonic(), self.seq)
 
     def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
-        self.pub_cmd.put(msg.encode(msg.Cmd(self._header(tick), accel)))
+        self.pub_cmd.put(msg.seal(msg.encode(msg.Cmd(self._header(tick), accel)), self.signer))
 
     def brake(self, tick: int, vel: np.ndarray) -> None:
         """Command the deceleration that stops the robot (within the acceleration bound)."""
@@ -176,7 +183,8 @@ class LockstepAgent:
         self._status(tick, "braking")
 
     def _status(self, tick: int, state: str) -> None:
-        self.pub_status.put(msg.encode(msg.Status(self._header(tick), state, dict(self.counters))))
+        status = msg.Status(self._header(tick), state, dict(self.counters))
+        self.pub_status.put(msg.seal(msg.encode(status), self.signer))
 
     def run(self, max_ticks: int | None = None) -> None:
         tick = 0
@@ -216,7 +224,7 @@ class LockstepAgent:
             self.last_pose_tick, self.vel_est = tick, vel
             blocks, group_blocks = self.core.outgoing()
             tx = msg.Tx(self._header(tick), self.core.group, pos, vel, blocks, group_blocks)
-            self.pub_tx.put(msg.encode(tx))
+            self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
             if self.roster is None:
                 peers = self._peers(self.rx.wait_for(tick, s.wait_s), tick)
             else:
@@ -263,6 +271,9 @@ class LockstepAgent:
             core.n_groups if core.group_relay else None,
             oldest_tick=oldest,
             key_senders=key_senders,
+            # Through the radio each record still carries its sender's tag; in direct mode the
+            # inbox has checked and removed it already.
+            signer=self.signer if self.roster is None else None,
         )
         self.counters["dropped"] += len(drops)
         # A peer's tx may come again (realtime: the radio's latest), never an older one.
@@ -364,7 +375,7 @@ class RealtimeAgent(LockstepAgent):
             self.vel_est = vel
             blocks, group_blocks = core.outgoing()
             tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
-            self.pub_tx.put(msg.encode(tx))
+            self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
             peers = msg.TxBatch.empty(core.dim, core.exchanges, nf, gshape)
             _, bundle_payload = self.rx.latest()
             if bundle_payload is not None:
@@ -400,11 +411,20 @@ class TickInbox:
         self.dropped = 0
         self._waiting = (-1, 0)  # (tick, senders expected) of the loop's current wait
 
-    def callback(self, keys: Keys, topic: str):
+    def callback(self, keys: Keys, topic: str, signer=None, strip: bool = True):
+        """Files each payload under the sender its key names. With a signer, a payload without
+        a valid tag is dropped here, before it could take a sender's slot; strip=False keeps the
+        tag (the radio forwards tx as their senders signed them)."""
+
         def on_sample(sample: zenoh.Sample) -> None:
             sender = keys.robot_id(str(sample.key_expr), topic)
-            payload = bytes(sample.payload.to_bytes())
-            tick = _peek_tick(payload)
+            raw = bytes(sample.payload.to_bytes())
+            body = msg.open_sealed(raw, signer)
+            if body is None:
+                self.dropped += 1
+                return
+            payload = body if strip else raw
+            tick = _peek_tick(body)
             if sender is None or tick is None:
                 self.dropped += 1
                 return
@@ -418,11 +438,14 @@ class TickInbox:
 
         return on_sample
 
-    def fixed_sender_callback(self, sender: int):
+    def fixed_sender_callback(self, sender: int, signer=None):
         """For a key with a single sender (truth): payloads are filed under `sender`."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            payload = bytes(sample.payload.to_bytes())
+            payload = msg.open_sealed(bytes(sample.payload.to_bytes()), signer)
+            if payload is None:
+                self.dropped += 1
+                return
             tick = _peek_tick(payload)
             if tick is None:
                 self.dropped += 1
@@ -483,8 +506,8 @@ class LatestBySender:
     """Realtime: the newest payload of each sender on `<topic>/*` and when it arrived (sim
     server: commands; radio: tx). The callback only stores."""
 
-    def __init__(self, keys: Keys, topic: str) -> None:
-        self.keys, self.topic = keys, topic
+    def __init__(self, keys: Keys, topic: str, signer=None, strip: bool = True) -> None:
+        self.keys, self.topic, self.signer, self.strip = keys, topic, signer, strip
         self.lock = threading.Lock()
         self.latest: dict[int, tuple[float, bytes]] = {}
         self.dropped = 0
@@ -494,9 +517,13 @@ class LatestBySender:
         if sender is None:
             self.dropped += 1
             return
-        payload = bytes(sample.payload.to_bytes())
+        raw = bytes(sample.payload.to_bytes())
+        body = msg.open_sealed(raw, self.signer)
+        if body is None:
+            self.dropped += 1
+            return
         with self.lock:
-            self.latest[sender] = (time.monotonic(), payload)
+            self.latest[sender] = (time.monotonic(), body if self.strip else raw)
 
     def wait_count_since(self, since: float, count: int, timeout_s: float) -> None:
         """Wait (polling every 2 ms, at most timeout_s) until `count` senders have sent

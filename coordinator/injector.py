@@ -25,12 +25,14 @@ class Coordinator:
         dim: int,
         noise_m: float = 0.0,
         seed: int = 0,
+        signer: msg.Signer | None = None,
     ):
+        self.signer = signer
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.rng = np.random.default_rng(seed)
         self.truth = TickInbox()
         self.sub = session.declare_subscriber(
-            keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER)
+            keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
         )
         qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self.pubs = [
@@ -64,7 +66,8 @@ class Coordinator:
             for i in range(self.n):
                 self.seq += 1
                 header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq)
-                self.pubs[i].put(msg.encode(msg.Mocap(header, pos[i], truth.vel[i])))
+                mocap = msg.encode(msg.Mocap(header, pos[i], truth.vel[i]))
+                self.pubs[i].put(msg.seal(mocap, self.signer))
 
     def close(self) -> None:
         self.token.undeclare()

@@ -123,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
     la.add_argument("--estimator", choices=["measured", "kalman"], default="measured")
     la.add_argument("--mocap-noise", type=float, default=0.0, help="mocap noise, 1 sigma [m]")
+    la.add_argument(
+        "--key-file", type=Path, help="swarm key file: authenticate every message (HMAC-SHA256)"
+    )
     la.add_argument("--every", type=_positive_int, default=10, help="metrics every K ticks")
     la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
     la.add_argument("--quiet", action="store_true")
@@ -299,7 +302,7 @@ def run_eval(args: argparse.Namespace) -> int:
 RUN_FLAGS = [
     *("task", "dim", "robots", "groups", "radius", "d_same", "d_diff", "seed", "inits"),
     *("ticks", "policy", "wait", "radio", "radio_delay", "radio_loss", "estimator"),
-    *("mocap_noise", "clock", "rate"),
+    *("mocap_noise", "clock", "rate", "key_file"),
 ]
 
 
@@ -342,6 +345,7 @@ def run_launch(args: argparse.Namespace) -> int:
             mocap_noise_m=args.mocap_noise,
             clock=args.clock,
             rate_hz=args.rate,
+            key_file=str(args.key_file) if args.key_file else None,
         )
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)

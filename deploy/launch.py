@@ -45,6 +45,9 @@ def launch(
 ) -> dict:
     """Run the swarm and write the run directory. plots=False skips the pictures (benchmarks);
     on_poll(group) is called about every 0.1 s while the run goes (e.g. to sample memory)."""
+    from agent.messages import Signer
+
+    Signer.from_environment(spec.key_file)  # a bad or missing key file: one line, nothing started
     out.mkdir(parents=True, exist_ok=True)
     spec_path = spec.save(out / "spec.json")
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples

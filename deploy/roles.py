@@ -35,6 +35,12 @@ def run_router(listen: str) -> int:
     return 0
 
 
+def _signer(spec: RunSpec):
+    from agent.messages import Signer
+
+    return Signer.from_environment(spec.key_file)
+
+
 def _run_node(spec: RunSpec, connect: str, make_node) -> int:
     """Open a client session, build the node, run its bounded loop, always close both."""
     stop = _stop_event()
@@ -61,7 +67,9 @@ def run_coordinator(spec: RunSpec, connect: str) -> int:
     return _run_node(
         spec,
         connect,
-        lambda s, k: Coordinator(s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed),
+        lambda s, k: Coordinator(
+            s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed, _signer(spec)
+        ),
     )
 
 
@@ -80,6 +88,7 @@ def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
             spec.radio_loss,
             spec.radio_seed,
             realtime=spec.clock == "realtime",
+            signer=_signer(spec),
         )
 
     radios = []
@@ -97,7 +106,7 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
     services = {"coordinator"} | ({"radio"} if spec.radio == "radio" else set())
     names = {str(i) for i in range(spec.scenario.n_robots)} | services
     with open_session(ZenohSettings(connect=(connect,))) as session:
-        server = SimServer(spec, session)
+        server = SimServer(spec, session, _signer(spec))
         server.stop = stop
         try:
             missing = wait_for_tokens(session, keys, names, timeout_s=60.0)
@@ -136,7 +145,15 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session):
         rate_hz=spec.rate_hz,
     )
     roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
-    return loop(core, session, Keys(spec.swarm), settings, direct_roster=roster, **extra)
+    return loop(
+        core,
+        session,
+        Keys(spec.swarm),
+        settings,
+        direct_roster=roster,
+        signer=_signer(spec),
+        **extra,
+    )
 
 
 def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -> int:

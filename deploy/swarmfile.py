@@ -8,6 +8,7 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate)
     [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
+    [security] key_file                (the swarm key for message authentication; a path)
     [[faults]] kind, at_tick, robots
 
 Every key is optional except swarm.robots (or swarm.inits). An unknown section or key, a value
@@ -47,6 +48,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "max_peer_age_ticks": (int,),
     },
     "mocap": {"noise_m": _NUMBER, "estimator": (str,)},
+    "security": {"key_file": (str,)},
 }
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -149,4 +151,12 @@ def load_spec(path: Path):
         mocap_noise_m=float(mocap.get("noise_m", 0.0)),
         clock=clock.get("mode", "lockstep"),
         rate_hz=rate_hz,
+        key_file=_relative(doc.get("security", {}).get("key_file"), path),
     )
+
+
+def _relative(name: str | None, swarm_file: Path) -> str | None:
+    """A path named in a swarm file, taken relative to the file."""
+    if name is None or Path(name).is_absolute():
+        return name
+    return str(swarm_file.parent / name)

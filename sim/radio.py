@@ -31,18 +31,21 @@ class Radio:
         loss: float = 0.0,
         seed: int = 0,
         realtime: bool = False,
+        signer: msg.Signer | None = None,
     ):
+        self.signer = signer
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
         self.delay_ticks, self.loss = delay_ticks, loss
         self.rng = np.random.default_rng(seed)
         self.tx = TickInbox()  # lockstep: tx by tick
-        self.latest = LatestBySender(keys, "tx")  # realtime: the newest tx of each sender
-        on_tx = self.latest.on_sample if realtime else self.tx.callback(keys, "tx")
+        # realtime: the newest tx of each sender. Both keep each tx as its sender signed it.
+        self.latest = LatestBySender(keys, "tx", signer, strip=False)
+        on_tx = self.latest.on_sample if realtime else self.tx.callback(keys, "tx", signer, False)
         self.truth = TickInbox()
         self.subs = [
             session.declare_subscriber(keys.all_robots("tx"), on_tx),
             session.declare_subscriber(
-                keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER)
+                keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
             ),
         ]
         qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
@@ -83,7 +86,7 @@ class Radio:
             peers = tuple(sent[j] for j in senders if heard[i, j])
             self.seq += 1
             header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
-            self.pubs[i].put(msg.encode(msg.Rx(header, peers)))
+            self.pubs[i].put(msg.seal(msg.encode(msg.Rx(header, peers)), self.signer))
             self.delivered += len(peers)
 
     def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:

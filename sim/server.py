@@ -35,15 +35,15 @@ def wait_for_tokens(session: zenoh.Session, keys: Keys, names: set[str], timeout
 
 
 class SimServer:
-    def __init__(self, spec: RunSpec, session: zenoh.Session):
-        self.spec, self.session = spec, session
+    def __init__(self, spec: RunSpec, session: zenoh.Session, signer: msg.Signer | None = None):
+        self.spec, self.session, self.signer = spec, session, signer
         self.keys = Keys(spec.swarm)
         sc = spec.scenario
         self.ids = set(range(sc.n_robots))
         self.cmds = TickInbox()  # lockstep: commands by tick
-        self.latest = LatestBySender(self.keys, "cmd")  # realtime: each robot's newest
+        self.latest = LatestBySender(self.keys, "cmd", signer)  # realtime: each robot's newest
         realtime = spec.clock == "realtime"
-        on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd")
+        on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd", signer)
         self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
         self.pub = session.declare_publisher(
             self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
@@ -69,7 +69,9 @@ class SimServer:
                 break
             started = time.monotonic()
             header = msg.Header(msg.SIM_SERVER, t, started, self.seq0 + t)
-            self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
+            self.pub.put(
+                msg.seal(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])), self.signer)
+            )
             # The robots not seen dead are waited for (asked again while waiting, so a robot that
             # dies mid-round is dropped at once). A missing command makes the robot brake.
             got = self.cmds.wait_all(t, lambda: self.live.expected(self.ids), spec.wait_s)
@@ -93,6 +95,7 @@ class SimServer:
             "missed_commands": self.misses,
             "missed_first": self.missed_first,
             "replayed_commands": self.guard.rejected,
+            "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
             "ticks": len(self.round_s),
             "first_round_at": first_round_at,
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
@@ -145,7 +148,9 @@ class SimServer:
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
             header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), self.seq0 + t)
-            self.pub.put(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])))
+            self.pub.put(
+                msg.seal(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])), self.signer)
+            )
             bar.update(1)
         bar.close()
         late_ms = np.array(late or [0.0]) * 1e3

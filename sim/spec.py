@@ -44,6 +44,9 @@ class RunSpec:
     # wall clock at rate_hz; the sim integrates dt = 1/rate_hz, so scenario.dt_s must match).
     clock: str = "lockstep"
     rate_hz: float = 20.0
+    # Message authentication: a file holding the swarm key (or $ZENSWARM_SWARM_KEY_FILE /
+    # $ZENSWARM_SWARM_KEY in every process's environment). None and no variable: none.
+    key_file: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.ticks, int) or self.ticks < 1:
