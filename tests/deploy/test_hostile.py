@@ -98,11 +98,13 @@ class Rogue:
             self.thread.join(timeout=10)
 
 
-def attacked_run(tmp_path, key_file, ticks=300):
+def attacked_run(tmp_path, key_file, ticks=300, wait_s=5.0):
     """A lockstep run of 8 robots under the rogue; returns (runtime stats, the largest deviation
     from the clean in-process rollout, messages the rogue sent)."""
     sc = Scenario(8, 2)
-    spec = RunSpec(sc, ticks, str(policy_mod.shipped_path(2)), seed=3, key_file=key_file)
+    spec = RunSpec(
+        sc, ticks, str(policy_mod.shipped_path(2)), seed=3, key_file=key_file, wait_s=wait_s
+    )
     rogue = Rogue(Keys(spec.swarm), sc.n_robots)
     try:
         res = launch(spec, tmp_path / "run", progress=False, plots=False, on_poll=rogue)
@@ -129,7 +131,7 @@ def test_forged_and_garbage_messages_are_never_obeyed(tmp_path):
 
 def test_without_a_key_the_same_rogue_takes_over(tmp_path):
     """The attack is real: with no swarm key the forged messages are obeyed."""
-    _, worst, _ = attacked_run(tmp_path, None, ticks=60)
+    _, worst, _ = attacked_run(tmp_path, None, ticks=20, wait_s=1.0)
     assert worst > 0.1
 
 
