@@ -76,14 +76,17 @@ class _Latest:
         with self.cond:
             return self.newest, self.payloads.get(self.newest)
 
-    def wait_for(self, tick: int, timeout_s: float) -> bytes | None:
+    def wait_for(self, tick: int, timeout_s: float, abandon=None) -> bytes | None:
+        """The payload of `tick`, or None at the deadline, once a newer tick is here, or (polled
+        every 5 ms) once abandon() is true: the round is over, waiting longer only makes the
+        next one late too."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while tick not in self.payloads:
                 left = deadline - time.monotonic()
-                if left <= 0 or self.newest > tick:
+                if left <= 0 or self.newest > tick or (abandon is not None and abandon()):
                     return self.payloads.get(tick)
-                self.cond.wait(left)
+                self.cond.wait(left if abandon is None else min(left, 0.005))
             return self.payloads.pop(tick)
 
 
@@ -122,6 +125,8 @@ class LockstepAgent:
         settings: LoopSettings,
         direct_roster: set[int] | None = None,
         signer: msg.Signer | None = None,
+        announce: bool = True,
+        silent=None,
     ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
         self.signer = signer  # with a swarm key: only authenticated messages are used
@@ -167,7 +172,10 @@ class LockstepAgent:
         self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
         self.pub_cmd = session.declare_publisher(keys.robot("cmd", self.id), **qos)
         self.pub_status = session.declare_publisher(keys.robot("status", self.id))
-        self.token = session.liveliness().declare_token(keys.robot("alive", self.id))
+        # Liveliness: at once, or (a restarted agent) when it has joined the run, so that the
+        # sim server does not wait for it before it can answer.
+        self.token = self._announce() if announce else None
+        self.silent = silent or (lambda tick: False)  # a freeze fault: alive but silent
 
     def _header(self, tick: int) -> msg.Header:
         self.seq += 1
@@ -186,8 +194,12 @@ class LockstepAgent:
         status = msg.Status(self._header(tick), state, dict(self.counters))
         self.pub_status.put(msg.seal(msg.encode(status), self.signer))
 
-    def run(self, max_ticks: int | None = None) -> None:
-        tick = 0
+    def _announce(self):
+        return self.session.liveliness().declare_token(self.keys.robot("alive", self.id))
+
+    def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
+        """Lockstep from start_tick (a restarted agent: the tick it rejoins at) to max_ticks."""
+        tick = start_tick
         dim = self.core.dim
         s = self.settings
         watchdog_s = s.watchdog_override_s or s.watchdog_ticks * s.dt_s  # stale pose age
@@ -195,17 +207,21 @@ class LockstepAgent:
         braking = False
         while not self.stop.is_set() and (max_ticks is None or tick < max_ticks):
             # Wait in slices of the watchdog period, so a stale pose brakes within it.
-            wait = watchdog_s if tick > 0 else s.first_wait_s
+            wait = watchdog_s if tick > start_tick else s.first_wait_s
             payload = self.mocap.wait_for(tick, wait)
             if payload is None:
                 if self.mocap.newest > tick:  # we fell behind: join the newest tick
                     tick = self.mocap.newest
                     continue
-                if tick > 0 and time.monotonic() - last_pose_at >= watchdog_s and not braking:
+                if (
+                    self.last_pose_tick >= 0
+                    and time.monotonic() - last_pose_at >= watchdog_s
+                    and not braking
+                ):
                     self.counters["watchdog"] += 1
                     self.brake(tick, self.vel_est)
                     braking = True
-                if tick > 0 and time.monotonic() - last_pose_at > s.gone_s:
+                if self.last_pose_tick >= 0 and time.monotonic() - last_pose_at > s.gone_s:
                     return  # no pose for so long that the run is gone: leave (bounded)
                 continue
             pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=dim)
@@ -214,6 +230,13 @@ class LockstepAgent:
                 continue
             if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
                 self._count("replayed")
+                continue
+            if self.token is None:
+                self.token = self._announce()
+            if self.silent(tick):  # frozen: it hears its pose and says nothing
+                self._count("silent_ticks")
+                last_pose_at = time.monotonic()  # and its watchdog does not speak either
+                tick += 1
                 continue
             last_pose_at, braking = time.monotonic(), False
             pos, vel = pose.pos, pose.vel
@@ -226,7 +249,14 @@ class LockstepAgent:
             tx = msg.Tx(self._header(tick), self.core.group, pos, vel, blocks, group_blocks)
             self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
             if self.roster is None:
-                peers = self._peers(self.rx.wait_for(tick, s.wait_s), tick)
+                # Stop waiting for this tick's bundle once the next pose is here: the sim server
+                # has moved on, and a late command would only make the next round late as well.
+                bundle = self.rx.wait_for(tick, s.wait_s, abandon=self._round_over(tick))
+                if bundle is None and self.mocap.newest > tick:
+                    self._count("late_rounds")
+                    tick = self.mocap.newest
+                    continue
+                peers = self._peers(bundle, tick)
             else:
                 heard = self.heard.wait_all(tick, self._live_peers, s.wait_s)
                 heard.pop(self.id, None)
@@ -237,6 +267,9 @@ class LockstepAgent:
             if tick % s.status_every == 0:
                 self._status(tick, "braking" if braking else "running")
             tick += 1
+
+    def _round_over(self, tick: int):
+        return lambda: self.mocap.newest > tick
 
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
@@ -299,7 +332,8 @@ class LockstepAgent:
         # Liveliness is not ordered with data: a token withdrawn at once can overtake the last
         # command, and the sim server would stop waiting for it. Give the data a head start.
         time.sleep(self.settings.linger_s)
-        self.token.undeclare()
+        if self.token is not None:
+            self.token.undeclare()
         for sub in self.subs:
             sub.undeclare()
         if self.roster is not None:
@@ -329,7 +363,9 @@ class RealtimeAgent(LockstepAgent):
         if len(bucket) < 20_000:  # bounded: a long run keeps its first 20k of each
             bucket.extend(values)
 
-    def run(self, max_ticks: int | None = None) -> None:
+    def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
+        """Until max_ticks poses are handled; start_tick is for the lockstep signature (a
+        realtime agent always joins at the freshest pose)."""
         s = self.settings
         period = 1.0 / s.rate_hz
         watchdog_s = s.watchdog_ticks * period
@@ -540,6 +576,23 @@ class LatestBySender:
         now = time.monotonic()
         with self.lock:
             return {k: p for k, (at, p) in self.latest.items() if now - at <= max_age_s}
+
+
+def follow_truth(inbox: TickInbox, ticks: int, stop: threading.Event, idle_s: float = 80.0):
+    """Each new truth (tick, payload) as the sim server publishes them, newest first when some
+    were missed, until its last tick, a stop, or idle_s without one. The coordinator and the
+    radio follow the sim server's clock this way rather than counting ticks themselves: a
+    process that times out on a late truth and steps to the next tick would stay one tick out
+    of phase with the sim server for the rest of the run."""
+    last, quiet_since = -1, time.monotonic()
+    while not stop.is_set() and last < ticks - 1:
+        tick, got = inbox.wait_newer(last, 0.1)
+        if not got:
+            if time.monotonic() - quiet_since > idle_s:
+                return
+            continue
+        last, quiet_since = tick, time.monotonic()
+        yield tick, got.get(msg.SIM_SERVER, b"")
 
 
 class LiveRobots:

@@ -13,7 +13,7 @@ import zenoh
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import TickInbox
+from agent.runtime import TickInbox, follow_truth
 
 
 class Coordinator:
@@ -26,8 +26,12 @@ class Coordinator:
         noise_m: float = 0.0,
         seed: int = 0,
         signer: msg.Signer | None = None,
+        plan=None,
     ):
-        self.signer = signer
+        from sim.faults import Plan
+
+        self.signer, self.plan = signer, plan or Plan()
+        self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.rng = np.random.default_rng(seed)
         self.truth = TickInbox()
@@ -45,25 +49,20 @@ class Coordinator:
     def run(
         self, ticks: int, wait_s: float, first_wait_s: float = 60.0, realtime: bool = False
     ) -> None:
-        """Lockstep: every tick in turn. Realtime: whatever truth is newest, as it comes."""
-        t = -1
-        for n in range(ticks):
-            if self.stop.is_set():
-                return
-            wait = first_wait_s if n == 0 else wait_s
-            if realtime:
-                t, got = self.truth.wait_newer(t, wait)
-            else:
-                t, got = n, self.truth.wait_all(n, {msg.SIM_SERVER}, wait)
-            if realtime and not got and n > 0:
-                return  # the sim server has stopped
-            truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
+        """Mocap for every truth the sim server publishes, as it comes (lockstep or realtime)."""
+        for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
+            truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is None:
                 continue
-            pos = truth.pos
-            if self.noise_m > 0:
-                pos = pos + self.rng.normal(scale=self.noise_m, size=pos.shape)
+            pos = truth.pos.copy()
             for i in range(self.n):
+                noise = self.plan.mocap_noise_m(i, t, self.noise_m)
+                if noise > 0:
+                    pos[i] += self.rng.normal(scale=noise, size=self.dim)
+            for i in range(self.n):
+                if self.plan.mocap_dropped(i, t):  # a lost marker: no pose for this robot
+                    self.dropped_poses += 1
+                    continue
                 self.seq += 1
                 header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq)
                 mocap = msg.encode(msg.Mocap(header, pos[i], truth.vel[i]))

@@ -363,6 +363,14 @@ def run_launch(args: argparse.Namespace) -> int:
         f" ({timing}) | success {s['success_rate']:.0%},"
         f" components {s['final']['components']:.0f} | missed commands {rt['missed_commands']}"
     )
+    if spec.faults or spec.radio_loss:
+        last = rt.get("last_command_tick", [])
+        lost = [r for r, t in enumerate(last) if t < rt["ticks"] - 1]
+        print(
+            f"faults: {len(spec.faults)} in the plan | robots lost: {lost or 'none'}"
+            f" | deliveries dropped by the radio: {rt.get('radio', {}).get('lost', 0)}"
+            f" | replayed commands refused: {rt.get('replayed_commands', 0)}"
+        )
     print(f"wrote {out}/: result.json, metrics.png, snapshots.png, swarm.gif, trajectory.npz")
     return 0
 

@@ -138,6 +138,7 @@ def _report(
         },
         "estimator": spec.estimator,
         "mocap_noise_m": spec.mocap_noise_m,
+        "faults": spec.plan.records(),
         "wall_s": round(wall_s, 2),
         "runtime": stats,
     }

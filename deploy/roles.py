@@ -10,7 +10,9 @@ import contextlib
 import json
 import os
 import signal
+import sys
 import threading
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +70,7 @@ def run_coordinator(spec: RunSpec, connect: str) -> int:
         spec,
         connect,
         lambda s, k: Coordinator(
-            s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed, _signer(spec)
+            s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed, _signer(spec), spec.plan
         ),
     )
 
@@ -89,6 +91,7 @@ def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
             spec.radio_seed,
             realtime=spec.clock == "realtime",
             signer=_signer(spec),
+            plan=spec.plan,
         )
 
     radios = []
@@ -123,7 +126,7 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
     return 0
 
 
-def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session):
+def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick: int = 0):
     """The lockstep or realtime loop of one robot's agent, as the spec says."""
     from agent.core import AgentCore
     from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
@@ -152,6 +155,8 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session):
         settings,
         direct_roster=roster,
         signer=_signer(spec),
+        announce=start_tick == 0,
+        silent=lambda tick: spec.plan.silent(robot, tick),
         **extra,
     )
 
@@ -173,38 +178,62 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     return 0
 
 
+RESTART_EXIT = 75  # a child that ends a segment for a restart fault
+
+
+def _segments(spec: RunSpec, robot: int) -> list[tuple[int, int]]:
+    """The (start_tick, stop_tick) runs of a robot's agent processes: one, or one more per
+    restart fault (the agent crashes at at_tick and a new process rejoins at until_tick)."""
+    out, start = [], 0
+    for f in spec.plan.restarts(robot):
+        out.append((start, f.at_tick))
+        start = f.until_tick if f.until_tick is not None else f.at_tick + 1
+    out.append((start, spec.ticks))
+    return [seg for seg in out if seg[0] < seg[1]]
+
+
 def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     """The fork server: load torch and the policy once, then one child process per robot, each
-    with its own Zenoh session opened after the fork."""
+    with its own Zenoh session opened after the fork; a restart fault forks the robot anew."""
     from agent import policy as policy_mod
 
     sc = spec.scenario
     pol = policy_mod.load(spec.policy, dim=sc.dim)
-    children: list[int] = []
-    for robot in range(sc.n_robots):
+
+    def spawn(robot: int, segment: int) -> int:
+        start, stop_tick = _segments(spec, robot)[segment]
+        last = segment == len(_segments(spec, robot)) - 1
         pid = os.fork()
-        if pid == 0:  # the agent of one robot
-            code = 1
-            try:
-                stop = _stop_event()
-                with open_session(ZenohSettings(connect=(connect,))) as session:
-                    agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session)
-                    agent.stop = stop
-                    kill_at = spec.kill_tick(robot)
-                    if kill_at is not None:  # fault plan: crash at that tick, no clean shutdown
-                        agent.run(max_ticks=min(kill_at, spec.ticks))
-                        os._exit(9)
-                    try:
-                        agent.run(max_ticks=spec.ticks)
-                    finally:
-                        agent.close()
-                    if spec.clock == "realtime":  # timing samples for the run's stats
-                        (out / "agents").mkdir(exist_ok=True)
-                        np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
-                code = 0
-            finally:
-                os._exit(code)
-        children.append(pid)
+        if pid:
+            return pid
+        code = 1  # the agent of one robot, in the child
+        try:
+            stop = _stop_event()
+            with open_session(ZenohSettings(connect=(connect,))) as session:
+                agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start)
+                agent.stop = stop
+                kill_at = spec.kill_tick(robot)
+                if kill_at is not None:  # fault plan: crash at that tick, no clean shutdown
+                    agent.run(max_ticks=min(kill_at, stop_tick), start_tick=start)
+                    os._exit(9)
+                if not last:  # a restart fault: crash at stop_tick, a new process follows
+                    agent.run(max_ticks=stop_tick, start_tick=start)
+                    os._exit(RESTART_EXIT)
+                try:
+                    agent.run(max_ticks=stop_tick, start_tick=start)
+                finally:
+                    agent.close()
+                if spec.clock == "realtime":  # timing samples for the run's stats
+                    (out / "agents").mkdir(exist_ok=True)
+                    np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
+            code = 0
+        except BaseException:  # the child's traceback to the log, then the exit code
+            traceback.print_exc()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+    children = {spawn(robot, 0): (robot, 0) for robot in range(sc.n_robots)}
 
     def forward(signum, _frame):
         for child in children:
@@ -214,7 +243,12 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     signal.signal(signal.SIGTERM, forward)
     signal.signal(signal.SIGINT, forward)
     worst = 0
-    for child in children:
-        _, status = os.waitpid(child, 0)
-        worst = max(worst, os.waitstatus_to_exitcode(status) != 0)
+    while children:  # bounded: every robot has finitely many segments
+        pid, status = os.waitpid(-1, 0)
+        robot, segment = children.pop(pid, (None, None))
+        code = os.waitstatus_to_exitcode(status)
+        if robot is not None and code == RESTART_EXIT:
+            children[spawn(robot, segment + 1)] = (robot, segment + 1)
+        else:
+            worst = max(worst, code != 0)
     return int(worst)

@@ -17,7 +17,8 @@ import zenoh
 
 from agent import messages as msg
 from agent.keys import Keys
-from agent.runtime import LatestBySender, LiveRobots, TickInbox
+from agent.runtime import LatestBySender, LiveRobots, TickInbox, follow_truth
+from sim.faults import Plan
 
 
 class Radio:
@@ -32,8 +33,9 @@ class Radio:
         seed: int = 0,
         realtime: bool = False,
         signer: msg.Signer | None = None,
+        plan: Plan | None = None,
     ):
-        self.signer = signer
+        self.signer, self.plan = signer, plan or Plan()
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
         self.delay_ticks, self.loss = delay_ticks, loss
         self.rng = np.random.default_rng(seed)
@@ -58,19 +60,32 @@ class Radio:
         self.lost = 0
 
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
+        """Lockstep: for each truth the sim server publishes, the tx of that tick (waited for
+        half the round's deadline at most: a silent agent must not make every bundle, and so
+        every command, miss the sim server's deadline), delivered after the delay."""
         everyone = set(range(self.n))
         history: dict[int, dict[int, bytes]] = {}  # tick -> sender -> tx payload
-        for t in range(ticks):
-            if self.stop.is_set():
-                return
-            got = self.truth.wait_all(t, {msg.SIM_SERVER}, first_wait_s if t == 0 else wait_s)
-            truth, _ = msg.decode(got.get(msg.SIM_SERVER, b""), "truth", sender=msg.SIM_SERVER)
-            history[t] = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s)
-            sent = history.pop(t - self.delay_ticks, {})
-            for old in [k for k in history if k < t - self.delay_ticks]:
+        for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
+            truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+            history[t] = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s / 2)
+            delay = self.plan.delay_ticks(t, self.delay_ticks)
+            sent = history.get(t - delay, {})
+            for old in [k for k in history if k < t - 16]:  # the longest delay a plan may ask
                 del history[old]
             if truth is not None:
                 self._deliver(t, truth, sent)
+
+    def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
+        """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
+        max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
+        arrived or half a period has passed. No added delay: the network's own is the delay."""
+        for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=60.0):
+            arrived = time.monotonic()
+            truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+            if truth is not None:
+                live = len(self.live.expected(set(range(self.n))))
+                self.latest.wait_count_since(arrived, live, 0.5 * period)
+                self._deliver(t, truth, self.latest.fresh(max_age_s))
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
         """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)."""
@@ -79,33 +94,19 @@ class Radio:
         np.fill_diagonal(near, False)
         senders = sorted(j for j in sent if 0 <= j < self.n)
         heard = near.copy()
-        if self.loss > 0:
-            heard &= self.rng.random(near.shape) >= self.loss
-            self.lost += int((near & ~heard)[:, senders].sum())
+        cut = self.plan.cut_links(t, self.n)
+        if cut is not None:  # a partition: the two sides do not hear each other
+            heard &= ~cut
+        loss = self.plan.loss_rate(t, self.loss)
+        if loss > 0:
+            heard &= self.rng.random(near.shape) >= loss
+        self.lost += int((near & ~heard)[:, senders].sum())
         for i in range(self.n):
             peers = tuple(sent[j] for j in senders if heard[i, j])
             self.seq += 1
             header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
             self.pubs[i].put(msg.seal(msg.encode(msg.Rx(header, peers)), self.signer))
             self.delivered += len(peers)
-
-    def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
-        """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
-        max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
-        arrived or half a period has passed. No added delay: the network's own is the delay."""
-        t = -1
-        for n in range(ticks):
-            if self.stop.is_set():
-                return
-            t, got = self.truth.wait_newer(t, 60.0 if n == 0 else wait_s)
-            arrived = time.monotonic()
-            if not got:
-                return  # the sim server has stopped
-            truth, _ = msg.decode(got[msg.SIM_SERVER], "truth", sender=msg.SIM_SERVER)
-            if truth is not None:
-                live = len(self.live.expected(set(range(self.n))))
-                self.latest.wait_count_since(arrived, live, 0.5 * period)
-                self._deliver(t, truth, self.latest.fresh(max_age_s))
 
     def close(self) -> None:
         self.live.close()

@@ -54,6 +54,8 @@ class SimServer:
         self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
         self.round_s: list[float] = []
         self.seq0 = msg.first_seq()
+        self.missed_by_robot = [0] * spec.scenario.n_robots
+        self.last_cmd_tick = {r: -1 for r in range(spec.scenario.n_robots)}
         self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
 
     def run(self, progress: bool = False) -> dict:
@@ -66,6 +68,9 @@ class SimServer:
         first_round_at = time.monotonic()
         for t in range(spec.ticks):
             if self.stop.is_set():
+                break
+            stall = spec.plan.stall_s(t)
+            if stall > 0 and self.stop.wait(stall):  # a clock stall: the sim pauses
                 break
             started = time.monotonic()
             header = msg.Header(msg.SIM_SERVER, t, started, self.seq0 + t)
@@ -82,6 +87,9 @@ class SimServer:
                     u[robot] = accel
             missing = self.ids - got.keys()
             self.misses += len(missing)
+            for r in missing:
+                self.missed_by_robot[r] += 1
+            self.last_cmd_tick.update({r: t for r in got if r in self.last_cmd_tick})
             self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
@@ -95,6 +103,8 @@ class SimServer:
             "missed_commands": self.misses,
             "missed_first": self.missed_first,
             "replayed_commands": self.guard.rejected,
+            "missed_by_robot": self.missed_by_robot,
+            "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
             "ticks": len(self.round_s),
             "first_round_at": first_round_at,

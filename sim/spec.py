@@ -10,10 +10,10 @@ import numpy as np
 
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
+from sim.faults import Plan, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
 SPEC_SCHEMA = 1
-FAULT_KINDS = ("kill",)  # issue 5 adds the rest of the taxonomy
 RADIO_MODES = ("radio", "direct")
 CLOCKS = ("lockstep", "realtime")
 
@@ -28,8 +28,8 @@ class RunSpec:
     inits: str | None = None
     trial: int = 0  # which sample of the inits file
     wait_s: float = 5.0  # lockstep deadline per message round
-    # Fault plan: e.g. ({"kind": "kill", "at_tick": 50, "robots": [2]},). A killed agent
-    # crashes at that tick (no clean shutdown); its robot brakes, the others carry on.
+    # Fault plan (sim/faults.py), e.g. ({"kind": "kill", "at_tick": 50, "robots": [2]},);
+    # parsed into self.plan.
     faults: tuple = ()
     # The simulated radio: "radio" (a radio process enforces R, delay and loss) or "direct"
     # (no radio: agents subscribe to every tx and keep the peers within R themselves).
@@ -84,24 +84,11 @@ class RunSpec:
             )
         if not self.mocap_noise_m >= 0.0:
             raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
-        for i, fault in enumerate(self.faults):
-            where = f"faults[{i}]"
-            if not isinstance(fault, dict) or fault.get("kind") not in FAULT_KINDS:
-                raise ConfigError(f"{where}: kind must be one of {FAULT_KINDS}, got {fault!r}")
-            tick = fault.get("at_tick")
-            if not isinstance(tick, int) or isinstance(tick, bool) or tick < 0:
-                raise ConfigError(f"{where}: at_tick {tick!r} must be a tick number")
-            robots = fault.get("robots")
-            n = self.scenario.n_robots
-            if not isinstance(robots, list) or not all(
-                isinstance(r, int) and 0 <= r < n for r in robots
-            ):
-                raise ConfigError(f"{where}: robots {robots!r} must be ids in 0..{n - 1}")
+        object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     def kill_tick(self, robot: int) -> int | None:
         """The tick at which this robot's agent is killed by the fault plan, if any."""
-        ticks = [f["at_tick"] for f in self.faults if f["kind"] == "kill" and robot in f["robots"]]
-        return min(ticks) if ticks else None
+        return self.plan.kill_tick(robot)
 
     def initial_positions(self) -> np.ndarray:
         """(N, D) initial positions of this run."""

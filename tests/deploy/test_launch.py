@@ -175,3 +175,38 @@ def test_realtime_needs_the_matching_integration_step():
 
     with pytest.raises(ConfigError, match=r"needs dt_s = 0\.02"):
         RunSpec(Scenario(8, 2), 10, "p.pt", clock="realtime", rate_hz=50.0)
+
+
+def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_path):
+    """Restart (the agent rejoins with empty blocks), freeze (alive but silent: the rounds
+    wait out their deadline and go on), partition that heals, mocap dropout (the robot brakes
+    and resumes), a clock stall: the swarm still segregates, and result.json says what
+    happened."""
+    faults = (
+        {"kind": "restart", "at_tick": 100, "until_tick": 130, "robots": [4]},
+        {"kind": "freeze", "at_tick": 150, "until_tick": 170, "robots": [5]},
+        {
+            "kind": "radio_partition",
+            "at_tick": 200,
+            "until_tick": 260,
+            "robots": [0, 1, 2, 3, 4, 5],
+        },
+        {"kind": "mocap_dropout", "at_tick": 300, "until_tick": 320, "robots": [2]},
+        {"kind": "clock_stall", "at_tick": 350, "stall_s": 0.5},
+    )
+    spec = spec12(500, wait_s=0.3, faults=faults)
+    res = launch(spec, tmp_path, progress=False, plots=False)
+    rt = res["runtime"]
+    missed = rt["missed_by_robot"]
+    assert 28 <= missed[4] <= 32  # down from 100 to 130, then back
+    assert 18 <= missed[5] <= 21 and 18 <= missed[2] <= 21  # frozen; pose-less (brakes)
+    assert sum(missed) - missed[2] - missed[4] - missed[5] <= 3  # the others kept going
+    assert all(t == 499 for t in rt["last_command_tick"])  # everyone commands at the end
+    assert rt["radio"]["lost"] > 0  # the partition cut links
+    traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
+    step = np.linalg.norm(np.diff(traj[:, 2], axis=0), axis=1)
+    assert step[310:320].max() < step[295:300].max()  # robot 2 braked without its pose
+    assert res["result"]["summary"]["success_rate"] == 1.0
+    kinds = [f["kind"] for f in res["result"]["config"]["faults"]]
+    assert kinds == ["restart", "freeze", "radio_partition", "mocap_dropout", "clock_stall"]
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
