@@ -58,6 +58,16 @@ class Keys:
     def faults(self) -> str:
         return f"{self.prefix}/fault/**"
 
+    @property
+    def fault_inject(self) -> str:
+        """The sim server's queryable: `zenswarm fault` asks it to inject a fault."""
+        return f"{self.prefix}/fault/inject"
+
+    @property
+    def fault_active(self) -> str:
+        """The live faults (JSON list), republished by the sim server on every change."""
+        return f"{self.prefix}/fault/active"
+
     def robot_id(self, key: str, topic: str) -> int | None:
         """The id in a key of `topic`, or None if the key is not one (never raises)."""
         head = f"{self.prefix}/{topic}/"

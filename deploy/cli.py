@@ -139,6 +139,30 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
     ag.add_argument("--mode", choices=["client", "peer"], help="Zenoh mode (default: client)")
 
+    fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
+    fa.add_argument(
+        "kind",
+        choices=[
+            "freeze",
+            "radio_loss",
+            "radio_delay",
+            "radio_partition",
+            "mocap_dropout",
+            "mocap_noise",
+            "clock_stall",
+        ],
+    )
+    fa.add_argument("--robots", type=int, nargs="*", default=[], help="default: all robots")
+    fa.add_argument("--for-ticks", type=_positive_int, help="default: to the end of the run")
+    fa.add_argument("--rate", type=float, help="radio_loss: loss rate in [0, 1)")
+    fa.add_argument("--ticks", type=int, help="radio_delay: delay [ticks]")
+    fa.add_argument("--noise-m", type=float, help="mocap_noise: one sigma [m]")
+    fa.add_argument("--stall-s", type=float, help="clock_stall: how long [s]")
+    fa.add_argument("--swarm", default="default", help="the swarm's name")
+    fa.add_argument("--connect", required=True, help="a Zenoh endpoint of the swarm's network")
+    fa.add_argument("--key-file", type=Path, help="the swarm key file, if the swarm has one")
+    fa.add_argument("--wait", type=float, default=20.0, help="how long to wait for an answer [s]")
+
     r = sub.add_parser("router", help="(internal) a Zenoh router for a run")
     r.add_argument("--listen", required=True)
     for role in ("coordinator", "radio", "agents", "sim-server"):
@@ -400,6 +424,41 @@ def run_agent(args: argparse.Namespace) -> int:
     return roles.run_one_agent(spec, args.id, group, zenoh)
 
 
+def run_fault(args: argparse.Namespace) -> int:
+    """Ask a running swarm's sim server to inject a fault at its next tick; print its answer."""
+    import json
+
+    from agent import messages
+    from agent.keys import Keys
+    from agent.transport import ZenohSettings, open_session
+
+    request: dict = {"kind": args.kind, "robots": args.robots}
+    if args.for_ticks:
+        request["for_ticks"] = args.for_ticks
+    for flag, name in (("rate", "rate"), ("ticks", "ticks"), ("noise_m", "noise_m")):
+        if getattr(args, flag) is not None:
+            request[name] = getattr(args, flag)
+    if args.stall_s is not None:
+        request["stall_s"] = args.stall_s
+    signer = messages.Signer.from_environment(str(args.key_file) if args.key_file else None)
+    payload = messages.seal(json.dumps(request).encode(), signer)
+    keys = Keys(args.swarm)
+    deadline = time.monotonic() + args.wait
+    with open_session(ZenohSettings(connect=(args.connect,))) as session:
+        while True:  # until the sim server answers, or the deadline (it may still be starting)
+            for reply in session.get(keys.fault_inject, payload=payload, timeout=5.0):
+                if reply.ok is not None:
+                    print(bytes(reply.ok.payload.to_bytes()).decode())
+                    return 0
+                print(bytes(reply.err.payload.to_bytes()).decode(), file=sys.stderr)
+                return 2
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+    print(f"zenswarm fault: no sim server of swarm {args.swarm!r} answered", file=sys.stderr)
+    return 3
+
+
 def run_role(args: argparse.Namespace) -> int:
     from deploy import roles
     from sim.spec import RunSpec
@@ -449,6 +508,7 @@ COMMANDS = {
     "launch": run_launch,
     "demo": run_demo,
     "agent": run_agent,
+    "fault": run_fault,
     **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},
 }
 

@@ -10,9 +10,12 @@ spec.json, logs/, trajectory.npz, result.json (foundation schema plus runtime st
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,6 +36,24 @@ def _port_open(port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.2)
         return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM to the launcher ends the run like Ctrl-C: the process group stops everything it
+    started (Python's default SIGTERM would leave them running)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def launch(
@@ -58,7 +79,7 @@ def launch(
     common = ["--spec", str(spec_path), "--connect", endpoint]
     started = time.monotonic()
     budget_s = 90.0 + spec.ticks * spec.wait_s
-    with ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
+    with _terminate_as_interrupt(), ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
         group.start("router", [*cli, "router", "--listen", endpoint])
         if not wait_until(lambda: _port_open(port), 20.0):
             raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
@@ -138,7 +159,7 @@ def _report(
         },
         "estimator": spec.estimator,
         "mocap_noise_m": spec.mocap_noise_m,
-        "faults": spec.plan.records(),
+        "faults": spec.plan.records() + stats.get("live_faults", []),
         "wall_s": round(wall_s, 2),
         "runtime": stats,
     }

@@ -37,6 +37,15 @@ def run_router(listen: str) -> int:
     return 0
 
 
+def _live_plan(spec: RunSpec, session, keys):
+    """The run's fault plan, following the live faults the sim server announces."""
+    from sim.faults import LivePlan
+
+    plan = LivePlan(spec.plan.faults, spec.scenario.n_robots)
+    plan.subscription = plan.follow(session, keys, _signer(spec))
+    return plan
+
+
 def _signer(spec: RunSpec):
     from agent.messages import Signer
 
@@ -70,7 +79,14 @@ def run_coordinator(spec: RunSpec, connect: str) -> int:
         spec,
         connect,
         lambda s, k: Coordinator(
-            s, k, sc.n_robots, sc.dim, spec.mocap_noise_m, spec.seed, _signer(spec), spec.plan
+            s,
+            k,
+            sc.n_robots,
+            sc.dim,
+            spec.mocap_noise_m,
+            spec.seed,
+            _signer(spec),
+            _live_plan(spec, s, k),
         ),
     )
 
@@ -91,7 +107,7 @@ def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
             spec.radio_seed,
             realtime=spec.clock == "realtime",
             signer=_signer(spec),
-            plan=spec.plan,
+            plan=_live_plan(spec, session, keys),
         )
 
     radios = []
@@ -148,6 +164,7 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick:
         rate_hz=spec.rate_hz,
     )
     roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
+    plan = _live_plan(spec, session, Keys(spec.swarm))
     return loop(
         core,
         session,
@@ -156,7 +173,7 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick:
         direct_roster=roster,
         signer=_signer(spec),
         announce=start_tick == 0,
-        silent=lambda tick: spec.plan.silent(robot, tick),
+        silent=lambda tick: plan.silent(robot, tick),
         **extra,
     )
 

@@ -180,3 +180,53 @@ class Plan:
 
     def records(self) -> list[dict]:
         return [f.record() for f in self.faults]
+
+
+class LivePlan(Plan):
+    """A plan that grows while a swarm runs: `zenswarm fault` asks the sim server, which
+    validates the fault, places it at the next tick and republishes the live list on
+    `fault/active`; every process follows that key (`follow`)."""
+
+    def __init__(self, faults: tuple[Fault, ...], n_robots: int) -> None:
+        super().__init__(faults)
+        self.base, self.n_robots = faults, n_robots
+        self.live: list[dict] = []
+
+    def add(self, request: dict, next_tick: int) -> dict:
+        """Validate a request ({kind, robots?, for_ticks?, rate|ticks|noise_m|stall_s?}) and
+        place it at next_tick; returns its record. Raises ConfigError naming the field."""
+        if not isinstance(request, dict):
+            raise ConfigError(f"fault: {request!r} is not a JSON object")
+        item = {k: v for k, v in request.items() if k != "for_ticks"}
+        item["at_tick"] = next_tick
+        span = request.get("for_ticks")
+        if span is not None:
+            if not _tick(span) or span < 1:
+                raise ConfigError(f"fault: for_ticks {span!r} must be a positive tick count")
+            item["until_tick"] = next_tick + span
+        if item.get("kind") in (FaultKind.RESTART, FaultKind.KILL):
+            raise ConfigError(f"fault: {item['kind']} is plan-only for now (the fork server)")
+        (fault,) = parse([item], self.n_robots)
+        self.set_live([*self.live, fault.record()])
+        return fault.record()
+
+    def set_live(self, records: list[dict]) -> None:
+        items = [{k: v for k, v in r.items() if v is not None} for r in records]
+        self.live = records
+        self.faults = self.base + parse(items, self.n_robots)
+
+    def follow(self, session, keys, signer=None) -> object:
+        """Subscribe to the live list (a callback that only replaces the plan's tuple). With a
+        swarm key only the sim server's signed lists count."""
+        import contextlib
+        import json
+
+        from agent.messages import open_sealed
+
+        def on_sample(sample) -> None:
+            body = open_sealed(bytes(sample.payload.to_bytes()), signer)
+            with contextlib.suppress(ValueError, ConfigError, TypeError, AttributeError):
+                if body is not None:
+                    self.set_live(json.loads(body))
+
+        return session.declare_subscriber(keys.fault_active, on_sample)

@@ -7,6 +7,7 @@ counted. It records the trajectory for the run directory.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -15,9 +16,11 @@ import zenoh
 from tqdm import tqdm
 
 from agent import messages as msg
+from agent.errors import ConfigError
 from agent.keys import Keys
 from agent.runtime import LatestBySender, LiveRobots, TickInbox
 from sim.dynamics import point_mass
+from sim.faults import LivePlan
 from sim.spec import RunSpec
 
 
@@ -49,6 +52,12 @@ class SimServer:
             self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
         )
         self.live = LiveRobots(session, self.keys)
+        # Live fault injection (`zenswarm fault`): the request is checked and placed at the next
+        # tick here, then every process follows `fault/active`.
+        self.plan = LivePlan(spec.plan.faults, spec.scenario.n_robots)
+        self.tick = 0
+        self.pub_faults = session.declare_publisher(self.keys.fault_active)
+        self.queryable = session.declare_queryable(self.keys.fault_inject, self._on_fault)
         self.stop = threading.Event()
         self.misses = 0
         self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
@@ -69,7 +78,8 @@ class SimServer:
         for t in range(spec.ticks):
             if self.stop.is_set():
                 break
-            stall = spec.plan.stall_s(t)
+            self.tick = t
+            stall = self.plan.stall_s(t)
             if stall > 0 and self.stop.wait(stall):  # a clock stall: the sim pauses
                 break
             started = time.monotonic()
@@ -104,6 +114,7 @@ class SimServer:
             "missed_first": self.missed_first,
             "replayed_commands": self.guard.rejected,
             "missed_by_robot": self.missed_by_robot,
+            "live_faults": self.plan.live,
             "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
             "ticks": len(self.round_s),
@@ -112,6 +123,20 @@ class SimServer:
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
+
+    def _on_fault(self, query) -> None:
+        """Answer a fault request (JSON, signed with a swarm key) with what was done."""
+        raw = bytes(query.payload.to_bytes()) if query.payload is not None else b""
+        body = msg.open_sealed(raw, self.signer)
+        try:
+            if body is None:
+                raise ConfigError("fault: the request is not signed with the swarm key")
+            record = self.plan.add(json.loads(body), self.tick + 1)
+        except (ConfigError, ValueError) as exc:
+            query.reply_err(json.dumps({"error": str(exc)}))
+            return
+        self.pub_faults.put(msg.seal(json.dumps(self.plan.live).encode(), self.signer))
+        query.reply(self.keys.fault_inject, json.dumps({"applied": record}))
 
     def _command(self, robot: int, payload: bytes, tick: int | None = None):
         """The acceleration a command payload gives, or None: bad, of another tick, from no
@@ -179,5 +204,6 @@ class SimServer:
         }
 
     def close(self) -> None:
+        self.queryable.undeclare()
         self.live.close()
         self.sub.undeclare()

@@ -111,10 +111,12 @@ def test_velocity_from_the_kalman_filter_still_reaches_the_task(tmp_path):
     assert res["runtime"]["missed_commands"] == 0
 
 
-def test_ctrl_c_stops_every_process_of_the_run(tmp_path):
-    """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does): it exits 130 and every process
-    it started, agents included, is gone. Processes are found by PID (descendants), never by
-    name, and whatever a failure leaves behind is killed by PID in the finalizer."""
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
+    """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does) or SIGTERM (a supervisor): it
+    exits 130 and every process it started, agents included, is gone. Processes are found by
+    PID (descendants), never by name, and whatever a failure leaves behind is killed by PID in
+    the finalizer."""
     import signal
     import subprocess
     import sys
@@ -141,7 +143,7 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path):
         assert len(seen) >= 13, f"the run did not start: {len(seen)} processes"
         time.sleep(1.0)
         seen |= set(launcher.children(recursive=True))
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, sig))
         assert proc.wait(timeout=60) == 130
         assert b"interrupted" in proc.stderr.read()
         _, alive = psutil.wait_procs(list(seen), timeout=10)
@@ -210,3 +212,51 @@ def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_pat
     kinds = [f["kind"] for f in res["result"]["config"]["faults"]]
     assert kinds == ["restart", "freeze", "radio_partition", "mocap_dropout", "clock_stall"]
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
+def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
+    """`zenswarm fault` while the swarm runs: the sim server answers with the fault placed at
+    its next tick, the coordinator drops robot 2's poses for 30 ticks, and result.json lists it;
+    a request it cannot honour gets a one-line error."""
+    import subprocess
+    import sys
+    import threading
+
+    answers: list = []
+
+    def inject(group):
+        if answers or "sim-server" not in group.procs:
+            return
+        argv = group.procs["router"].args
+        endpoint = argv[argv.index("--listen") + 1]
+
+        def ask():
+            time.sleep(1.0)  # the CLI waits for the sim server to answer
+            cli = [sys.executable, "-m", "deploy.cli", "fault"]
+            for extra in (
+                ["mocap_dropout", "--robots", "2", "--for-ticks", "30"],
+                ["radio_loss", "--rate", "1.5"],
+            ):
+                answers.append(
+                    subprocess.run(
+                        [*cli, *extra, "--connect", endpoint],
+                        capture_output=True,
+                        text=True,
+                        timeout=60,
+                    )
+                )
+
+        answers.append(None)
+        threading.Thread(target=ask, daemon=True).start()
+
+    import time
+
+    spec = spec12(1200, wait_s=0.5)
+    res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
+    ok, bad = answers[1], answers[2]
+    assert ok.returncode == 0 and '"kind": "mocap_dropout"' in ok.stdout, ok.stderr
+    assert bad.returncode == 2 and "rate 1.5 must be a rate in [0, 1)" in bad.stderr
+    (live,) = [f for f in res["result"]["config"]["faults"] if f["kind"] == "mocap_dropout"]
+    assert live["until_tick"] - live["at_tick"] == 30 and live["robots"] == [2]
+    assert 28 <= res["runtime"]["missed_by_robot"][2] <= 31
+    assert sum(res["runtime"]["missed_by_robot"]) - res["runtime"]["missed_by_robot"][2] <= 2
