@@ -14,10 +14,10 @@ from agent import policy as policy_mod
 from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
 from deploy.launch import launch
-from sim.dynamics import point_mass
-from sim.gnn import GNNController
 from sim.scenario import Scenario
 from sim.spec import RunSpec
+
+from .helpers import deviation_from_in_process
 
 pytestmark = pytest.mark.slow
 
@@ -111,12 +111,7 @@ def attacked_run(tmp_path, key_file, ticks=300, wait_s=5.0):
     finally:
         rogue.close()
     traj = np.load(tmp_path / "run" / "trajectory.npz")["trajectory"]
-    gnn = GNNController(policy_mod.load(spec.policy, dim=2), sc)
-    state = point_mass.State(spec.initial_positions()[None].copy(), np.zeros((1, 8, 2)))
-    worst = 0.0
-    for t in range(spec.ticks):
-        worst = max(worst, float(np.abs(state.pos[0] - traj[t]).max()))
-        state = point_mass.step(state, gnn(state.pos, state.vel), point_mass.Params(), sc.dt_s)
+    worst = deviation_from_in_process(spec, traj)
     return res["runtime"], worst, rogue.sent
 
 

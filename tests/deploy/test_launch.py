@@ -8,10 +8,10 @@ import pytest
 
 from agent import policy as policy_mod
 from deploy.launch import launch
-from sim.dynamics import point_mass
-from sim.gnn import GNNController
 from sim.scenario import Scenario
 from sim.spec import RunSpec
+
+from .helpers import deviation_from_in_process
 
 pytestmark = pytest.mark.slow
 
@@ -45,17 +45,9 @@ def run12(tmp_path_factory, request):
 def test_distributed_run_reproduces_the_in_process_rollout(run12):
     """With the radio process and in direct mode (agents keep the peers within R)."""
     spec, out, res = run12
-    sc = spec.scenario
     traj = np.load(out / "trajectory.npz")["trajectory"]
     assert traj.shape == (301, 12, 2) and res["runtime"]["missed_commands"] == 0
-    gnn = GNNController(policy_mod.load(spec.policy, dim=2), sc)
-    state = point_mass.State(spec.initial_positions()[None].copy(), np.zeros((1, 12, 2)))
-    worst = 0.0
-    for t in range(spec.ticks):
-        worst = max(worst, float(np.abs(state.pos[0] - traj[t]).max()))
-        state = point_mass.step(state, gnn(state.pos, state.vel), point_mass.Params(), sc.dt_s)
-    worst = max(worst, float(np.abs(state.pos[0] - traj[-1]).max()))
-    assert worst < 1e-6
+    assert deviation_from_in_process(spec, traj) < 1e-6
 
 
 def test_the_run_directory_has_the_foundation_outputs(run12):
