@@ -90,6 +90,7 @@ def run(name: str, options: dict, seed: int, ticks: int, workdir: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed, first-seed+1, …")
     ap.add_argument("--ticks", type=int, default=1200)
     ap.add_argument("--only", nargs="*", help="scenario names (default: all)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/robustness.json"))
@@ -99,7 +100,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="zenswarm-robust-") as tmp:
         for name in names:
             trials = []
-            for seed in range(args.trials):
+            for seed in range(args.first_seed, args.first_seed + args.trials):
                 trials.append(run(name, SCENARIOS[name], seed, args.ticks, Path(tmp) / name))
             ok = [t for t in trials if t["success"]]
             steps = [t["steps_to_success"] for t in ok if t["steps_to_success"] is not None]
