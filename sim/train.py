@@ -215,6 +215,17 @@ RECIPES = {
 }
 
 
+def build_model(cfg: TrainConfig):
+    """The untrained readout network a configuration describes."""
+    return policy_mod.build(
+        cfg.dim,
+        cfg.exchanges,
+        architecture=cfg.architecture,
+        hidden=cfg.hidden,
+        group_relay=cfg.group_relay,
+    )
+
+
 def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
     return policy_mod.Manifest(
         feature_version=FEATURE_VERSION,
@@ -320,13 +331,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     # step of 500 samples on this 2-core machine).
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
-    model = policy_mod.build(
-        cfg.dim,
-        cfg.exchanges,
-        architecture=cfg.architecture,
-        hidden=cfg.hidden,
-        group_relay=cfg.group_relay,
-    )
+    model = build_model(cfg)
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
@@ -450,13 +455,7 @@ def export_checkpoint(out_dir: Path) -> Path:
     doc["settings"] = tuple(Setting(**x) for x in doc["settings"])
     doc["validation"] = tuple(ValConfig(**x) for x in doc["validation"])
     cfg = TrainConfig(**doc)
-    model = policy_mod.build(
-        cfg.dim,
-        cfg.exchanges,
-        architecture=cfg.architecture,
-        hidden=cfg.hidden,
-        group_relay=cfg.group_relay,
-    )
+    model = build_model(cfg)
     model.load_state_dict(best["state"])
     metrics = {
         "validation": best["metrics"],
