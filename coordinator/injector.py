@@ -46,10 +46,9 @@ class Coordinator:
         self.stop = threading.Event()
         self.seq = msg.first_seq()
 
-    def run(
-        self, ticks: int, wait_s: float, first_wait_s: float = 60.0, realtime: bool = False
-    ) -> None:
-        """Mocap for every truth the sim server publishes, as it comes (lockstep or realtime)."""
+    def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
+        """Mocap for every truth the sim server publishes, as it comes: the same in lockstep and
+        in realtime (wait_s is unused: there is no round to wait out here)."""
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is None:

@@ -62,9 +62,7 @@ def _run_node(spec: RunSpec, connect: str, make_node) -> int:
             if spec.clock == "realtime" and hasattr(node, "run_realtime"):
                 period = 1.0 / spec.rate_hz
                 node.run_realtime(spec.ticks, spec.wait_s, spec.max_peer_age_ticks * period, period)
-            elif spec.clock == "realtime":  # the coordinator: on the newest truth
-                node.run(spec.ticks, spec.wait_s, realtime=True)
-            else:
+            else:  # lockstep, and the coordinator in either clock (it follows the truth)
                 node.run(spec.ticks, spec.wait_s)
         finally:
             node.close()
