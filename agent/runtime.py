@@ -127,6 +127,7 @@ class LockstepAgent:
         signer: msg.Signer | None = None,
         announce: bool = True,
         silent=None,
+        halt=None,
     ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
         self.signer = signer  # with a swarm key: only authenticated messages are used
@@ -176,6 +177,10 @@ class LockstepAgent:
         # sim server does not wait for it before it can answer.
         self.token = self._announce() if announce else None
         self.silent = silent or (lambda tick: False)  # a freeze fault: alive but silent
+        # A kill or restart fault: the loop ends at that tick (halted_at), saying nothing more;
+        # the process then exits the way the fault asks.
+        self.halt = halt or (lambda tick: False)
+        self.halted_at: int | None = None
 
     def _header(self, tick: int) -> msg.Header:
         self.seq += 1
@@ -231,6 +236,9 @@ class LockstepAgent:
             if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
                 self._count("replayed")
                 continue
+            if self.halt(tick):
+                self.halted_at = tick
+                return
             if self.token is None:
                 self.token = self._announce()
             if self.silent(tick):  # frozen: it hears its pose and says nothing
@@ -364,8 +372,8 @@ class RealtimeAgent(LockstepAgent):
             bucket.extend(values)
 
     def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
-        """Until max_ticks poses are handled; start_tick is for the lockstep signature (a
-        realtime agent always joins at the freshest pose)."""
+        """Until the pose of tick max_ticks − 1 (or max_ticks poses) is handled, from the
+        freshest pose at or after start_tick (a restarted agent rejoins there)."""
         s = self.settings
         period = 1.0 / s.rate_hz
         watchdog_s = s.watchdog_ticks * period
@@ -396,6 +404,17 @@ class RealtimeAgent(LockstepAgent):
                 continue
             if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
                 self._count("replayed")
+                continue
+            if tick < start_tick:  # a restarted agent: not yet back
+                continue
+            if self.halt(tick):
+                self.halted_at = tick
+                return
+            if self.token is None:
+                self.token = self._announce()
+            if self.silent(tick):  # frozen: it hears its pose and says nothing
+                self._count("silent_ticks")
+                last_pose_at = pose_stamp = woke  # and its watchdog does not speak either
                 continue
             k += 1
             braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
@@ -434,6 +453,8 @@ class RealtimeAgent(LockstepAgent):
             self.last_pose_tick = tick
             if k % s.status_every == 0:
                 self._status(tick, "running")
+            if max_ticks is not None and tick >= max_ticks - 1:
+                return
 
 
 class TickInbox:

@@ -14,6 +14,7 @@ import zenoh
 from agent import messages as msg
 from agent.keys import Keys
 from agent.runtime import TickInbox, follow_truth
+from sim.faults import Plan, mocap_noise
 
 
 class Coordinator:
@@ -28,8 +29,6 @@ class Coordinator:
         signer: msg.Signer | None = None,
         plan=None,
     ):
-        from sim.faults import Plan
-
         self.signer, self.plan = signer, plan or Plan()
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
@@ -53,11 +52,8 @@ class Coordinator:
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is None:
                 continue
-            pos = truth.pos.copy()
-            for i in range(self.n):
-                noise = self.plan.mocap_noise_m(i, t, self.noise_m)
-                if noise > 0:
-                    pos[i] += self.rng.normal(scale=noise, size=self.dim)
+            sigmas = np.array([self.plan.mocap_noise_m(i, t, self.noise_m) for i in range(self.n)])
+            pos = mocap_noise.perturb(truth.pos, sigmas, self.rng)
             for i in range(self.n):
                 if self.plan.mocap_dropped(i, t):  # a lost marker: no pose for this robot
                     self.dropped_poses += 1

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from agent.errors import ConfigError
+from sim.faults.base import FaultKind
 
 PAPER_EVAL_TRIALS = 40  # the authors evaluated on the first 40 of their 42 samples
 
@@ -140,20 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--mode", choices=["client", "peer"], help="Zenoh mode (default: client)")
 
     fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
-    fa.add_argument(
-        "kind",
-        choices=[
-            "freeze",
-            "radio_loss",
-            "radio_delay",
-            "radio_partition",
-            "mocap_dropout",
-            "mocap_noise",
-            "clock_stall",
-        ],
-    )
+    fa.add_argument("kind", choices=[k.value for k in FaultKind])
     fa.add_argument("--robots", type=int, nargs="*", default=[], help="default: all robots")
-    fa.add_argument("--for-ticks", type=_positive_int, help="default: to the end of the run")
+    fa.add_argument(
+        "--for-ticks",
+        type=_positive_int,
+        help="default: to the end of the run (restart: down for this many ticks, default 1)",
+    )
     fa.add_argument("--rate", type=float, help="radio_loss: loss rate in [0, 1)")
     fa.add_argument("--ticks", type=int, help="radio_delay: delay [ticks]")
     fa.add_argument("--noise-m", type=float, help="mocap_noise: one sigma [m]")

@@ -37,11 +37,14 @@ def run_router(listen: str) -> int:
     return 0
 
 
-def _live_plan(spec: RunSpec, session, keys):
-    """The run's fault plan, following the live faults the sim server announces."""
+def _live_plan(spec: RunSpec, session, keys, live: list[dict] | None = None):
+    """The run's fault plan, following the live faults the sim server announces (`live`: those
+    announced before this process subscribed, handed down by its fork server)."""
     from sim.faults import LivePlan
 
     plan = LivePlan(spec.plan.faults, spec.scenario.n_robots)
+    if live:
+        plan.set_live(live)
     plan.subscription = plan.follow(session, keys, _signer(spec))
     return plan
 
@@ -140,8 +143,18 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
     return 0
 
 
-def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick: int = 0):
-    """The lockstep or realtime loop of one robot's agent, as the spec says."""
+def _agent_loop(
+    spec: RunSpec,
+    robot: int,
+    group: int,
+    pol,
+    session,
+    start_tick: int = 0,
+    live: list[dict] | None = None,
+):
+    """The lockstep or realtime loop of one robot's agent, as the spec says. It follows the
+    fault plan: silent while frozen, and its loop ends (halted_at) where a kill or restart
+    fault takes it down; the loop's `plan` says which."""
     from agent.core import AgentCore
     from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 
@@ -162,8 +175,8 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick:
         rate_hz=spec.rate_hz,
     )
     roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
-    plan = _live_plan(spec, session, Keys(spec.swarm))
-    return loop(
+    plan = _live_plan(spec, session, Keys(spec.swarm), live)
+    agent = loop(
         core,
         session,
         Keys(spec.swarm),
@@ -172,14 +185,19 @@ def _agent_loop(spec: RunSpec, robot: int, group: int, pol, session, start_tick:
         signer=_signer(spec),
         announce=start_tick == 0,
         silent=lambda tick: plan.silent(robot, tick),
+        halt=lambda tick: plan.halts(robot, tick),
         **extra,
     )
+    agent.plan = plan
+    return agent
 
 
 def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -> int:
     """`zenswarm agent`: one robot's agent in this process, until the run ends or SIGTERM /
-    SIGINT (then a stop command first, then Zenoh closed)."""
+    SIGINT (then a stop command first, then Zenoh closed). A kill or restart fault ends it at
+    its tick with the fault's exit code (whoever runs it restarts it: systemd, a launcher)."""
     from agent import policy as policy_mod
+    from sim.faults import kill, restart
 
     stop = _stop_event()
     pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
@@ -189,55 +207,49 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
         try:
             agent.run(max_ticks=spec.ticks)
         finally:
-            agent.close()
+            if agent.halted_at is None:
+                agent.close()
+    if agent.halted_at is not None:
+        return kill.EXIT_CODE if agent.plan.killed(robot, agent.halted_at) else restart.EXIT_CODE
     return 0
-
-
-RESTART_EXIT = 75  # a child that ends a segment for a restart fault
-
-
-def _segments(spec: RunSpec, robot: int) -> list[tuple[int, int]]:
-    """The (start_tick, stop_tick) runs of a robot's agent processes: one, or one more per
-    restart fault (the agent crashes at at_tick and a new process rejoins at until_tick)."""
-    out, start = [], 0
-    for f in spec.plan.restarts(robot):
-        out.append((start, f.at_tick))
-        start = f.until_tick if f.until_tick is not None else f.at_tick + 1
-    out.append((start, spec.ticks))
-    return [seg for seg in out if seg[0] < seg[1]]
 
 
 def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     """The fork server: load torch and the policy once, then one child process per robot, each
-    with its own Zenoh session opened after the fork; a restart fault forks the robot anew."""
+    with its own Zenoh session opened after the fork. A child taken down by a kill fault exits
+    hard; one taken down by a restart fault tells the server (through a pipe) the tick to
+    rejoin at and the live faults it knew, and the server forks the robot anew."""
     from agent import policy as policy_mod
+    from sim.faults import kill, restart
 
     sc = spec.scenario
     pol = policy_mod.load(spec.policy, dim=sc.dim)
 
-    def spawn(robot: int, segment: int) -> int:
-        start, stop_tick = _segments(spec, robot)[segment]
-        last = segment == len(_segments(spec, robot)) - 1
+    def spawn(robot: int, start: int, live: list[dict]) -> tuple[int, int]:
+        read_fd, write_fd = os.pipe()
         pid = os.fork()
         if pid:
-            return pid
+            os.close(write_fd)
+            return pid, read_fd
+        os.close(read_fd)
         code = 1  # the agent of one robot, in the child
         try:
             stop = _stop_event()
             with open_session(ZenohSettings(connect=(connect,))) as session:
-                agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start)
+                agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
                 agent.stop = stop
-                kill_at = spec.kill_tick(robot)
-                if kill_at is not None:  # fault plan: crash at that tick, no clean shutdown
-                    agent.run(max_ticks=min(kill_at, stop_tick), start_tick=start)
-                    os._exit(9)
-                if not last:  # a restart fault: crash at stop_tick, a new process follows
-                    agent.run(max_ticks=stop_tick, start_tick=start)
-                    os._exit(RESTART_EXIT)
                 try:
-                    agent.run(max_ticks=stop_tick, start_tick=start)
+                    agent.run(max_ticks=spec.ticks, start_tick=start)
                 finally:
-                    agent.close()
+                    if agent.halted_at is None:
+                        agent.close()
+                tick = agent.halted_at
+                if tick is not None:  # a fault took it down: no clean shutdown
+                    if agent.plan.killed(robot, tick):
+                        os._exit(kill.EXIT_CODE)
+                    note = {"rejoin": agent.plan.rejoin_tick(robot, tick), "live": agent.plan.live}
+                    os.write(write_fd, json.dumps(note).encode())
+                    os._exit(restart.EXIT_CODE)
                 if spec.clock == "realtime":  # timing samples for the run's stats
                     (out / "agents").mkdir(exist_ok=True)
                     np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
@@ -248,7 +260,10 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
         finally:
             os._exit(code)
 
-    children = {spawn(robot, 0): (robot, 0) for robot in range(sc.n_robots)}
+    children: dict[int, tuple[int, int]] = {}  # pid -> (robot, read end of its pipe)
+    for robot in range(sc.n_robots):
+        pid, fd = spawn(robot, 0, [])
+        children[pid] = (robot, fd)
 
     def forward(signum, _frame):
         for child in children:
@@ -258,12 +273,31 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     signal.signal(signal.SIGTERM, forward)
     signal.signal(signal.SIGINT, forward)
     worst = 0
-    while children:  # bounded: every robot has finitely many segments
+    # Bounded: a restart rejoins at a later tick, and no process outlives the run's last tick.
+    while children:
         pid, status = os.waitpid(-1, 0)
-        robot, segment = children.pop(pid, (None, None))
+        if pid not in children:
+            continue
+        robot, fd = children.pop(pid)
         code = os.waitstatus_to_exitcode(status)
-        if robot is not None and code == RESTART_EXIT:
-            children[spawn(robot, segment + 1)] = (robot, segment + 1)
-        else:
+        note = _read_note(fd)
+        if code == restart.EXIT_CODE and note and note.get("rejoin") is not None:
+            if note["rejoin"] < spec.ticks:
+                new_pid, new_fd = spawn(robot, int(note["rejoin"]), note.get("live") or [])
+                children[new_pid] = (robot, new_fd)
+        elif code != kill.EXIT_CODE:
             worst = max(worst, code != 0)
     return int(worst)
+
+
+def _read_note(fd: int) -> dict | None:
+    """What an exited child wrote into its pipe (a restart's rejoin tick), closing the pipe."""
+    try:
+        raw = b""
+        while chunk := os.read(fd, 65536):  # bounded: the child has exited, the pipe is closed
+            raw += chunk
+        return json.loads(raw) if raw else None
+    except (OSError, ValueError):
+        return None
+    finally:
+        os.close(fd)

@@ -18,7 +18,7 @@ import zenoh
 from agent import messages as msg
 from agent.keys import Keys
 from agent.runtime import LatestBySender, LiveRobots, TickInbox, follow_truth
-from sim.faults import Plan
+from sim.faults import Plan, radio_loss
 
 
 class Radio:
@@ -97,9 +97,9 @@ class Radio:
         cut = self.plan.cut_links(t, self.n)
         if cut is not None:  # a partition: the two sides do not hear each other
             heard &= ~cut
-        loss = self.plan.loss_rate(t, self.loss)
-        if loss > 0:
-            heard &= self.rng.random(near.shape) >= loss
+        rates = self.plan.link_loss(t, self.n, self.loss)
+        if rates.any():
+            heard = radio_loss.drop(heard, rates, self.rng)
         self.lost += int((near & ~heard)[:, senders].sum())
         for i in range(self.n):
             peers = tuple(sent[j] for j in senders if heard[i, j])

@@ -58,6 +58,10 @@ class SimServer:
         self.tick = 0
         self.pub_faults = session.declare_publisher(self.keys.fault_active)
         self.queryable = session.declare_queryable(self.keys.fault_inject, self._on_fault)
+        self.queryable_active = session.declare_queryable(
+            self.keys.fault_active,
+            lambda query: query.reply(self.keys.fault_active, self._sealed_live()),
+        )
         self.stop = threading.Event()
         self.misses = 0
         self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
@@ -95,12 +99,7 @@ class SimServer:
                 accel = self._command(robot, payload, tick=t)
                 if accel is not None:
                     u[robot] = accel
-            missing = self.ids - got.keys()
-            self.misses += len(missing)
-            for r in missing:
-                self.missed_by_robot[r] += 1
-            self.last_cmd_tick.update({r: t for r in got if r in self.last_cmd_tick})
-            self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
+            self._count_misses(t, got.keys())
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
@@ -110,6 +109,25 @@ class SimServer:
         return {
             "trajectory": np.stack(traj),  # (T + 1, N, D)
             "final_vel": state.vel[0],
+            **self._stats(),
+            "ticks": len(self.round_s),
+            "first_round_at": first_round_at,
+            "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
+            "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
+            "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
+        }
+
+    def _count_misses(self, t: int, commanded) -> None:
+        missing = self.ids - set(commanded)
+        self.misses += len(missing)
+        for r in missing:
+            self.missed_by_robot[r] += 1
+        self.last_cmd_tick.update({r: t for r in commanded if r in self.last_cmd_tick})
+        self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
+
+    def _stats(self) -> dict:
+        """What both clocks report of commands and faults."""
+        return {
             "missed_commands": self.misses,
             "missed_first": self.missed_first,
             "replayed_commands": self.guard.rejected,
@@ -117,11 +135,6 @@ class SimServer:
             "live_faults": self.plan.live,
             "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
-            "ticks": len(self.round_s),
-            "first_round_at": first_round_at,
-            "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
-            "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
-            "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
 
     def _on_fault(self, query) -> None:
@@ -135,8 +148,11 @@ class SimServer:
         except (ConfigError, ValueError) as exc:
             query.reply_err(json.dumps({"error": str(exc)}))
             return
-        self.pub_faults.put(msg.seal(json.dumps(self.plan.live).encode(), self.signer))
+        self.pub_faults.put(self._sealed_live())
         query.reply(self.keys.fault_inject, json.dumps({"applied": record}))
+
+    def _sealed_live(self) -> bytes:
+        return msg.seal(json.dumps(self.plan.live).encode(), self.signer)
 
     def _command(self, robot: int, payload: bytes, tick: int | None = None):
         """The acceleration a command payload gives, or None: bad, of another tick, from no
@@ -164,10 +180,14 @@ class SimServer:
         bar = tqdm(total=spec.ticks, desc="realtime", unit="tick", disable=not progress)
         start = first_round_at = time.monotonic()
         for t in range(spec.ticks):
+            stall = self.plan.stall_s(t)
+            if stall > 0:  # a clock stall: the schedule slips by it
+                start += stall
             scheduled = start + t * period
             if self.stop.wait(max(0.0, scheduled - time.monotonic())):
                 break
             late.append(time.monotonic() - scheduled)
+            self.tick = t
             if t > 0:
                 u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
                 fresh = self.latest.fresh(3 * period)
@@ -175,11 +195,7 @@ class SimServer:
                     accel = self._command(robot, payload)
                     if accel is not None:
                         u[robot] = accel
-                missing = self.ids - fresh.keys()
-                self.misses += len(missing)
-                self.missed_first.extend(
-                    (t, r) for r in sorted(missing)[: 20 - len(self.missed_first)]
-                )
+                self._count_misses(t, fresh.keys())
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
             header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), self.seq0 + t)
@@ -193,8 +209,7 @@ class SimServer:
         return {
             "trajectory": np.stack(traj),
             "final_vel": state.vel[0],
-            "missed_commands": self.misses,
-            "missed_first": self.missed_first,
+            **self._stats(),
             "ticks": len(traj) - 1,
             "first_round_at": first_round_at,
             "ticks_per_s": float(len(late) / wall),
@@ -205,5 +220,6 @@ class SimServer:
 
     def close(self) -> None:
         self.queryable.undeclare()
+        self.queryable_active.undeclare()
         self.live.close()
         self.sub.undeclare()

@@ -86,10 +86,6 @@ class RunSpec:
             raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
-    def kill_tick(self, robot: int) -> int | None:
-        """The tick at which this robot's agent is killed by the fault plan, if any."""
-        return self.plan.kill_tick(robot)
-
     def initial_positions(self) -> np.ndarray:
         """(N, D) initial positions of this run."""
         if self.inits:

@@ -252,3 +252,80 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     assert live["until_tick"] - live["at_tick"] == 30 and live["robots"] == [2]
     assert 28 <= res["runtime"]["missed_by_robot"][2] <= 31
     assert sum(res["runtime"]["missed_by_robot"]) - res["runtime"]["missed_by_robot"][2] <= 2
+
+
+def test_kill_and_restart_injected_live(tmp_path):
+    """`zenswarm fault kill` and `zenswarm fault restart` while the swarm runs: the killed
+    agent's process is gone and its robot stops commanding for good; the restarted robot's
+    agent is a new process that rejoins 25 ticks later with empty blocks; the swarm carries
+    on and no process is left."""
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    answers: list = []
+
+    def inject(group):
+        if answers or "sim-server" not in group.procs:
+            return
+        argv = group.procs["router"].args
+        endpoint = argv[argv.index("--listen") + 1]
+
+        def ask():
+            time.sleep(5.0)  # into the run (it starts in about 3 s)
+            cli = [sys.executable, "-m", "deploy.cli", "fault"]
+            for extra in (
+                ["kill", "--robots", "7"],
+                ["restart", "--robots", "3", "--for-ticks", "25"],
+            ):
+                answers.append(
+                    subprocess.run(
+                        [*cli, *extra, "--connect", endpoint],
+                        capture_output=True,
+                        text=True,
+                        timeout=60,
+                    )
+                )
+
+        answers.append(None)
+        threading.Thread(target=ask, daemon=True).start()
+
+    spec = spec12(1500, wait_s=0.5)
+    res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
+    killed, restarted = answers[1], answers[2]
+    assert killed.returncode == 0 and '"kind": "kill"' in killed.stdout, killed.stderr
+    assert restarted.returncode == 0 and '"kind": "restart"' in restarted.stdout, restarted.stderr
+    rt = res["runtime"]
+    faults = {f["kind"]: f for f in res["result"]["config"]["faults"]}
+    kill_at, restart = faults["kill"]["at_tick"], faults["restart"]
+    assert restart["until_tick"] - restart["at_tick"] == 25
+    assert rt["last_command_tick"][7] < kill_at + 3  # dead (at most a tick or two late)
+    assert rt["missed_by_robot"][7] >= 1500 - kill_at - 3
+    assert 24 <= rt["missed_by_robot"][3] <= 28  # down 25 ticks, then back
+    assert rt["last_command_tick"][3] == 1499
+    others = [r for r in range(12) if r not in (3, 7)]
+    assert sum(rt["missed_by_robot"][r] for r in others) <= 3
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
+def test_realtime_agents_freeze_and_restart_too(tmp_path):
+    """The realtime loop honours freeze (silent, its watchdog quiet) and restart (a new
+    process rejoins at the fault's end); the sim server counts each robot's missing commands."""
+    from dataclasses import replace
+
+    faults = (
+        {"kind": "freeze", "at_tick": 60, "until_tick": 100, "robots": [1]},
+        {"kind": "restart", "at_tick": 120, "until_tick": 150, "robots": [2]},
+    )
+    sc = replace(Scenario(8, 2), dt_s=1 / 20)
+    spec = RunSpec(
+        sc, 240, str(policy_mod.shipped_path(2)), seed=3, clock="realtime", faults=faults
+    )
+    res = launch(spec, tmp_path, progress=False, plots=False)
+    missed = res["runtime"]["missed_by_robot"]
+    # A command counts as missing once it is 3 periods old.
+    assert 34 <= missed[1] <= 40 and 24 <= missed[2] <= 32
+    assert sum(missed) - missed[1] - missed[2] <= 4
+    assert res["runtime"]["last_command_tick"][2] >= 235  # back after its restart
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []

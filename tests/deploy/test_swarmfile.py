@@ -56,7 +56,8 @@ robots = [3, 7]
     assert (sc.d_same_m, sc.d_diff_m) == (10.0, 5.0)  # the task's defaults
     assert (spec.ticks, spec.wait_s, spec.radio_delay_ticks, spec.radio_loss) == (50, 2.5, 2, 0.3)
     assert (spec.radio_seed, spec.estimator, spec.mocap_noise_m) == (9, "kalman", 0.01)
-    assert spec.kill_tick(7) == 20 and spec.kill_tick(4) is None
+    assert spec.plan.killed(7, 20) and not spec.plan.killed(7, 19)
+    assert not spec.plan.killed(4, 10**6)
 
 
 @pytest.mark.parametrize(

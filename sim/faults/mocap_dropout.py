@@ -1,0 +1,18 @@
+"""mocap_dropout: no pose for the robots listed (all, if none are) while it lasts: an occluded
+marker set, or the mocap system down. The agent's watchdog brakes within its stale age (3
+control periods by default) and the robot resumes when poses return.
+
+Applied by the coordinator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from sim.faults.base import Fault, FaultKind, Rule, hitting
+
+RULE = Rule(FaultKind.MOCAP_DROPOUT, applied_by="coordinator")
+
+
+def dropped(faults: Iterable[Fault], robot: int, tick: int) -> bool:
+    return bool(hitting(faults, robot, tick))

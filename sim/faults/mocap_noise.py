@@ -1,0 +1,32 @@
+"""mocap_noise: Gaussian noise of `noise_m` (1 sigma, per axis) on the positions of the robots
+listed (all, if none are): a badly calibrated or jittery tracking system.
+
+Applied by the coordinator; velocity stays as measured.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from sim.faults.base import Fault, FaultKind, Param, Rule, hitting
+
+RULE = Rule(
+    FaultKind.MOCAP_NOISE,
+    applied_by="coordinator",
+    param=Param("noise_m", lambda v: 0.0 <= v <= 10.0, "in [0, 10] m"),
+)
+
+
+def sigma_m(faults: Iterable[Fault], robot: int, tick: int, base: float) -> float:
+    return max([base, *(f.value for f in hitting(faults, robot, tick))])
+
+
+def perturb(pos: np.ndarray, sigmas: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """pos (N, D) with noise of sigmas (N,) added; robots with sigma 0 draw nothing, so a
+    fault on one robot leaves the others' (seeded) noise as it was."""
+    out = pos.copy()
+    for i in np.flatnonzero(sigmas > 0):
+        out[i] += rng.normal(scale=sigmas[i], size=pos.shape[1])
+    return out

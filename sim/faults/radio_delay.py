@@ -1,0 +1,24 @@
+"""radio_delay: every delivery arrives `ticks` ticks late: the bundle of tick t carries the tx
+of tick t − ticks (range still judged at t, when it arrives). A radio with a long queue.
+
+Applied by the radio (lockstep; in realtime the network's own delay is the delay).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from sim.faults.base import Fault, FaultKind, Param, Rule
+
+MAX_TICKS = 16  # the radio keeps this many ticks of tx
+RULE = Rule(
+    FaultKind.RADIO_DELAY,
+    applied_by="radio",
+    param=Param(
+        "ticks", lambda v: isinstance(v, int) and 0 <= v <= MAX_TICKS, f"0..{MAX_TICKS}", True
+    ),
+)
+
+
+def delay_ticks(faults: Iterable[Fault], tick: int, base: int) -> int:
+    return max([base, *(int(f.value) for f in faults if f.active(tick))])

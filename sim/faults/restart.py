@@ -1,0 +1,27 @@
+"""restart: an agent process crashes at at_tick and a new one starts for the same robot; it
+rejoins at until_tick (default at_tick + 1) with empty aggregation blocks, as a rebooted onboard
+computer would: it reads its pose, relays from scratch and carries on.
+
+Applied by the agent (it exits at the tick, telling its fork server when to rejoin) and the
+fork server (it forks the new process).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from sim.faults.base import Fault, FaultKind, Rule
+
+RULE = Rule(FaultKind.RESTART, applied_by="agent", needs_robots=True)
+EXIT_CODE = 75  # a process that ended for a restart; a new one follows
+
+
+def rejoin_tick(faults: Iterable[Fault], robot: int, tick: int) -> int | None:
+    """The tick a restarted agent rejoins at, if a restart of this robot is due at tick: its
+    window [at_tick, until_tick) holds tick, until_tick defaulting to at_tick + 1."""
+    due = [
+        f.until_tick if f.until_tick is not None else f.at_tick + 1
+        for f in faults
+        if f.hits(robot) and f.at_tick <= tick < (f.until_tick or f.at_tick + 1)
+    ]
+    return max(due) if due else None
