@@ -381,11 +381,15 @@ def run_launch(args: argparse.Namespace) -> int:
         f" ({timing}) | success {s['success_rate']:.0%},"
         f" components {s['final']['components']:.0f} | missed commands {rt['missed_commands']}"
     )
-    if spec.faults or spec.radio_loss:
+    faults = res["result"]["config"].get("faults", [])
+    if faults or spec.radio_loss:
         last = rt.get("last_command_tick", [])
         lost = [r for r, t in enumerate(last) if t < rt["ticks"] - 1]
+        live = len(rt.get("live_faults", []))
+        kinds = ", ".join(sorted({f["kind"] for f in faults})) or "none"
         print(
-            f"faults: {len(spec.faults)} in the plan | robots lost: {lost or 'none'}"
+            f"faults: {len(faults) - live} planned, {live} live ({kinds})"
+            f" | robots lost: {lost or 'none'}"
             f" | deliveries dropped by the radio: {rt.get('radio', {}).get('lost', 0)}"
             f" | replayed commands refused: {rt.get('replayed_commands', 0)}"
         )

@@ -329,3 +329,21 @@ def test_realtime_agents_freeze_and_restart_too(tmp_path):
     assert sum(missed) - missed[1] - missed[2] <= 4
     assert res["runtime"]["last_command_tick"][2] >= 235  # back after its restart
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
+def test_the_launch_summary_names_the_faults_and_the_robots_lost(tmp_path):
+    import subprocess
+    import sys
+
+    swarm = tmp_path / "swarm.toml"
+    swarm.write_text(
+        "schema = 1\n[swarm]\nrobots = 6\ngroups = 2\nseed = 2\n"
+        "[clock]\nticks = 80\nwait_s = 2.0\n"
+        '[[faults]]\nkind = "kill"\nat_tick = 30\nrobots = [3]\n'
+    )
+    out = tmp_path / "run"
+    cli = [sys.executable, "-m", "deploy.cli", "launch", "--config", str(swarm), "--out", str(out)]
+    done = subprocess.run(cli, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "faults: 1 planned, 0 live (kill) | robots lost: [3]" in done.stdout
+    assert processes_mentioning(str(out / "spec.json")) == []
