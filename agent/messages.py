@@ -217,6 +217,19 @@ class SeqGuard:
         self.rejected += 1
         return False
 
+    def accept_many(self, senders: np.ndarray, seqs: np.ndarray, allow_equal: bool) -> np.ndarray:
+        """accept() for each (sender, seq) pair in turn; the mask of those accepted."""
+        last, out = self.last, []
+        for sender, seq in zip(senders.tolist(), seqs.tolist(), strict=True):
+            prev = last.get(sender, -1)
+            ok = seq > prev or (allow_equal and seq == prev)
+            if ok:
+                last[sender] = seq
+            out.append(ok)
+        mask = np.array(out, dtype=bool)
+        self.rejected += len(out) - int(mask.sum())
+        return mask
+
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth
 KINDS: dict[str, type] = {c.__name__.lower(): c for c in (Mocap, Tx, Rx, Cmd, Status, Truth)}
@@ -411,10 +424,10 @@ def _encode_tx(msg: Tx) -> bytes:
     return head.tobytes() + np.concatenate(parts).astype(_FLOAT).tobytes()
 
 
-def _tx_rows(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list[str | None]:
-    """Why each decoded tx record is bad (None where it is good), vectorized over records."""
+def _tx_checks(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list:
+    """(bad mask, reason) of each check of tx records, vectorized over records."""
     dim, k, f, w = shape
-    checks = [
+    return [
         (rows["magic"] != TX_MAGIC, "not a tx record"),
         (rows["schema"] != SCHEMA, "wrong schema"),
         (
@@ -426,11 +439,20 @@ def _tx_rows(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list[str | N
         ((rows["group"] < 0) | (rows["group"] > 1023), "bad group"),
         (~np.isfinite(rows["stamp"]) | ~np.isfinite(rows["x"]).all(axis=1), "not finite"),
     ]
-    why: list[str | None] = [None] * len(rows)
+
+
+def _reasons(checks: list, n: int) -> list[str | None]:
+    """Why each record is bad (the first check it fails), None where it is good."""
+    why: list[str | None] = [None] * n
     for bad, reason in checks:
         for i in np.flatnonzero(bad):
             why[i] = why[i] or f"tx: {reason}"
     return why
+
+
+def _tx_rows(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list[str | None]:
+    """Why each decoded tx record is bad (None where it is good)."""
+    return _reasons(_tx_checks(rows, shape), len(rows))
 
 
 def _decode_tx(payload: bytes, sender: int | None, dim: int | None) -> Tx:
@@ -502,22 +524,33 @@ def decode_tx_batch(
             size = len(raw) if isinstance(raw, bytes) else type(raw).__name__
             drops.append(f"tx: {size} bytes for a record of {dtype.itemsize}")
     rows = np.frombuffer(b"".join(good), dtype)
-    why = _tx_rows(rows, shape)
     ticks = rows["tick"]
-    for i in np.flatnonzero((ticks < oldest) | (ticks > tick)):
-        why[i] = why[i] or f"tx: tick {int(ticks[i])}, expected {oldest}..{tick}"
+    checks = _tx_checks(rows, shape)
+    checks.append(((ticks < oldest) | (ticks > tick), None))  # reason: below, with the tick
     if key_senders is not None:
         keyed = np.array([key_senders[n] for n in where], dtype=np.int64)
-        for i in np.flatnonzero(rows["sender"] != keyed):
-            why[i] = why[i] or f"tx: sender {int(rows['sender'][i])} on the key of {keyed[i]}"
-    seen: set[int] = set()
-    for i, sender in enumerate(rows["sender"].tolist()):
-        if why[i] is None:
-            if sender in seen:
-                why[i] = f"tx: sender {sender} twice in one bundle"
-            seen.add(sender)
-    keep = np.array([w is None for w in why], dtype=bool)
-    drops += [w for w in why if w is not None]
+        checks.append((rows["sender"] != keyed, None))
+    bad = np.logical_or.reduce([c[0] for c in checks]) if len(rows) else np.zeros(0, bool)
+    senders = rows["sender"]
+    good_senders = senders[~bad]
+    twice = len(np.unique(good_senders)) < len(good_senders)
+    if bad.any() or twice:  # the slow path, for bundles with bad records: say why
+        why = _reasons(checks[:7], len(rows))
+        for i in np.flatnonzero(checks[7][0]):
+            why[i] = why[i] or f"tx: tick {int(ticks[i])}, expected {oldest}..{tick}"
+        if key_senders is not None:
+            for i in np.flatnonzero(checks[8][0]):
+                why[i] = why[i] or f"tx: sender {int(senders[i])} on the key of {keyed[i]}"
+        seen: set[int] = set()
+        for i, sender in enumerate(senders.tolist()):
+            if why[i] is None:
+                if sender in seen:
+                    why[i] = f"tx: sender {sender} twice in one bundle"
+                seen.add(sender)
+        keep = np.array([w is None for w in why], dtype=bool)
+        drops += [w for w in why if w is not None]
+    else:
+        keep = ~bad
     rows = rows[keep]
     d, k, f, w = shape
     x, m = rows["x"], len(rows)

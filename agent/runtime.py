@@ -318,13 +318,7 @@ class LockstepAgent:
         )
         self.counters["dropped"] += len(drops)
         # A peer's tx may come again (realtime: the radio's latest), never an older one.
-        fresh = np.array(
-            [
-                self.guard.accept(int(i), int(q), allow_equal=True)
-                for i, q in zip(peers.ids, peers.seqs, strict=True)
-            ],
-            dtype=bool,
-        )
+        fresh = self.guard.accept_many(peers.ids, peers.seqs, allow_equal=True)
         if not fresh.all():
             self._count("replayed", int((~fresh).sum()))
             peers = peers.take(fresh)

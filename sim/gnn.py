@@ -49,7 +49,6 @@ class BatchObserver:
         # Before t = 0 the blocks are zero.
         self._states = [np.zeros((b, n, k + 1, width)) for _ in range(2)]
         self._current = 0
-        self._relayed = np.empty((b, n, k * width))
         self._inputs = np.empty((b, n, (k + 1) * f + (n_group_inputs(dim, k) if w else 0)))
         # Which relayed columns are divided by the neighbour count: the group channels always
         # (a degree-mean diffusion), z only with the "mean" exchange.
@@ -61,6 +60,17 @@ class BatchObserver:
         self._all_mean = bool(self._mean_columns.all())
         self._robots = np.arange(n)
         self._group_inputs = np.empty((b, n, k, 2, dim + 1))
+        # The group relay's inputs are sums over groups and each robot's own channel: a product
+        # with a stacked identity sums the W channels, and the robots of one group (a slice
+        # where they are contiguous) copy their own. Both run on long rows, not on (D+1)-wide
+        # pieces.
+        groups = np.asarray(self.scenario.groups)
+        self._sum_groups = np.tile(np.eye(dim + 1), (max(w, 1), 1))  # (W·(D+1), D+1)
+        self._members = []
+        for g in range(w):
+            rows = np.flatnonzero(groups == g)
+            contiguous = len(rows) and rows[-1] - rows[0] + 1 == len(rows)
+            self._members.append(slice(rows[0], rows[-1] + 1) if contiguous else rows)
 
     @property
     def blocks(self) -> np.ndarray | None:
@@ -90,13 +100,14 @@ class BatchObserver:
         prev = self._states[self._current]
         self._current = 1 - self._current
         state = self._states[self._current]
-        np.matmul(adjacency, prev[:, :, :k].reshape(b, n, -1), out=self._relayed)
+        relayed = state[:, :, 1:].view()  # hops 1..K, written by the product in place
+        relayed.shape = (b, n, k * (f + self._gw))  # a view (raises rather than copy)
+        np.matmul(adjacency, prev[:, :, :k].reshape(b, n, -1), out=relayed)
         inv_degree = 1.0 / np.maximum(degree, 1.0)[..., None]
         if self._all_mean:
-            self._relayed *= inv_degree
+            relayed *= inv_degree
         elif self._mean_columns.any():
-            self._relayed[..., self._mean_columns] *= inv_degree
-        state[:, :, 1:] = self._relayed.reshape(b, n, k, -1)
+            relayed[..., self._mean_columns] *= inv_degree
         state[:, :, 0, :f] = x
         inputs = self._inputs
         z_view = inputs[..., : (k + 1) * f].view()
@@ -109,15 +120,15 @@ class BatchObserver:
         own0[:, self._robots, sc.groups, :dim] = pos
         own0[:, self._robots, sc.groups, dim] = 1.0
         # group_inputs, in place: per hop [own group's w·c − w·r_i, w, the others' the same].
-        relayed = self.group_blocks[:, :, 1:]  # (B, N, K, W, D+1)
-        g = self._group_inputs
-        g[:, :, :, 0] = relayed[:, self._robots, :, sc.groups].transpose(1, 0, 2, 3)
-        total = g[:, :, :, 1]
-        np.copyto(total, relayed[:, :, :, 0])
-        for w in range(1, sc.n_groups):
-            total += relayed[:, :, :, w]
-        total -= g[:, :, :, 0]
-        g[..., :dim] -= g[..., dim:] * pos[:, :, None, None, :]
+        relayed = state[:, :, 1:, f:]  # G^(1..K) (B, N, K, W·(D+1))
+        g = self._group_inputs  # (B, N, K, 2, D+1): own channel, then the others' sum
+        np.matmul(relayed, self._sum_groups, out=g[:, :, :, 1])
+        for group, rows in enumerate(self._members):
+            g[:, rows, :, 0] = relayed[:, rows, :, group * (dim + 1) : (group + 1) * (dim + 1)]
+        g[:, :, :, 1] -= g[:, :, :, 0]
+        channels = g.reshape(b, n, 2 * k, dim + 1)
+        for axis in range(dim):  # w·c − w·r_i, one coordinate at a time
+            channels[..., axis] -= channels[..., dim] * pos[:, :, None, axis]
         inputs[..., (k + 1) * f :] = g.reshape(b, n, -1)
         return inputs
 
