@@ -181,3 +181,13 @@ def test_replayed_and_reordered_sequence_numbers_are_refused():
     # A restarted process starts above what it sent before.
     before = m.first_seq() + 1000
     assert m.first_seq() > before - 1000
+
+
+@pytest.mark.parametrize("allow_equal", [False, True])
+def test_accept_many_is_accept_in_turn(allow_equal):
+    rng = np.random.default_rng(4)
+    senders, seqs = rng.integers(0, 4, 300), rng.integers(0, 40, 300)
+    one, many = m.SeqGuard(), m.SeqGuard()
+    expected = [one.accept(int(i), int(q), allow_equal) for i, q in zip(senders, seqs, strict=True)]
+    assert many.accept_many(senders, seqs, allow_equal).tolist() == expected
+    assert many.rejected == one.rejected > 0 and many.last == one.last
