@@ -123,17 +123,18 @@ class BatchFeatures:
     by the next call.
     """
 
-    def __init__(self, b: int, n: int, dim: int) -> None:
-        self.shape = (b, n, dim)
+    def __init__(self, b: int, n: int, dim: int, dtype=np.float64) -> None:
+        self.shape, self.dtype = (b, n, dim), np.dtype(dtype)
         self.chunk = min(b, max(1, PAIRS_PER_CHUNK // (n * n)))
-        self.x = np.empty((b, n, n_features(dim)))
-        self.adjacency = np.empty((b, n, n))
-        self.degree = np.empty((b, n))
-        self._dist2 = np.empty((self.chunk, n, n))
-        self._w = np.empty((4, self.chunk, n, n))
-        self._vp1 = np.ones((self.chunk, n, 2 * dim + 1))  # [v | r | 1]
-        self._p1 = np.ones((self.chunk, n, dim + 1))  # [r | 1]
-        self._y = np.empty((self.chunk, n, 2 * dim + 1))
+        self.x = np.empty((b, n, n_features(dim)), dtype)
+        self.adjacency = np.empty((b, n, n), dtype)
+        self.degree = np.empty((b, n), dtype)
+        self._dist2 = np.empty((self.chunk, n, n), dtype)
+        self._w = np.empty((4, self.chunk, n, n), dtype)
+        self._vp1 = np.ones((self.chunk, n, 2 * dim + 1), dtype)  # [v | r | 1]
+        self._p1 = np.ones((self.chunk, n, dim + 1), dtype)  # [r | 1]
+        self._y = np.empty((self.chunk, n, 2 * dim + 1), dtype)
+        self._d: tuple[np.ndarray, np.ndarray] | None = None  # d_matrix, and in this dtype
 
     def __call__(
         self,
@@ -149,6 +150,11 @@ class BatchFeatures:
             raise ValueError(f"BatchFeatures made for {self.shape}, given {pos.shape}")
         b, _, dim = pos.shape
         x = self.x
+        pos = pos.astype(self.dtype, copy=False)
+        vel = vel.astype(self.dtype, copy=False)
+        if self._d is None or self._d[0] is not d_matrix:
+            self._d = (d_matrix, np.asarray(d_matrix, self.dtype))
+        d_matrix = self._d[1]
         for s in range(0, b, self.chunk):
             p, v = pos[s : s + self.chunk], vel[s : s + self.chunk]
             m = len(p)

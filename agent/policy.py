@@ -186,16 +186,21 @@ class Policy:
         first call): fresh multi-megabyte temporaries page-fault on every call, which made the
         batched simulator's forward pass three times slower. Returns work's own (M, D) array."""
         m = len(z)
-        if work.get("y") is None or len(work["y"]) != m:
-            work["y"] = np.empty((m, self._w_in.shape[1]))
-            work["h"] = np.empty((m, self._hidden))
-            work["u"] = np.empty((m, self.w2.shape[0]))
+        if work.get("y") is None or len(work["y"]) != m or work["y"].dtype != z.dtype:
+            work["y"] = np.empty((m, self._w_in.shape[1]), z.dtype)
+            work["h"] = np.empty((m, self._hidden), z.dtype)
+            work["u"] = np.empty((m, self.w2.shape[0]), z.dtype)
+            # The weights in z's precision (float32 batches run in float32 throughout).
+            work["weights"] = tuple(
+                np.ascontiguousarray(a, z.dtype) for a in (self._w_in, self.b1, self.w2.T, self.b2)
+            )
         y, h, u = work["y"], work["h"], work["u"]
-        np.matmul(z, self._w_in, out=y)
-        np.add(y[:, : self._hidden], self.b1, out=h)
+        w_in, b1, w2_t, b2 = work["weights"]
+        np.matmul(z, w_in, out=y)
+        np.add(y[:, : self._hidden], b1, out=h)
         np.tanh(h, out=h)
-        np.matmul(h, self.w2.T, out=u)
-        u += self.b2
+        np.matmul(h, w2_t, out=u)
+        u += b2
         u += y[:, self._hidden :]
         return np.clip(u, -self.manifest.a_max, self.manifest.a_max, out=u)
 

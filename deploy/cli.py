@@ -19,6 +19,12 @@ from pathlib import Path
 from agent.errors import ConfigError
 from sim.faults.base import FaultKind
 
+PRECISIONS = ("float64", "float32")  # sim.gnn.PRECISIONS (without importing the policy stack)
+PRECISION_HELP = (
+    "arithmetic of the batched GNN: float64 (the reference the runtime reproduces) or float32"
+    " (about twice as fast)"
+)
+
 PAPER_EVAL_TRIALS = 40  # the authors evaluated on the first 40 of their 42 samples
 
 
@@ -59,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
     p.add_argument("--controller", choices=["centralized", "local", "gnn"], default="centralized")
     p.add_argument("--policy", type=Path, help="policy file for gnn (default: the shipped one)")
+    p.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
     _add_scenario_flags(p)
     p.add_argument(
         "--trials",
@@ -93,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--steps-3d", type=_positive_int, default=3000)
     e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
     e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
+    e.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
     e.add_argument(
         "--controllers",
         nargs="+",
@@ -239,6 +247,7 @@ def run_sim(args: argparse.Namespace) -> int:
         "inits": str(args.inits) if args.inits else None,
         "wall_s": round(wall_s, 3),
         "policy": policy_file,
+        "precision": args.precision if label == "gnn" else "float64",
     }
     title = f"{label}, {scenario.label}"
     path = write_result(run, label, config, out)
@@ -255,7 +264,10 @@ def _controller(args: argparse.Namespace, scenario) -> tuple:
         from sim.gnn import GNNController
 
         path = args.policy or policy.shipped_path(scenario.dim)
-        return GNNController(policy.load(path, dim=scenario.dim), scenario), "gnn", str(path)
+        pol = policy.load(path, dim=scenario.dim)
+        return GNNController(pol, scenario, precision=args.precision), "gnn", str(path)
+    if args.precision != "float64":
+        raise ConfigError(f"precision: {args.precision} is for --controller gnn only")
     if args.policy is not None:
         raise ConfigError(
             f"policy: {str(args.policy)!r} given, but --controller is {args.controller}"
@@ -310,7 +322,13 @@ def run_eval(args: argparse.Namespace) -> int:
     given = {2: args.policy_2d, 3: args.policy_3d}
     policies = {d: given[d] or policy.shipped_path(d) for d in dims if "gnn" in args.controllers}
     evaluate.run_suite(
-        args.out, experiments, policies, tuple(args.controllers), args.trials, args.inits
+        args.out,
+        experiments,
+        policies,
+        tuple(args.controllers),
+        args.trials,
+        args.inits,
+        precision=args.precision,
     )
     print(f"wrote {args.out / 'report.md'} and {args.out / 'results.json'}")
     return 0

@@ -133,9 +133,11 @@ def _inits(e: Experiment, folder: Path | None, trials: int) -> np.ndarray:
     return pos0
 
 
-def _make_controller(name: str, sc: Scenario, pol: dict[int, policy_mod.Policy]) -> Callable:
+def _make_controller(
+    name: str, sc: Scenario, pol: dict[int, policy_mod.Policy], precision: str = "float64"
+) -> Callable:
     if name == "gnn":
-        return GNNController(pol[sc.dim], sc)
+        return GNNController(pol[sc.dim], sc, precision=precision)
     law = controllers.CONTROLLERS[controllers.ControllerName(name)]
     return lambda p, v: law(p, v, sc)
 
@@ -148,6 +150,7 @@ def run_suite(
     trials: int = 40,
     inits_folder: Path | None = None,
     every: int = 20,
+    precision: str = "float64",
 ) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "plots").mkdir(exist_ok=True)
@@ -158,7 +161,7 @@ def run_suite(
         sc = _scenario(e)
         pos0 = _inits(e, inits_folder, trials)
         t0 = time.perf_counter()
-        run = rollout(sc, _make_controller(c, sc, pol), pos0, e.steps, every=every)
+        run = rollout(sc, _make_controller(c, sc, pol, precision), pos0, e.steps, every=every)
         row = _row(e, c, run, time.perf_counter() - t0)
         results.append(row)
         slug = e.name.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "-")
@@ -171,6 +174,7 @@ def run_suite(
         "schema": 1,
         "trials": trials,
         "policies": {str(k): str(v) for k, v in policies.items()},
+        "precision": precision,
         "results": results,
     }
     (out_dir / "results.json").write_text(json.dumps(doc, indent=1))

@@ -10,6 +10,8 @@ from agent.features import BatchFeatures, n_features, n_group_inputs
 from agent.policy import Policy
 from sim.scenario import Scenario
 
+PRECISIONS = ("float64", "float32")
+
 
 class BatchObserver:
     """What every robot of a batch feeds its policy, step after step: features, the relayed
@@ -28,7 +30,11 @@ class BatchObserver:
         exchange: str,
         group_relay: bool,
         goal: np.ndarray | None = None,
+        precision: str = "float64",
     ):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        self.dtype = np.dtype(precision)
         self.scenario = scenario
         self.exchanges, self.exchange, self.group_relay = exchanges, exchange, group_relay
         self.goal = goal
@@ -36,20 +42,23 @@ class BatchObserver:
         self._shape: tuple | None = None
 
     @classmethod
-    def for_policy(cls, policy: Policy, scenario: Scenario, goal=None) -> BatchObserver:
+    def for_policy(
+        cls, policy: Policy, scenario: Scenario, goal=None, precision: str = "float64"
+    ) -> BatchObserver:
         m = policy.manifest
-        return cls(scenario, m.exchanges, m.exchange, m.group_relay, goal)
+        return cls(scenario, m.exchanges, m.exchange, m.group_relay, goal, precision)
 
     def _allocate(self, b: int, n: int, dim: int) -> None:
         k, f = self.exchanges, n_features(dim)
         w = self.scenario.n_groups if self.group_relay else 0
         self._shape, self._f, self._gw = (b, n, dim), f, w * (dim + 1)
-        self._features = BatchFeatures(b, n, dim)
+        dtype = self.dtype
+        self._features = BatchFeatures(b, n, dim, dtype)
         width = f + self._gw  # one hop of a robot's state row
         # Before t = 0 the blocks are zero.
-        self._states = [np.zeros((b, n, k + 1, width)) for _ in range(2)]
+        self._states = [np.zeros((b, n, k + 1, width), dtype) for _ in range(2)]
         self._current = 0
-        self._inputs = np.empty((b, n, (k + 1) * f + (n_group_inputs(dim, k) if w else 0)))
+        self._inputs = np.empty((b, n, (k + 1) * f + (n_group_inputs(dim, k) if w else 0)), dtype)
         # Which relayed columns are divided by the neighbour count: the group channels always
         # (a degree-mean diffusion), z only with the "mean" exchange.
         mean = np.zeros((k, width), dtype=bool)
@@ -59,13 +68,13 @@ class BatchObserver:
         self._mean_columns = mean.reshape(-1)
         self._all_mean = bool(self._mean_columns.all())
         self._robots = np.arange(n)
-        self._group_inputs = np.empty((b, n, k, 2, dim + 1))
+        self._group_inputs = np.empty((b, n, k, 2, dim + 1), dtype)
         # The group relay's inputs are sums over groups and each robot's own channel: a product
         # with a stacked identity sums the W channels, and the robots of one group (a slice
         # where they are contiguous) copy their own. Both run on long rows, not on (D+1)-wide
         # pieces.
         groups = np.asarray(self.scenario.groups)
-        self._sum_groups = np.tile(np.eye(dim + 1), (max(w, 1), 1))  # (W·(D+1), D+1)
+        self._sum_groups = np.tile(np.eye(dim + 1, dtype=dtype), (max(w, 1), 1))  # (W·(D+1), D+1)
         self._members = []
         for g in range(w):
             rows = np.flatnonzero(groups == g)
@@ -96,6 +105,7 @@ class BatchObserver:
         sc = self.scenario
         b, n, dim = pos.shape
         k, f = self.exchanges, self._f
+        pos = pos.astype(self.dtype, copy=False)
         x, adjacency, degree = self._features(pos, vel, self._d_matrix, sc.radius_m, self.goal)
         prev = self._states[self._current]
         self._current = 1 - self._current
@@ -134,16 +144,26 @@ class BatchObserver:
 
 
 class GNNController:
-    """A stateful step controller: the policy on what each robot observes."""
+    """A stateful step controller: the policy on what each robot observes.
 
-    def __init__(self, policy: Policy, scenario: Scenario, goal: np.ndarray | None = None):
+    precision "float64" (the default) is the reference: the distributed runtime reproduces it
+    to 1e-6 m. "float32" runs the pair arithmetic, the relays and the forward pass in single
+    precision, about twice as fast, for big evaluations (docs/results.md compares the two)."""
+
+    def __init__(
+        self,
+        policy: Policy,
+        scenario: Scenario,
+        goal: np.ndarray | None = None,
+        precision: str = "float64",
+    ):
         self.policy = policy
         self.observe = BatchObserver.for_policy(
-            policy, scenario, goal if goal is not None else scenario.goal
+            policy, scenario, goal if goal is not None else scenario.goal, precision
         )
         self._work: dict[str, np.ndarray] = {}
 
     def __call__(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         z = self.observe(pos, vel)
         u = self.policy.act_into(z.reshape(-1, z.shape[-1]), self._work)
-        return u.reshape(*z.shape[:-1], -1).copy()
+        return u.reshape(*z.shape[:-1], -1).astype(np.float64)
