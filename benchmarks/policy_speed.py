@@ -5,7 +5,8 @@
 Agent step = features from 20 neighbours + aggregation (+ the group relay when the policy uses
 it) + policy forward (numpy path and the
 TorchScript artifact), timed per call with perf_counter_ns. Batched = one control step of
-B = 40 trials × N = 100 robots, 2D, GNN vs expert, interleaved rounds, medians.
+B = 40 trials × N = 100 robots, 2D, GNN (float64, the reference, and float32) vs expert,
+interleaved rounds, medians.
 """
 
 from __future__ import annotations
@@ -80,10 +81,12 @@ def main() -> None:
     pos = draw_initial_positions(sc, 40, seed=0)
     vel = np.zeros_like(pos)
     gnn = GNNController(pol, sc)
+    gnn32 = GNNController(pol, sc, precision="float32")
     step = interleaved_medians(
         {
             "expert": (lambda: controllers.expert(pos, vel, sc), 20),
             "gnn": (lambda: gnn(pos, vel), 20),
+            "gnn_float32": (lambda: gnn32(pos, vel), 20),
         },
         args.rounds,
     )
@@ -93,10 +96,17 @@ def main() -> None:
     def run_expert():
         rollout(sc, lambda p, v: controllers.expert(p, v, sc), pos, 300, every=10)
 
-    def run_gnn():
-        rollout(sc, GNNController(pol, sc), pos, 300, every=10)
+    def run_gnn(precision):
+        return lambda: rollout(sc, GNNController(pol, sc, precision=precision), pos, 300, every=10)
 
-    roll = interleaved_medians({"expert": (run_expert, 1), "gnn": (run_gnn, 1)}, 3)
+    roll = interleaved_medians(
+        {
+            "expert": (run_expert, 1),
+            "gnn": (run_gnn("float64"), 1),
+            "gnn_float32": (run_gnn("float32"), 1),
+        },
+        3,
+    )
     result = {
         "benchmark": "policy_speed",
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -104,8 +114,12 @@ def main() -> None:
         "batched_step_ms": {k: round(v * 1e3, 3) for k, v in step.items()},
         "batched_robot_steps_per_s": {k: round(4000 / v) for k, v in step.items()},
         "gnn_over_expert_throughput": round(step["expert"] / step["gnn"], 3),
+        "gnn_float32_over_expert_throughput": round(step["expert"] / step["gnn_float32"], 3),
         "rollout_300_steps_metrics_every_10_s": {k: round(v, 2) for k, v in roll.items()},
         "rollout_gnn_over_expert_throughput": round(roll["expert"] / roll["gnn"], 3),
+        "rollout_gnn_float32_over_expert_throughput": round(
+            roll["expert"] / roll["gnn_float32"], 3
+        ),
         "targets": {"p50_us": 50, "p99_us": 200, "gnn_over_expert_throughput": 0.5},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,8 @@ def test_sim_takes_the_first_trials_of_an_init_file(tmp_path):
         (["sim", "--radius", "-2"], "radius_m: -2.0"),
         (["sim", "--robots", "ten"], "'ten'"),
         (["sim", "--inits", "/nonexistent/x.npy"], "/nonexistent/x.npy"),
+        (["sim", "--precision", "float32"], "precision: float32 is for --controller gnn"),
+        (["sim", "--controller", "gnn", "--precision", "half"], "'half'"),
     ],
 )
 def test_bad_flags_exit_nonzero_with_one_line(argv, needle):
@@ -88,6 +90,20 @@ def test_sim_runs_the_gnn_controller_from_a_policy_file(tmp_path, policy_2d):
     )
     doc = json.loads((out / "result.json").read_text())
     assert doc["controller"] == "gnn" and doc["config"]["policy"] == str(policy_2d)
+
+
+def test_sim_runs_the_gnn_in_float32_and_says_so(tmp_path, policy_2d):
+    out = tmp_path / "run"
+    argv = ["sim", "--controller", "gnn", "--policy", str(policy_2d), "--precision", "float32"]
+    assert main([*argv, "--trials", "2", "--steps", "40", "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "result.json").read_text())["config"]["precision"] == "float32"
+
+
+def test_the_cli_knows_the_precisions_of_the_simulator():
+    from deploy import cli
+    from sim import gnn
+
+    assert cli.PRECISIONS == gnn.PRECISIONS
 
 
 def test_policy_of_the_wrong_dimension_is_refused_in_one_line(policy_2d, capsys):

@@ -41,3 +41,25 @@ def test_a_new_batch_shape_starts_from_empty_blocks():
     observe(draw_initial_positions(sc, 3, seed=1), np.zeros((3, 10, 2)))
     assert observe.blocks.shape == (3, 10, 4, feat.n_features(2))
     assert not observe.blocks[:, :, 1:].any() and not observe.group_blocks[:, :, 1:].any()
+
+
+def test_float32_gives_the_float64_commands_to_single_precision():
+    from agent import policy as policy_mod
+    from sim.gnn import GNNController
+
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    sc = Scenario(40, 4)
+    pos = draw_initial_positions(sc, 3, seed=2)
+    vel = np.random.default_rng(0).normal(scale=0.2, size=pos.shape)
+    ref, fast = GNNController(pol, sc), GNNController(pol, sc, precision="float32")
+    for _ in range(4):  # the relayed blocks too, over a few steps
+        want, got = ref(pos, vel), fast(pos, vel)
+        assert got.dtype == np.float64 and got.shape == want.shape
+        np.testing.assert_allclose(got, want, atol=5e-3)
+        assert np.abs(got - want).max() > 0  # it really ran in single precision
+        pos = pos + 0.05 * vel
+
+
+def test_an_unknown_precision_is_refused_by_name():
+    with pytest.raises(ValueError, match="precision must be one of float64, float32, got 'half'"):
+        BatchObserver(Scenario(10, 2), 3, "mean", True, precision="half")
