@@ -59,3 +59,12 @@ def test_a_process_that_ignores_sigterm_and_its_children_are_killed():
         proc = group.start("stubborn", STUBBORN)
         assert wait_until(lambda: len(group_members(proc.pid)) == 2, 10.0)
     assert wait_until(lambda: not group_members(proc.pid), 5.0)
+
+
+def test_the_run_s_processes_get_one_malloc_arena_unless_told_otherwise(monkeypatch):
+    from deploy.launch import _child_env
+
+    monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
+    assert _child_env()["MALLOC_ARENA_MAX"] == "1"
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
+    assert _child_env()["MALLOC_ARENA_MAX"] == "4"
