@@ -125,6 +125,7 @@ def main() -> None:
     )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
+    load_before = [round(x, 2) for x in psutil.getloadavg()]  # 1, 5, 15 min, before any run
     rows = []
     with tempfile.TemporaryDirectory(prefix="zenswarm-bench-") as tmp:
         for n in args.robots:
@@ -138,7 +139,7 @@ def main() -> None:
         "benchmark": "runtime_speed",
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "cpus": psutil.cpu_count(),
-        "load_before": [round(x, 2) for x in psutil.getloadavg()],
+        "load_before": load_before,
         "runs": rows,
         "targets": {
             "lockstep_ticks_per_s": {"20": 200, "100": 40},
