@@ -236,14 +236,11 @@ class LockstepAgent:
             if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
                 self._count("replayed")
                 continue
-            if self.halt(tick):
-                self.halted_at = tick
+            gate = self._gate(tick)
+            if gate == "halt":
                 return
-            if self.token is None:
-                self.token = self._announce()
-            if self.silent(tick):  # frozen: it hears its pose and says nothing
-                self._count("silent_ticks")
-                last_pose_at = time.monotonic()  # and its watchdog does not speak either
+            if gate == "silent":
+                last_pose_at = time.monotonic()  # its watchdog does not speak either
                 tick += 1
                 continue
             last_pose_at, braking = time.monotonic(), False
@@ -275,6 +272,20 @@ class LockstepAgent:
             if tick % s.status_every == 0:
                 self._status(tick, "braking" if braking else "running")
             tick += 1
+
+    def _gate(self, tick: int) -> str | None:
+        """What the fault plan makes of this tick, once its pose is in: "halt" (a kill or
+        restart takes the agent down here: halted_at), "silent" (frozen: it hears its pose and
+        says nothing), or None. A restarted agent announces itself with its first pose."""
+        if self.halt(tick):
+            self.halted_at = tick
+            return "halt"
+        if self.token is None:
+            self.token = self._announce()
+        if self.silent(tick):
+            self._count("silent_ticks")
+            return "silent"
+        return None
 
     def _round_over(self, tick: int):
         return lambda: self.mocap.newest > tick
@@ -401,14 +412,11 @@ class RealtimeAgent(LockstepAgent):
                 continue
             if tick < start_tick:  # a restarted agent: not yet back
                 continue
-            if self.halt(tick):
-                self.halted_at = tick
+            gate = self._gate(tick)
+            if gate == "halt":
                 return
-            if self.token is None:
-                self.token = self._announce()
-            if self.silent(tick):  # frozen: it hears its pose and says nothing
-                self._count("silent_ticks")
-                last_pose_at = pose_stamp = woke  # and its watchdog does not speak either
+            if gate == "silent":
+                last_pose_at = pose_stamp = woke  # its watchdog does not speak either
                 continue
             k += 1
             braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s

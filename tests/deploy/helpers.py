@@ -20,3 +20,44 @@ def deviation_from_in_process(spec: RunSpec, traj: np.ndarray) -> float:
         worst = max(worst, float(np.abs(state.pos[0] - traj[t]).max()))
         state = point_mass.step(state, gnn(state.pos, state.vel), point_mass.Params(), sc.dt_s)
     return max(worst, float(np.abs(state.pos[0] - traj[-1]).max()))
+
+
+def inject_live(answers: list, requests: list[list[str]], delay_s: float):
+    """An on_poll for `launch`: once the sim server runs, a thread waits delay_s and then runs
+    `zenswarm fault` with each request's arguments against the run's router, appending each
+    finished process to answers (after a None that marks the start)."""
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    def on_poll(group) -> None:
+        if answers or "sim-server" not in group.procs:
+            return
+        argv = group.procs["router"].args
+        endpoint = argv[argv.index("--listen") + 1]
+
+        def ask() -> None:
+            time.sleep(delay_s)
+            for extra in requests:
+                answers.append(
+                    subprocess.run(
+                        [
+                            sys.executable,
+                            "-m",
+                            "deploy.cli",
+                            "fault",
+                            *extra,
+                            "--connect",
+                            endpoint,
+                        ],
+                        capture_output=True,
+                        text=True,
+                        timeout=60,
+                    )
+                )
+
+        answers.append(None)
+        threading.Thread(target=ask, daemon=True).start()
+
+    return on_poll

@@ -11,7 +11,7 @@ from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
 
-from .helpers import deviation_from_in_process
+from .helpers import deviation_from_in_process, inject_live
 
 pytestmark = pytest.mark.slow
 
@@ -210,39 +210,12 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     """`zenswarm fault` while the swarm runs: the sim server answers with the fault placed at
     its next tick, the coordinator drops robot 2's poses for 30 ticks, and result.json lists it;
     a request it cannot honour gets a one-line error."""
-    import subprocess
-    import sys
-    import threading
-
     answers: list = []
-
-    def inject(group):
-        if answers or "sim-server" not in group.procs:
-            return
-        argv = group.procs["router"].args
-        endpoint = argv[argv.index("--listen") + 1]
-
-        def ask():
-            time.sleep(1.0)  # the CLI waits for the sim server to answer
-            cli = [sys.executable, "-m", "deploy.cli", "fault"]
-            for extra in (
-                ["mocap_dropout", "--robots", "2", "--for-ticks", "30"],
-                ["radio_loss", "--rate", "1.5"],
-            ):
-                answers.append(
-                    subprocess.run(
-                        [*cli, *extra, "--connect", endpoint],
-                        capture_output=True,
-                        text=True,
-                        timeout=60,
-                    )
-                )
-
-        answers.append(None)
-        threading.Thread(target=ask, daemon=True).start()
-
-    import time
-
+    inject = inject_live(
+        answers,
+        [["mocap_dropout", "--robots", "2", "--for-ticks", "30"], ["radio_loss", "--rate", "1.5"]],
+        delay_s=1.0,  # the CLI waits for the sim server to answer
+    )
     spec = spec12(1200, wait_s=0.5)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     ok, bad = answers[1], answers[2]
@@ -259,38 +232,12 @@ def test_kill_and_restart_injected_live(tmp_path):
     agent's process is gone and its robot stops commanding for good; the restarted robot's
     agent is a new process that rejoins 25 ticks later with empty blocks; the swarm carries
     on and no process is left."""
-    import subprocess
-    import sys
-    import threading
-    import time
-
     answers: list = []
-
-    def inject(group):
-        if answers or "sim-server" not in group.procs:
-            return
-        argv = group.procs["router"].args
-        endpoint = argv[argv.index("--listen") + 1]
-
-        def ask():
-            time.sleep(5.0)  # into the run (it starts in about 3 s)
-            cli = [sys.executable, "-m", "deploy.cli", "fault"]
-            for extra in (
-                ["kill", "--robots", "7"],
-                ["restart", "--robots", "3", "--for-ticks", "25"],
-            ):
-                answers.append(
-                    subprocess.run(
-                        [*cli, *extra, "--connect", endpoint],
-                        capture_output=True,
-                        text=True,
-                        timeout=60,
-                    )
-                )
-
-        answers.append(None)
-        threading.Thread(target=ask, daemon=True).start()
-
+    inject = inject_live(
+        answers,
+        [["kill", "--robots", "7"], ["restart", "--robots", "3", "--for-ticks", "25"]],
+        delay_s=5.0,  # into the run (it starts in about 3 s)
+    )
     spec = spec12(1500, wait_s=0.5)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     killed, restarted = answers[1], answers[2]
