@@ -28,7 +28,7 @@ class RunSpec:
     inits: str | None = None
     trial: int = 0  # which sample of the inits file
     wait_s: float = 5.0  # lockstep deadline per message round
-    # Fault plan (sim/faults.py), e.g. ({"kind": "kill", "at_tick": 50, "robots": [2]},);
+    # Fault plan (sim/faults/), e.g. ({"kind": "kill", "at_tick": 50, "robots": [2]},);
     # parsed into self.plan.
     faults: tuple = ()
     # The simulated radio: "radio" (a radio process enforces R, delay and loss) or "direct"
