@@ -563,13 +563,16 @@ class TickInbox:
 
 class LatestBySender:
     """Realtime: the newest payload of each sender on `<topic>/*` and when it arrived (sim
-    server: commands; radio: tx). The callback only stores."""
+    server: commands; radio: tx). The callback only stores (and wakes a waiting loop once its
+    count is reached)."""
 
     def __init__(self, keys: Keys, topic: str, signer=None, strip: bool = True) -> None:
         self.keys, self.topic, self.signer, self.strip = keys, topic, signer, strip
         self.lock = threading.Lock()
+        self.cond = threading.Condition(self.lock)
         self.latest: dict[int, tuple[float, bytes]] = {}
         self.dropped = 0
+        self._since, self._want, self._count = 0.0, 0, 0  # of the loop's current wait
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         sender = self.keys.robot_id(str(sample.key_expr), self.topic)
@@ -581,18 +584,28 @@ class LatestBySender:
         if body is None:
             self.dropped += 1
             return
-        with self.lock:
-            self.latest[sender] = (time.monotonic(), body if self.strip else raw)
+        now = time.monotonic()
+        with self.cond:
+            before = self.latest.get(sender)
+            self.latest[sender] = (now, body if self.strip else raw)
+            if self._want and (before is None or before[0] < self._since):
+                self._count += 1  # a sender heard for the first time since the wait began
+                if self._count >= self._want:
+                    self.cond.notify_all()
 
     def wait_count_since(self, since: float, count: int, timeout_s: float) -> None:
-        """Wait (polling every 2 ms, at most timeout_s) until `count` senders have sent
-        since the monotonic time `since`."""
+        """Wait (at most timeout_s) until `count` senders have sent since the monotonic time
+        `since`; the callback wakes the loop when they have."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                if sum(at >= since for at, _ in self.latest.values()) >= count:
-                    return
-            time.sleep(0.002)
+        with self.cond:
+            self._since, self._want = since, count
+            self._count = sum(at >= since for at, _ in self.latest.values())
+            while self._count < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.cond.wait(left)
+            self._want = 0
 
     def fresh(self, max_age_s: float) -> dict[int, bytes]:
         """The payloads that arrived within the last max_age_s seconds."""

@@ -114,7 +114,13 @@ def run_one(n: int, ticks: int, workdir: Path, rate_hz: float | None = None) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robots", type=int, nargs="+", default=[10, 20, 50, 100])
+    ap.add_argument(
+        "--robots",
+        type=int,
+        nargs="*",
+        default=[10, 20, 50, 100],
+        help="lockstep runs (none: realtime only)",
+    )
     ap.add_argument("--ticks", type=int, default=300)
     ap.add_argument(
         "--realtime",

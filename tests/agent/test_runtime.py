@@ -91,3 +91,37 @@ def test_the_tick_peek_reads_any_message_and_a_big_bundle():
     bundle = m.encode(m.Rx(header, tuple(bytes(800) for _ in range(90))))
     assert runtime._peek_tick(bundle) == 41
     assert runtime._peek_tick(m.encode(m.Cmd(header, np.zeros(2)))) == 41
+
+
+class _Sample:
+    """What a Zenoh sample offers the callbacks: its key and its payload's bytes."""
+
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr = key
+
+        class _Bytes:
+            def to_bytes(self, data=payload):
+                return data
+
+        self.payload = _Bytes()
+
+
+def test_latest_by_sender_wakes_its_loop_once_enough_senders_spoke():
+    keys = Keys("t")
+    latest = runtime.LatestBySender(keys, "tx")
+    latest.on_sample(_Sample(keys.robot("tx", 0), b"old"))  # before the wait: not counted
+    since = time.monotonic()
+
+    def speak():
+        time.sleep(0.05)
+        for robot in (0, 1, 1, 2):  # robot 1 twice: one sender
+            latest.on_sample(_Sample(keys.robot("tx", robot), b"new"))
+
+    threading.Thread(target=speak).start()
+    started = time.monotonic()
+    latest.wait_count_since(since, 3, timeout_s=5.0)
+    assert 0.04 < time.monotonic() - started < 1.0  # woken by the third sender, not the timeout
+    assert set(latest.fresh(10.0)) == {0, 1, 2}
+    started = time.monotonic()
+    latest.wait_count_since(time.monotonic(), 1, timeout_s=0.1)  # nobody speaks
+    assert time.monotonic() - started >= 0.1
