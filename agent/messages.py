@@ -524,23 +524,22 @@ def decode_tx_batch(
             size = len(raw) if isinstance(raw, bytes) else type(raw).__name__
             drops.append(f"tx: {size} bytes for a record of {dtype.itemsize}")
     rows = np.frombuffer(b"".join(good), dtype)
-    ticks = rows["tick"]
+    ticks, senders = rows["tick"], rows["sender"]
     checks = _tx_checks(rows, shape)
-    checks.append(((ticks < oldest) | (ticks > tick), None))  # reason: below, with the tick
+    off_window = (ticks < oldest) | (ticks > tick)
+    off_key = np.zeros(len(rows), dtype=bool)
     if key_senders is not None:
         keyed = np.array([key_senders[n] for n in where], dtype=np.int64)
-        checks.append((rows["sender"] != keyed, None))
-    bad = np.logical_or.reduce([c[0] for c in checks]) if len(rows) else np.zeros(0, bool)
-    senders = rows["sender"]
+        off_key = senders != keyed
+    bad = np.logical_or.reduce([*(c[0] for c in checks), off_window, off_key])
     good_senders = senders[~bad]
     twice = len(np.unique(good_senders)) < len(good_senders)
     if bad.any() or twice:  # the slow path, for bundles with bad records: say why
-        why = _reasons(checks[:7], len(rows))
-        for i in np.flatnonzero(checks[7][0]):
+        why = _reasons(checks, len(rows))
+        for i in np.flatnonzero(off_window):
             why[i] = why[i] or f"tx: tick {int(ticks[i])}, expected {oldest}..{tick}"
-        if key_senders is not None:
-            for i in np.flatnonzero(checks[8][0]):
-                why[i] = why[i] or f"tx: sender {int(senders[i])} on the key of {keyed[i]}"
+        for i in np.flatnonzero(off_key):
+            why[i] = why[i] or f"tx: sender {int(senders[i])} on the key of {keyed[i]}"
         seen: set[int] = set()
         for i, sender in enumerate(senders.tolist()):
             if why[i] is None:
