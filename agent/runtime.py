@@ -59,16 +59,18 @@ class _Latest:
                 del self.payloads[old]
             self.cond.notify_all()
 
-    def wait_newer(self, tick: int, timeout_s: float) -> tuple[int, bytes | None]:
+    def wait_newer(
+        self, tick: int, timeout_s: float, abandon=None, poll_s: float = 0.25
+    ) -> tuple[int, bytes | None]:
         """Realtime: the newest tick after `tick` and its payload, or (tick, None) at the
-        deadline."""
+        deadline or (polled every poll_s) once abandon() is true."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while self.newest <= tick:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or (abandon is not None and abandon()):
                     return tick, None
-                self.cond.wait(left)
+                self.cond.wait(left if abandon is None else min(left, poll_s))
             return self.newest, self.payloads.get(self.newest)
 
     def latest(self) -> tuple[int, bytes | None]:
@@ -76,17 +78,19 @@ class _Latest:
         with self.cond:
             return self.newest, self.payloads.get(self.newest)
 
-    def wait_for(self, tick: int, timeout_s: float, abandon=None) -> bytes | None:
+    def wait_for(
+        self, tick: int, timeout_s: float, abandon=None, poll_s: float = 0.005
+    ) -> bytes | None:
         """The payload of `tick`, or None at the deadline, once a newer tick is here, or (polled
-        every 5 ms) once abandon() is true: the round is over, waiting longer only makes the
-        next one late too."""
+        every poll_s) once abandon() is true: the round is over (waiting longer only makes the
+        next one late too), or the agent is stopping."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while tick not in self.payloads:
                 left = deadline - time.monotonic()
                 if left <= 0 or self.newest > tick or (abandon is not None and abandon()):
                     return self.payloads.get(tick)
-                self.cond.wait(left if abandon is None else min(left, 0.005))
+                self.cond.wait(left if abandon is None else min(left, poll_s))
             return self.payloads.pop(tick)
 
 
@@ -213,7 +217,10 @@ class LockstepAgent:
         while not self.stop.is_set() and (max_ticks is None or tick < max_ticks):
             # Wait in slices of the watchdog period, so a stale pose brakes within it.
             wait = watchdog_s if tick > start_tick else s.first_wait_s
-            payload = self.mocap.wait_for(tick, wait)
+            # A stop (SIGTERM) ends even the long first wait within a quarter of a second.
+            payload = self.mocap.wait_for(tick, wait, abandon=self.stop.is_set, poll_s=0.25)
+            if self.stop.is_set():
+                break
             if payload is None:
                 if self.mocap.newest > tick:  # we fell behind: join the newest tick
                     tick = self.mocap.newest
@@ -263,7 +270,7 @@ class LockstepAgent:
                     continue
                 peers = self._peers(bundle, tick)
             else:
-                heard = self.heard.wait_all(tick, self._live_peers, s.wait_s)
+                heard = self.heard.wait_all(tick, self._live_peers, s.wait_s, self.stop)
                 heard.pop(self.id, None)
                 peers = self._decode_peers(list(heard.values()), tick, list(heard))
             u = self.core.step(pos, vel, peers)
@@ -288,7 +295,7 @@ class LockstepAgent:
         return None
 
     def _round_over(self, tick: int):
-        return lambda: self.mocap.newest > tick
+        return lambda: self.mocap.newest > tick or self.stop.is_set()
 
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
@@ -391,8 +398,10 @@ class RealtimeAgent(LockstepAgent):
         pose_stamp = last_step = last_pose_at = time.monotonic()
         while not self.stop.is_set() and (max_ticks is None or k < max_ticks):
             wait = s.first_wait_s if pos is None else period
-            tick, payload = self.mocap.wait_newer(pose_tick, wait)
+            tick, payload = self.mocap.wait_newer(pose_tick, wait, abandon=self.stop.is_set)
             woke = time.monotonic()
+            if self.stop.is_set():
+                break
             if payload is None:  # no new pose within a period
                 if pos is None or woke - last_pose_at > s.gone_s:
                     return  # never started, or gone for good: leave (bounded)
@@ -540,8 +549,11 @@ class TickInbox:
             self.by_tick = {t: v for t, v in self.by_tick.items() if t > newest}
             return newest, got
 
-    def wait_all(self, tick: int, senders, timeout_s: float) -> dict[int, bytes]:
-        """Payloads of `tick` once all senders have sent, or what came by the deadline.
+    def wait_all(
+        self, tick: int, senders, timeout_s: float, stop: threading.Event | None = None
+    ) -> dict[int, bytes]:
+        """Payloads of `tick` once all senders have sent, or what came by the deadline (or by
+        a stop).
 
         senders: a set, or a callable giving the current set (e.g. the robots not seen dead):
         it is asked again every 20 ms, so a robot that dies mid-round is not waited for."""
@@ -553,7 +565,7 @@ class TickInbox:
                 if want <= self.by_tick.get(tick, {}).keys():
                     break
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or (stop is not None and stop.is_set()):
                     break
                 self._waiting = (tick, len(want))
                 self.cond.wait(min(left, 0.02))

@@ -47,23 +47,37 @@ class ProcessGroup:
 
     def stop(self, name: str) -> int | None:
         """SIGTERM the process group, wait up to grace_s, then SIGKILL. Returns the exit code."""
+        proc = self.procs[name]
+        if proc.poll() is None:
+            self._signal(proc, signal.SIGTERM)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=self.grace_s)
+        return self._kill(name)
+
+    def stop_all(self) -> dict[str, int | None]:
+        """Stop every process at once: SIGTERM to all (the most recently started first), one
+        grace period for all of them, then SIGKILL to those still running. Stopping them one
+        after the other would add up the grace periods."""
+        names = list(reversed(list(self.procs)))
+        for name in names:
+            if self.procs[name].poll() is None:
+                self._signal(self.procs[name], signal.SIGTERM)
+        deadline = time.monotonic() + self.grace_s
+        while time.monotonic() < deadline and any(self.procs[n].poll() is None for n in names):
+            time.sleep(0.02)
+        return {name: self._kill(name) for name in names}
+
+    def _kill(self, name: str) -> int | None:
+        """SIGKILL the process group if the process still runs, wait for it, close its log."""
         proc = self.procs.pop(name)
         try:
             if proc.poll() is None:
-                self._signal(proc, signal.SIGTERM)
-                try:
-                    proc.wait(timeout=self.grace_s)
-                except subprocess.TimeoutExpired:
-                    self._signal(proc, signal.SIGKILL)
-                    proc.wait(timeout=self.grace_s)
+                self._signal(proc, signal.SIGKILL)
+                proc.wait(timeout=self.grace_s)
             return proc.returncode
         finally:
             if proc.stdout not in (None, subprocess.DEVNULL):
                 proc.stdout.close()
-
-    def stop_all(self) -> dict[str, int | None]:
-        """Stop every process, the most recently started first."""
-        return {name: self.stop(name) for name in reversed(list(self.procs))}
 
     @staticmethod
     def _signal(proc: subprocess.Popen, sig: int) -> None:

@@ -129,7 +129,9 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
         server = SimServer(spec, session, _signer(spec))
         server.stop = stop
         try:
-            missing = wait_for_tokens(session, keys, names, timeout_s=60.0)
+            missing = wait_for_tokens(session, keys, names, timeout_s=60.0, stop=stop)
+            if stop.is_set():
+                return 130
             if missing:
                 print(f"sim-server: never saw {sorted(missing)}", flush=True)
                 return 3

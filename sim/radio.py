@@ -67,7 +67,9 @@ class Radio:
         history: dict[int, dict[int, bytes]] = {}  # tick -> sender -> tx payload
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
-            history[t] = self.tx.wait_all(t, lambda: self.live.expected(everyone), wait_s / 2)
+            history[t] = self.tx.wait_all(
+                t, lambda: self.live.expected(everyone), wait_s / 2, self.stop
+            )
             delay = self.plan.delay_ticks(t, self.delay_ticks)
             sent = history.get(t - delay, {})
             for old in [k for k in history if k < t - 16]:  # the longest delay a plan may ask

@@ -24,11 +24,18 @@ from sim.faults import LivePlan
 from sim.spec import RunSpec
 
 
-def wait_for_tokens(session: zenoh.Session, keys: Keys, names: set[str], timeout_s: float) -> set:
-    """Poll liveliness until every `alive/<name>` token is present; returns the missing ones."""
+def wait_for_tokens(
+    session: zenoh.Session,
+    keys: Keys,
+    names: set[str],
+    timeout_s: float,
+    stop: threading.Event | None = None,
+) -> set:
+    """Poll liveliness until every `alive/<name>` token is present (or a stop); returns the
+    missing ones."""
     deadline = time.monotonic() + timeout_s
     missing = set(names)
-    while missing and time.monotonic() < deadline:
+    while missing and time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         for reply in session.liveliness().get(f"{keys.prefix}/alive/*", timeout=1.0):
             if reply.ok is not None:
                 missing.discard(str(reply.ok.key_expr).rsplit("/", 1)[-1])
@@ -93,7 +100,9 @@ class SimServer:
             )
             # The robots not seen dead are waited for (asked again while waiting, so a robot that
             # dies mid-round is dropped at once). A missing command makes the robot brake.
-            got = self.cmds.wait_all(t, lambda: self.live.expected(self.ids), spec.wait_s)
+            got = self.cmds.wait_all(
+                t, lambda: self.live.expected(self.ids), spec.wait_s, self.stop
+            )
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
             for robot, payload in got.items():
                 accel = self._command(robot, payload, tick=t)
