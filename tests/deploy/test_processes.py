@@ -61,6 +61,22 @@ def test_a_process_that_ignores_sigterm_and_its_children_are_killed():
     assert wait_until(lambda: not group_members(proc.pid), 5.0)
 
 
+def test_stubborn_processes_share_one_grace_period():
+    """Three processes that ignore SIGTERM are all killed after one grace period, not three."""
+    import time
+
+    group = ProcessGroup(grace_s=0.5)
+    procs = [group.start(f"stubborn{i}", STUBBORN) for i in range(3)]
+    try:
+        assert wait_until(lambda: all(len(group_members(p.pid)) == 2 for p in procs), 10.0)
+        started = time.monotonic()
+        group.stop_all()
+        assert time.monotonic() - started < 1.2  # one after the other: at least 1.5 s
+    finally:
+        group.stop_all()
+    assert wait_until(lambda: not any(group_members(p.pid) for p in procs), 5.0)
+
+
 def test_the_run_s_processes_get_one_malloc_arena_unless_told_otherwise(monkeypatch):
     from deploy.launch import _child_env
 
