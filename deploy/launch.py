@@ -41,8 +41,10 @@ def _port_open(port: int) -> bool:
 
 @contextlib.contextmanager
 def _terminate_as_interrupt():
-    """SIGTERM to the launcher ends the run like Ctrl-C: the process group stops everything it
-    started (Python's default SIGTERM would leave them running)."""
+    """SIGTERM and SIGINT to the launcher end the run like Ctrl-C: the process group stops
+    everything it started (Python's default SIGTERM would leave them running). SIGINT gets its
+    handler back explicitly: a launcher started as a background job of a script inherits
+    SIGINT ignored, and Python then installs no KeyboardInterrupt for it."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -50,11 +52,12 @@ def _terminate_as_interrupt():
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _child_env() -> dict:

@@ -103,12 +103,13 @@ def test_velocity_from_the_kalman_filter_still_reaches_the_task(tmp_path):
     assert res["runtime"]["missed_commands"] == 0
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGINT, inherited ignored"])
 def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
     """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does) or SIGTERM (a supervisor): it
-    exits 130 and every process it started, agents included, is gone. Processes are found by
-    PID (descendants), never by name, and whatever a failure leaves behind is killed by PID in
-    the finalizer."""
+    exits 130 and every process it started, agents included, is gone, also when it was started
+    with SIGINT ignored (a background job of a script: Python then installs no handler of its
+    own). Processes are found by PID (descendants), never by name, and whatever a failure
+    leaves behind is killed by PID in the finalizer."""
     import signal
     import subprocess
     import sys
@@ -123,6 +124,9 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
+        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+        if "ignored" in sig
+        else None,
     )
     seen: set[psutil.Process] = set()
     try:
@@ -135,7 +139,7 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
         assert len(seen) >= 13, f"the run did not start: {len(seen)} processes"
         time.sleep(1.0)
         seen |= set(launcher.children(recursive=True))
-        proc.send_signal(getattr(signal, sig))
+        proc.send_signal(getattr(signal, sig.split(",")[0]))
         assert proc.wait(timeout=60) == 130
         assert b"interrupted" in proc.stderr.read()
         _, alive = psutil.wait_procs(list(seen), timeout=10)
