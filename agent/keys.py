@@ -55,17 +55,14 @@ class Keys:
         return f"{self.prefix}/alive/{name}"
 
     @property
-    def faults(self) -> str:
-        return f"{self.prefix}/fault/**"
-
-    @property
     def fault_inject(self) -> str:
         """The sim server's queryable: `zenswarm fault` asks it to inject a fault."""
         return f"{self.prefix}/fault/inject"
 
     @property
     def fault_active(self) -> str:
-        """The live faults (JSON list), republished by the sim server on every change."""
+        """The live faults (JSON list): the sim server republishes them on every change and
+        answers queries for them (a process that starts late asks)."""
         return f"{self.prefix}/fault/active"
 
     def robot_id(self, key: str, topic: str) -> int | None:

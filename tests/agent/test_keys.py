@@ -9,7 +9,8 @@ from agent.keys import ROBOT_TOPICS, Keys
 def test_keys_live_under_the_swarm_prefix_and_parse_back():
     keys = Keys("lab-1")
     assert keys.truth == "zenswarm/lab-1/truth"
-    assert keys.faults == "zenswarm/lab-1/fault/**"
+    assert keys.fault_inject == "zenswarm/lab-1/fault/inject"
+    assert keys.fault_active == "zenswarm/lab-1/fault/active"
     for topic in ROBOT_TOPICS:
         key = keys.robot(topic, 17)
         assert key == f"zenswarm/lab-1/{topic}/17"
