@@ -199,21 +199,29 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     SIGINT (then a stop command first, then Zenoh closed). A kill or restart fault ends it at
     its tick with the fault's exit code (whoever runs it restarts it: systemd, a launcher)."""
     from agent import policy as policy_mod
-    from sim.faults import kill, restart
 
     stop = _stop_event()
     pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
     with open_session(zenoh) as session:
         agent = _agent_loop(spec, robot, group, pol, session)
         agent.stop = stop
-        try:
-            agent.run(max_ticks=spec.ticks)
-        finally:
-            if agent.halted_at is None:
-                agent.close()
-    if agent.halted_at is not None:
-        return kill.EXIT_CODE if agent.plan.killed(robot, agent.halted_at) else restart.EXIT_CODE
-    return 0
+        fault_exit = _run_agent(agent, robot, spec.ticks)
+    return fault_exit or 0
+
+
+def _run_agent(agent, robot: int, ticks: int, start: int = 0) -> int | None:
+    """Run an agent loop to the end of the run; a clean shutdown unless a fault took it down.
+    Returns None, or the exit code of the fault that ended it (kill or restart)."""
+    from sim.faults import kill, restart
+
+    try:
+        agent.run(max_ticks=ticks, start_tick=start)
+    finally:
+        if agent.halted_at is None:
+            agent.close()
+    if agent.halted_at is None:
+        return None
+    return kill.EXIT_CODE if agent.plan.killed(robot, agent.halted_at) else restart.EXIT_CODE
 
 
 def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
@@ -240,18 +248,13 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
             with open_session(ZenohSettings(connect=(connect,))) as session:
                 agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
                 agent.stop = stop
-                try:
-                    agent.run(max_ticks=spec.ticks, start_tick=start)
-                finally:
-                    if agent.halted_at is None:
-                        agent.close()
-                tick = agent.halted_at
-                if tick is not None:  # a fault took it down: no clean shutdown
-                    if agent.plan.killed(robot, tick):
-                        os._exit(kill.EXIT_CODE)
-                    note = {"rejoin": agent.plan.rejoin_tick(robot, tick), "live": agent.plan.live}
+                fault_exit = _run_agent(agent, robot, spec.ticks, start)
+                if fault_exit == restart.EXIT_CODE:  # tell the server when to fork it anew
+                    rejoin = agent.plan.rejoin_tick(robot, agent.halted_at)
+                    note = {"rejoin": rejoin, "live": agent.plan.live}
                     os.write(write_fd, json.dumps(note).encode())
-                    os._exit(restart.EXIT_CODE)
+                if fault_exit is not None:  # a fault took it down: no clean shutdown
+                    os._exit(fault_exit)
                 if spec.clock == "realtime":  # timing samples for the run's stats
                     (out / "agents").mkdir(exist_ok=True)
                     np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
