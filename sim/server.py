@@ -94,10 +94,7 @@ class SimServer:
             if stall > 0 and self.stop.wait(stall):  # a clock stall: the sim pauses
                 break
             started = time.monotonic()
-            header = msg.Header(msg.SIM_SERVER, t, started, self.seq0 + t)
-            self.pub.put(
-                msg.seal(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])), self.signer)
-            )
+            self._publish_truth(t, started, state)
             # The robots not seen dead are waited for (asked again while waiting, so a robot that
             # dies mid-round is dropped at once). A missing command makes the robot brake.
             got = self.cmds.wait_all(
@@ -125,6 +122,11 @@ class SimServer:
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
+
+    def _publish_truth(self, t: int, stamp_s: float, state: point_mass.State) -> None:
+        header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
+        truth = msg.Truth(header, state.pos[0], state.vel[0])
+        self.pub.put(msg.seal(msg.encode(truth), self.signer))
 
     def _count_misses(self, t: int, commanded) -> None:
         missing = self.ids - set(commanded)
@@ -207,10 +209,7 @@ class SimServer:
                 self._count_misses(t, fresh.keys())
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
-            header = msg.Header(msg.SIM_SERVER, t, time.monotonic(), self.seq0 + t)
-            self.pub.put(
-                msg.seal(msg.encode(msg.Truth(header, state.pos[0], state.vel[0])), self.signer)
-            )
+            self._publish_truth(t, time.monotonic(), state)
             bar.update(1)
         bar.close()
         late_ms = np.array(late or [0.0]) * 1e3
