@@ -50,6 +50,7 @@ class AgentCore:
         d_diff_m: float,
         radius_m: float,
         goal: np.ndarray | None = None,
+        compiled: bool = True,
     ):
         m = policy.manifest
         self.robot_id, self.group, self.n_groups = robot_id, group, n_groups
@@ -58,6 +59,20 @@ class AgentCore:
         self.goal = goal
         self.dim, self.exchanges, self.exchange = m.dim, m.exchanges, m.exchange
         self.group_relay = m.group_relay
+        # The compiled step (agent.kernel), or the numpy reference of agent.features.
+        self.compiled = compiled
+        if compiled:
+            from agent import kernel  # compiles on first import, then numba's cache
+
+            self._kernel = kernel.step
+            self._weights = (
+                np.ascontiguousarray(policy._w_in),
+                np.ascontiguousarray(policy.b1),
+                np.ascontiguousarray(policy.w2.T),
+                np.ascontiguousarray(policy.b2),
+                float(m.a_max),
+            )
+            self._goal = np.zeros(0) if goal is None else np.asarray(goal, dtype=float)
         self.reset()
 
     def reset(self) -> None:
@@ -79,6 +94,8 @@ class AgentCore:
         Peers at or beyond radius_m (by this robot's own view of the poses) are ignored."""
         if isinstance(peers, list):
             peers = TxBatch.from_peers(peers)
+        if self.compiled:
+            return self._step_compiled(pos, vel, peers)
         dim, k = self.dim, self.exchanges
         rel_pos = pos - peers.pos.reshape(-1, dim)
         dist2 = np.einsum("md,md->m", rel_pos, rel_pos)
@@ -101,3 +118,37 @@ class AgentCore:
             relay = group_inputs(self.group_blocks, pos, np.asarray(self.group))
             inputs = np.concatenate([inputs, relay])
         return self.policy.act(inputs[None])[0]
+
+    def _step_compiled(self, pos: np.ndarray, vel: np.ndarray, peers: TxBatch) -> np.ndarray:
+        dim, k = self.dim, self.exchanges
+        f, w = self.blocks.shape[1], self.n_groups if self.group_relay else 0
+        m = len(peers)
+        blocks, group_blocks = np.empty_like(self.blocks), np.empty((k + 1, w, dim + 1))
+        peer_groups = peers.group_blocks
+        if not self.group_relay or peer_groups is None:
+            peer_groups = np.zeros((m, k, w, dim + 1))
+        u = np.empty(dim)
+        self._kernel(
+            self.robot_id,
+            self.group,
+            np.asarray(pos, dtype=float),
+            np.asarray(vel, dtype=float),
+            peers.ids.astype(np.int64, copy=False),
+            peers.groups.astype(np.int64, copy=False),
+            peers.pos.reshape(m, dim),
+            peers.vel.reshape(m, dim),
+            peers.blocks.reshape(m, k, f),
+            peer_groups.reshape(m, k, w, dim + 1),
+            self.d_same_m,
+            self.d_diff_m,
+            self.radius_m,
+            self._goal,
+            self.exchange == "mean",
+            blocks,
+            group_blocks,
+            *self._weights,
+            u,
+        )
+        self.blocks = blocks
+        self.group_blocks = group_blocks if self.group_relay else None
+        return u

@@ -44,10 +44,11 @@ class LoopSettings:
 
 
 class _Latest:
-    """Latest payload per tick, filled by a Zenoh callback, read by the loop."""
+    """Latest payload per tick, filled by a Zenoh callback, read by the loop. Boxes may share
+    one condition: a loop waiting on one is then woken by the others' payloads too."""
 
-    def __init__(self) -> None:
-        self.cond = threading.Condition()
+    def __init__(self, cond: threading.Condition | None = None) -> None:
+        self.cond = cond or threading.Condition()
         self.payloads: dict[int, bytes] = {}
         self.newest = -1
 
@@ -79,7 +80,7 @@ class _Latest:
             return self.newest, self.payloads.get(self.newest)
 
     def wait_for(
-        self, tick: int, timeout_s: float, abandon=None, poll_s: float = 0.005
+        self, tick: int, timeout_s: float, abandon=None, poll_s: float = 0.25
     ) -> bytes | None:
         """The payload of `tick`, or None at the deadline, once a newer tick is here, or (polled
         every poll_s) once abandon() is true: the round is over (waiting longer only makes the
@@ -121,6 +122,8 @@ class LockstepAgent:
     agent subscribes to every `tx/*` itself, waits for the live robots' tx of the tick and keeps
     the peers within R by its own view (AgentCore does that)."""
 
+    shared_wake = True
+
     def __init__(
         self,
         core: AgentCore,
@@ -141,7 +144,11 @@ class LockstepAgent:
         self.seq = msg.first_seq()
         self.guard = msg.SeqGuard()  # mocap, bundles and peers: replayed or reordered -> dropped
         self.stop = threading.Event()
-        self.mocap, self.rx = _Latest(), _Latest()
+        # Lockstep waits for the bundle until it comes or the next pose does: one condition for
+        # both, so the pose wakes that wait at once (it polled every 5 ms, which cost a tenth of
+        # an agent's CPU at N = 100). Realtime waits for poses only and keeps them apart.
+        self.mocap = _Latest()
+        self.rx = _Latest(self.mocap.cond if self.shared_wake else None)
         self.last_pose_tick = -1
         self.vel_est = np.zeros(core.dim)
         self.kalman = (
@@ -218,7 +225,7 @@ class LockstepAgent:
             # Wait in slices of the watchdog period, so a stale pose brakes within it.
             wait = watchdog_s if tick > start_tick else s.first_wait_s
             # A stop (SIGTERM) ends even the long first wait within a quarter of a second.
-            payload = self.mocap.wait_for(tick, wait, abandon=self.stop.is_set, poll_s=0.25)
+            payload = self.mocap.wait_for(tick, wait, abandon=self.stop.is_set)
             if self.stop.is_set():
                 break
             if payload is None:
@@ -367,6 +374,8 @@ class RealtimeAgent(LockstepAgent):
     watchdog_ticks periods it brakes. It measures how late after the pose's stamp it woke, the
     age of the pose and of every peer message it uses, and mocap-to-command latency (from the
     pose's measurement stamp to the command's send)."""
+
+    shared_wake = False
 
     def __init__(self, *args, n_robots: int = 1, **kwargs):
         super().__init__(*args, **kwargs)

@@ -7,6 +7,7 @@ tick boundary and closes its session.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import signal
@@ -229,6 +230,7 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     with its own Zenoh session opened after the fork. A child taken down by a kill fault exits
     hard; one taken down by a restart fault tells the server (through a pipe) the tick to
     rejoin at and the live faults it knew, and the server forks the robot anew."""
+    from agent import kernel  # noqa: F401  compiled (or loaded from cache) once, before the forks
     from agent import policy as policy_mod
     from sim.faults import kill, restart
 
@@ -265,6 +267,9 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
         finally:
             os._exit(code)
 
+    # Everything loaded so far is shared with the children copy-on-write; frozen, the garbage
+    # collector of a child never writes to it (it would copy every page it walks through).
+    gc.freeze()
     children: dict[int, tuple[int, int]] = {}  # pid -> (robot, read end of its pipe)
     for robot in range(sc.n_robots):
         pid, fd = spawn(robot, 0, [])

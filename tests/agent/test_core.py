@@ -10,14 +10,17 @@ from sim.gnn import GNNController
 from sim.scenario import Scenario, draw_initial_positions
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_independent_agents_reproduce_the_batched_rollout(dim):
+def test_independent_agents_reproduce_the_batched_rollout(dim, compiled):
     pol = policy_mod.load(policy_mod.shipped_path(dim), dim=dim)
     sc = Scenario(12, 3, dim=dim)
     pos0 = draw_initial_positions(sc, 1, seed=11)
     batch = GNNController(pol, sc)
     agents = [
-        AgentCore(i, int(g), sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m)
+        AgentCore(
+            i, int(g), sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m, compiled=compiled
+        )
         for i, g in enumerate(sc.groups)
     ]
     params = point_mass.Params(sc.a_max)

@@ -1,0 +1,190 @@
+"""One agent's control step compiled: features, relays, group relay and forward pass in one call.
+
+`AgentCore.step` spends most of its time in numpy's machinery, not in arithmetic: some forty
+small array operations per tick. On a robot that is 40 µs; in a swarm of agent processes
+sharing two cores each process wakes with cold caches and the same operations cost 150 µs
+(benchmarks/cold_wake.py). This module does the same arithmetic in one compiled function
+(numba), whose code and data fit in a few cache lines. `agent.features` stays the reference:
+a test proves both give the same blocks and commands.
+
+The function has one signature and is compiled when this module is first imported (about 4 s),
+then loaded from numba's cache on disk (__pycache__); agent processes forked from the fork
+server share the compiled code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, types
+
+
+# One signature, compiled at import (from numba's cache after the first time). The inputs are
+# read-only arrays of any layout, so the views of a decoded bundle (read-only: they are a
+# received buffer's) and the contiguous arrays of tests both fit it; the outputs are writable.
+def _arrays(ndim: int, dtype=types.float64, readonly: bool = True):
+    return types.Array(dtype, ndim, "A", readonly=readonly)
+
+
+_IN, _OUT = _arrays, lambda ndim: _arrays(ndim, readonly=False)
+_SIGNATURE = types.void(
+    types.int64,  # robot_id
+    types.int64,  # group
+    _IN(1),  # pos
+    _IN(1),  # vel
+    _IN(1, types.int64),  # ids
+    _IN(1, types.int64),  # groups
+    _IN(2),  # peer_pos
+    _IN(2),  # peer_vel
+    _IN(3),  # peer_blocks
+    _IN(4),  # peer_group_blocks
+    types.float64,  # d_same
+    types.float64,  # d_diff
+    types.float64,  # radius
+    _IN(1),  # goal
+    types.boolean,  # mean
+    _OUT(2),  # blocks
+    _OUT(3),  # group_blocks
+    _IN(2),  # w_in
+    _IN(1),  # b1
+    _IN(2),  # w2_t
+    _IN(1),  # b2
+    types.float64,  # a_max
+    _OUT(1),  # u
+)
+
+
+@njit(_SIGNATURE, cache=True, nogil=True)
+def step(
+    robot_id,
+    group,
+    pos,
+    vel,
+    ids,
+    groups,
+    peer_pos,
+    peer_vel,
+    peer_blocks,
+    peer_group_blocks,
+    d_same,
+    d_diff,
+    radius,
+    goal,
+    mean,
+    blocks,
+    group_blocks,
+    w_in,
+    b1,
+    w2_t,
+    b2,
+    a_max,
+    u,
+):
+    """One tick of agent.core.AgentCore.step (see there for the meaning), in place.
+
+    ids, groups (M,); peer_pos, peer_vel (M, D); peer_blocks (M, K, F); peer_group_blocks
+    (M, K, W, D+1), W = 0 without the group relay; goal (D,) r_g, or (0,) for none; mean: the
+    exchange mode is "mean". Writes z(t) into blocks (K+1, F), G(t) into group_blocks
+    (K+1, W, D+1) and the command into u (D,)."""
+    m, dim = peer_pos.shape
+    k = peer_blocks.shape[1]
+    f = blocks.shape[1]
+    w = group_blocks.shape[1]
+    r2 = radius * radius
+    x = np.zeros(f)
+    near = np.zeros(m, np.bool_)
+    count = 0
+    for j in range(m):
+        if ids[j] == robot_id:
+            continue
+        dist2 = 0.0
+        for c in range(dim):
+            diff = pos[c] - peer_pos[j, c]
+            dist2 += diff * diff
+        if dist2 <= 0.0 or dist2 >= r2:
+            continue
+        near[j] = True
+        count += 1
+        inv_r = 1.0 / np.sqrt(dist2)
+        inv_r2 = inv_r * inv_r
+        d = d_same if groups[j] == group else d_diff
+        d_r = d * inv_r
+        d_r3 = d_r * inv_r2
+        for c in range(dim):
+            rel = pos[c] - peer_pos[j, c]
+            x[c] += vel[c] - peer_vel[j, c]  # f1
+            x[dim + c] += rel  # f2
+            x[2 * dim + c] += d_r3 * rel  # f3
+            x[3 * dim + c] += inv_r2 * rel  # f4
+            x[4 * dim + c] += d_r * rel  # f5
+    for c in range(dim):
+        x[5 * dim + c] = vel[c]  # f6
+    if goal.shape[0] == dim:  # f7: the goal offset, when the goal is within R
+        seen2 = 0.0
+        for c in range(dim):
+            seen2 += (goal[c] - pos[c]) ** 2
+        if np.sqrt(seen2) <= radius:
+            for c in range(dim):
+                x[6 * dim + c] = goal[c] - pos[c]
+    # z(t): x and the sum (or mean) of the neighbours' blocks of t − 1.
+    scale = 1.0 / max(1, count) if mean else 1.0
+    blocks[0, :] = x
+    for b in range(k):
+        for i in range(f):
+            total = 0.0
+            for j in range(m):
+                if near[j]:
+                    total += peer_blocks[j, b, i]
+            blocks[b + 1, i] = total * scale
+    # G(t): own [r, 1] in its group's channel, and the neighbours' mean of G(t − 1).
+    width = dim + 1
+    if w:
+        group_blocks[0, :, :] = 0.0
+        group_blocks[0, group, :dim] = pos
+        group_blocks[0, group, dim] = 1.0
+        g_scale = 1.0 / max(1, count)
+        for b in range(k):
+            for g in range(w):
+                for c in range(width):
+                    total = 0.0
+                    for j in range(m):
+                        if near[j]:
+                            total += peer_group_blocks[j, b, g, c]
+                    group_blocks[b + 1, g, c] = total * g_scale
+    # The policy's inputs: the blocks, then per hop own and others' w·(c − r_i) and w.
+    n_in = w_in.shape[0]
+    z = np.empty(n_in)
+    z[: (k + 1) * f] = blocks.ravel()
+    if w:
+        at = (k + 1) * f
+        for b in range(k):
+            own = group_blocks[b + 1, group]
+            for c in range(width):
+                others = -own[c]
+                for g in range(w):
+                    others += group_blocks[b + 1, g, c]
+                if c < dim:
+                    z[at + c] = own[c] - own[dim] * pos[c]
+                    z[at + width + c] = others
+                else:
+                    z[at + dim] = own[dim]
+                    z[at + width + dim] = others
+            w_others = z[at + width + dim]
+            for c in range(dim):
+                z[at + width + c] -= w_others * pos[c]
+            at += 2 * width
+    # Forward pass: u = clip(W2·tanh(W1·z + b1) + b2 + L·z, ±a_max), scale folded into w_in.
+    hidden = b1.shape[0]
+    y = np.zeros(w_in.shape[1])
+    for c in range(n_in):
+        zc = z[c]
+        if zc != 0.0:
+            for i in range(w_in.shape[1]):
+                y[i] += zc * w_in[c, i]
+    for c in range(dim):
+        u[c] = b2[c] + y[hidden + c]
+    for i in range(hidden):
+        h = np.tanh(y[i] + b1[i])
+        for c in range(dim):
+            u[c] += h * w2_t[i, c]
+    for c in range(dim):
+        u[c] = min(a_max, max(-a_max, u[c]))
