@@ -1,8 +1,10 @@
-"""Wire messages of the runtime (DESIGN.md "Messages"), msgpack with a schema version.
+"""Wire messages of the runtime (DESIGN.md "Messages"), with a schema version.
 
 Every message carries its kind, schema version, sender id, tick, send time and sequence number.
-Arrays travel as little-endian float64 bytes with their shape. `decode` never raises: it returns
-the message, or None and the reason it was dropped, so a loop can count drops and carry on.
+Arrays travel as little-endian float64 bytes with their shape. The three messages of every
+robot's every tick (mocap, tx, rx) are fixed binary records that numpy reads in one call; the
+others are msgpack maps. `decode` never raises: it returns the message, or None and the reason
+it was dropped, so a loop can count drops and carry on.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-SCHEMA = 1
+SCHEMA = 2  # 2: mocap and rx became binary records
 MAX_MESSAGE_BYTES = 1 << 20  # bigger payloads are dropped unread
 MAX_ARRAY_ELEMENTS = 1 << 16
 MAX_PEERS = 1024
@@ -277,6 +279,10 @@ def encode(msg: Message) -> bytes:
     """The bytes of a message: msgpack, or for tx the fixed binary record (below)."""
     if isinstance(msg, Tx):
         return _encode_tx(msg)
+    if isinstance(msg, Mocap):
+        return _encode_mocap(msg)
+    if isinstance(msg, Rx):
+        return _encode_rx(msg)
     h = msg.header
     body: dict[str, Any] = {
         "v": SCHEMA,
@@ -286,11 +292,7 @@ def encode(msg: Message) -> bytes:
         "ts": float(h.stamp_s),
         "q": int(h.seq),
     }
-    if isinstance(msg, Mocap):
-        body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
-    elif isinstance(msg, Rx):
-        body |= {"peers": list(msg.peers)}
-    elif isinstance(msg, Cmd):
+    if isinstance(msg, Cmd):
         body |= {"a": _pack_array(msg.accel)}
     elif isinstance(msg, Status):
         body |= {"state": msg.state, "c": {str(k): int(v) for k, v in msg.counters.items()}}
@@ -308,6 +310,10 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
         raise _DropError(f"payload of {len(payload)} bytes is too large")
     if kind == "tx":
         return _decode_tx(bytes(payload), sender, dim)
+    if kind == "mocap":
+        return _decode_mocap(bytes(payload), sender, dim)
+    if kind == "rx":
+        return _decode_rx(bytes(payload), sender)
     try:
         body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for malformed input
@@ -330,23 +336,12 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
     if sender is not None and header.sender != sender:
         raise _DropError(f"sender {header.sender} does not match its key ({sender})")
 
-    def vec(name: str, key: str, optional: bool = False) -> np.ndarray | None:
-        if optional and body.get(key) is None:
-            return None
+    def vec(name: str, key: str) -> np.ndarray:
         a = _array(body.get(key), name, 1)
         if dim is not None and a.shape != (dim,):
             raise _DropError(f"{name}: shape {a.shape}, expected ({dim},)")
         return a
 
-    if kind == "mocap":
-        return Mocap(header, vec("pos", "p"), vec("vel", "vel", optional=True))
-    if kind == "rx":
-        peers = body.get("peers")
-        if not isinstance(peers, list) or len(peers) > MAX_PEERS:
-            raise _DropError("peers: not a list of at most 1024")
-        if not all(isinstance(p, bytes) for p in peers):
-            raise _DropError("peers: not all bytes")
-        return Rx(header, tuple(peers))
     if kind == "cmd":
         return Cmd(header, vec("accel", "a"))
     if kind == "status":
@@ -506,9 +501,13 @@ def decode_tx_batch(
     off `tx/<id>`), a record whose sender differs from its key's is dropped. With a signer, each
     record must carry its sender's valid tag (the radio forwards them untouched).
     """
-    oldest = tick if oldest_tick is None else oldest_tick
     shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
-    dtype = _tx_dtype(*shape)
+    rows, where, drops = _tx_records(payloads, _tx_dtype(*shape), signer)
+    return _tx_batch(rows, where, drops, tick, shape, oldest_tick, key_senders)
+
+
+def _tx_records(payloads, dtype: np.dtype, signer: Signer | None):
+    """The records of the right size as one array, their indices in payloads, and the drops."""
     drops: list[str] = []
     good, where = [], []
     for n, raw in enumerate(payloads):
@@ -523,13 +522,28 @@ def decode_tx_batch(
         else:
             size = len(raw) if isinstance(raw, bytes) else type(raw).__name__
             drops.append(f"tx: {size} bytes for a record of {dtype.itemsize}")
-    rows = np.frombuffer(b"".join(good), dtype)
+    return np.frombuffer(b"".join(good), dtype), where, drops
+
+
+def _tx_batch(
+    rows: np.ndarray,
+    where,
+    drops: list[str],
+    tick: int,
+    shape: tuple[int, int, int, int],
+    oldest_tick: int | None = None,
+    key_senders: list[int] | None = None,
+) -> tuple[TxBatch, list[str]]:
+    """decode_tx_batch's checks on records already read into rows (where: their indices in the
+    bundle, or None for all of them in order)."""
+    oldest = tick if oldest_tick is None else oldest_tick
     ticks, senders = rows["tick"], rows["sender"]
     checks = _tx_checks(rows, shape)
     off_window = (ticks < oldest) | (ticks > tick)
     off_key = np.zeros(len(rows), dtype=bool)
     if key_senders is not None:
-        keyed = np.array([key_senders[n] for n in where], dtype=np.int64)
+        picked = range(len(rows)) if where is None else where
+        keyed = np.array([key_senders[n] for n in picked], dtype=np.int64)
         off_key = senders != keyed
     bad = np.logical_or.reduce([*(c[0] for c in checks), off_window, off_key])
     good_senders = senders[~bad]
@@ -560,9 +574,157 @@ def decode_tx_batch(
             x[:, :d],
             x[:, d : 2 * d],
             x[:, 2 * d : 2 * d + k * f].reshape(m, k, f),
-            None if n_groups is None else x[:, 2 * d + k * f :].reshape(m, k, w, d + 1),
+            None if w == 0 else x[:, 2 * d + k * f :].reshape(m, k, w, d + 1),
             rows["seq"].astype(np.int64),
             rows["stamp"].astype(float),
         ),
         drops,
     )
+
+
+# Mocap and rx are fixed binary records too (little-endian, 8-byte aligned). Mocap: a 40-byte
+# header, then float64 pos (D) and, with flag 1, vel (D). Rx: a 40-byte header, the byte length
+# of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads one after
+# another: a bundle of equal records is read by numpy where it lies, without copying.
+MOCAP_MAGIC, RX_MAGIC = b"ZSMC", b"ZSRX"
+_MOCAP_HEADER = np.dtype(
+    [
+        ("magic", "S4"),
+        ("schema", "<u2"),
+        ("flags", "<u2"),
+        ("sender", "<i4"),
+        ("dim", "<u4"),
+        ("tick", "<i8"),
+        ("stamp", "<f8"),
+        ("seq", "<i8"),
+    ]
+)
+_RX_HEADER = np.dtype(
+    [
+        ("magic", "S4"),
+        ("schema", "<u2"),
+        ("reserved", "<u2"),
+        ("sender", "<i4"),
+        ("count", "<u4"),
+        ("tick", "<i8"),
+        ("stamp", "<f8"),
+        ("seq", "<i8"),
+    ]
+)
+# Where the tick lies in each binary record, for a peek that decodes nothing else.
+TICK_OFFSETS = {
+    TX_MAGIC: TX_TICK_OFFSET,
+    MOCAP_MAGIC: _MOCAP_HEADER.fields["tick"][1],
+    RX_MAGIC: _RX_HEADER.fields["tick"][1],
+}
+MAX_DIM = 16
+
+
+def _binary_header(record: np.ndarray, sender: int | None) -> Header:
+    """The header of a mocap or rx record, checked (tx records are checked in bulk)."""
+    if int(record["schema"]) != SCHEMA:
+        raise _DropError(f"schema {int(record['schema'])}, expected {SCHEMA}")
+    if not math.isfinite(float(record["stamp"])):
+        raise _DropError("stamp: not a finite float")
+    header = Header(
+        sender=_int(int(record["sender"]), "sender", -16),
+        tick=_int(int(record["tick"]), "tick"),
+        stamp_s=float(record["stamp"]),
+        seq=_int(int(record["seq"]), "seq"),
+    )
+    if sender is not None and header.sender != sender:
+        raise _DropError(f"sender {header.sender} does not match its key ({sender})")
+    return header
+
+
+def _encode_mocap(msg: Mocap) -> bytes:
+    h, dim = msg.header, len(msg.pos)
+    head = np.zeros((), _MOCAP_HEADER)
+    head["magic"], head["schema"], head["flags"] = MOCAP_MAGIC, SCHEMA, msg.vel is not None
+    head["sender"], head["dim"], head["tick"] = h.sender, dim, h.tick
+    head["stamp"], head["seq"] = h.stamp_s, h.seq
+    parts = [msg.pos] if msg.vel is None else [msg.pos, msg.vel]
+    return head.tobytes() + np.concatenate(parts).astype(_FLOAT).tobytes()
+
+
+def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
+    size = _MOCAP_HEADER.itemsize
+    if len(payload) < size or payload[:4] != MOCAP_MAGIC:
+        raise _DropError("mocap: not a mocap record")
+    head = np.frombuffer(payload, _MOCAP_HEADER, count=1)[0]
+    header = _binary_header(head, sender)
+    n, flags = int(head["dim"]), int(head["flags"])
+    if not 0 < n <= MAX_DIM or flags not in (0, 1):
+        raise _DropError(f"mocap: dimension {n} or flags {flags} out of range")
+    if dim is not None and n != dim:
+        raise _DropError(f"pos: shape ({n},), expected ({dim},)")
+    if len(payload) != size + 8 * n * (1 + flags):
+        raise _DropError(f"mocap: {len(payload)} bytes for D={n}")
+    values = np.frombuffer(payload, _FLOAT, offset=size)
+    if not np.isfinite(values).all():
+        raise _DropError("pos: not finite")
+    return Mocap(header, values[:n], values[n:] if flags else None)
+
+
+def _encode_rx(msg: Rx) -> bytes:
+    h, count = msg.header, len(msg.peers)
+    head = np.zeros((), _RX_HEADER)
+    head["magic"], head["schema"], head["sender"], head["count"] = RX_MAGIC, SCHEMA, h.sender, count
+    head["tick"], head["stamp"], head["seq"] = h.tick, h.stamp_s, h.seq
+    lengths = np.zeros(count + count % 2, "<u4")
+    lengths[:count] = [len(p) for p in msg.peers]
+    return head.tobytes() + lengths.tobytes() + b"".join(msg.peers)
+
+
+def _rx_parts(payload: bytes, sender: int | None) -> tuple[Header, np.ndarray, int]:
+    """An rx record's header, the lengths of its payloads and where the first one starts."""
+    size = _RX_HEADER.itemsize
+    if len(payload) < size or payload[:4] != RX_MAGIC:
+        raise _DropError("rx: not an rx record")
+    head = np.frombuffer(payload, _RX_HEADER, count=1)[0]
+    header = _binary_header(head, sender)
+    count = int(head["count"])
+    if count > MAX_PEERS:
+        raise _DropError(f"peers: {count} is more than {MAX_PEERS}")
+    start = size + 4 * (count + count % 2)
+    if len(payload) < start:
+        raise _DropError(f"rx: {len(payload)} bytes cannot hold {count} lengths")
+    lengths = np.frombuffer(payload, "<u4", count=count, offset=size)
+    if start + int(lengths.sum(dtype=np.int64)) != len(payload):
+        raise _DropError(f"rx: the lengths of its {count} peers do not add up to its size")
+    return header, lengths, start
+
+
+def _decode_rx(payload: bytes, sender: int | None) -> Rx:
+    header, lengths, start = _rx_parts(payload, sender)
+    ends = start + np.cumsum(lengths, dtype=np.int64)
+    spans = zip((ends - lengths).tolist(), ends.tolist(), strict=True)
+    return Rx(header, tuple(payload[a:b] for a, b in spans))
+
+
+def decode_rx_batch(
+    payload: bytes,
+    tick: int,
+    dim: int,
+    exchanges: int,
+    n_features: int,
+    n_groups: int | None,
+    oldest_tick: int | None = None,
+    signer: Signer | None = None,
+) -> tuple[Header | None, TxBatch | None, list[str]]:
+    """An rx bundle straight to the arrays of its tx records: (header, batch, drops), or
+    (None, None, [why]) when the bundle itself is bad. The checks are decode_tx_batch's. When
+    every record has a tx record's size (no tags, no garbage), numpy reads them where they lie
+    in the bundle; otherwise they are split and checked one by one."""
+    try:
+        header, lengths, start = _rx_parts(bytes(payload), RADIO)
+    except _DropError as bad:
+        return None, None, [str(bad)]
+    shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
+    dtype = _tx_dtype(*shape)
+    if signer is None and (lengths == dtype.itemsize).all():
+        rows = np.frombuffer(payload, dtype, count=len(lengths), offset=start)
+        return header, *_tx_batch(rows, None, [], tick, shape, oldest_tick)
+    peers = _decode_rx(bytes(payload), RADIO).peers
+    rows, where, drops = _tx_records(peers, dtype, signer)
+    return header, *_tx_batch(rows, where, drops, tick, shape, oldest_tick)

@@ -98,10 +98,11 @@ class _Latest:
 def _peek_tick(payload: bytes) -> int | None:
     """The tick of a payload without decoding it all (the loop validates it): the header keys
     come first, so a bundle of 90 peers is not unpacked on Zenoh's thread (3 µs instead of 14)."""
-    if payload[:4] == msg.TX_MAGIC:  # a binary tx record
-        if len(payload) < msg.TX_TICK_OFFSET + 8:
+    offset = msg.TICK_OFFSETS.get(payload[:4])
+    if offset is not None:  # a binary record: tx, mocap or rx
+        if len(payload) < offset + 8:
             return None
-        tick = int.from_bytes(payload[msg.TX_TICK_OFFSET : msg.TX_TICK_OFFSET + 8], "little")
+        tick = int.from_bytes(payload[offset : offset + 8], "little")
         return tick if tick < 2**62 else None
     try:
         unpacker = msgpack.Unpacker(raw=False, max_buffer_size=len(payload) + 16)
@@ -313,21 +314,44 @@ class LockstepAgent:
         none = msg.TxBatch.empty(core.dim, core.exchanges, core.policy.manifest.n_features, gshape)
         if payload is None:
             return none
-        bundle, _ = msg.decode(payload, "rx", sender=msg.RADIO)
-        if bundle is None or bundle.header.tick != tick:
+        header, peers = self._bundle(payload, tick, tick - self.settings.max_peer_age_ticks)
+        if header is None or header.tick != tick:
             self.counters["dropped"] += 1
             return none
-        if not self.guard.accept(msg.RADIO, bundle.header.seq):
+        if not self.guard.accept(msg.RADIO, header.seq):
             self._count("replayed")
             return none
-        return self._decode_peers(bundle.peers, tick)
+        return self._fresh(peers)
 
-    def _decode_peers(
-        self, payloads, tick: int, key_senders=None, oldest: int | None = None
-    ) -> msg.TxBatch:
+    def _bundle(self, payload: bytes, tick: int, oldest: int):
+        """The header and the peers' tx records of a bundle (header None: a bad bundle)."""
         core = self.core
-        if oldest is None:
-            oldest = tick - self.settings.max_peer_age_ticks
+        header, peers, drops = msg.decode_rx_batch(
+            payload,
+            tick,
+            core.dim,
+            core.exchanges,
+            core.policy.manifest.n_features,
+            core.n_groups if core.group_relay else None,
+            oldest_tick=oldest,
+            signer=self.signer,  # each record still carries its sender's tag
+        )
+        if header is not None:  # a bad bundle is counted once, by the caller
+            self.counters["dropped"] += len(drops)
+        return header, peers
+
+    def _fresh(self, peers: msg.TxBatch) -> msg.TxBatch:
+        """The peers whose tx is not older than one already used (realtime: the radio's latest
+        may come again, never an older one)."""
+        fresh = self.guard.accept_many(peers.ids, peers.seqs, allow_equal=True)
+        if not fresh.all():
+            self._count("replayed", int((~fresh).sum()))
+            peers = peers.take(fresh)
+        return peers
+
+    def _decode_peers(self, payloads, tick: int, key_senders) -> msg.TxBatch:
+        """Direct mode: the tx heard straight off `tx/<id>` (their tags checked already)."""
+        core = self.core
         peers, drops = msg.decode_tx_batch(
             payloads,
             tick,
@@ -335,19 +359,11 @@ class LockstepAgent:
             core.exchanges,
             core.policy.manifest.n_features,
             core.n_groups if core.group_relay else None,
-            oldest_tick=oldest,
+            oldest_tick=tick - self.settings.max_peer_age_ticks,
             key_senders=key_senders,
-            # Through the radio each record still carries its sender's tag; in direct mode the
-            # inbox has checked and removed it already.
-            signer=self.signer if self.roster is None else None,
         )
         self.counters["dropped"] += len(drops)
-        # A peer's tx may come again (realtime: the radio's latest), never an older one.
-        fresh = self.guard.accept_many(peers.ids, peers.seqs, allow_equal=True)
-        if not fresh.all():
-            self._count("replayed", int((~fresh).sum()))
-            peers = peers.take(fresh)
-        return peers
+        return self._fresh(peers)
 
     def _count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
@@ -454,13 +470,14 @@ class RealtimeAgent(LockstepAgent):
             peers = msg.TxBatch.empty(core.dim, core.exchanges, nf, gshape)
             _, bundle_payload = self.rx.latest()
             if bundle_payload is not None:
-                bundle, _ = msg.decode(bundle_payload, "rx", sender=msg.RADIO)
-                if bundle is None:
+                # Any tick: freshness is judged by each message's age.
+                header, heard = self._bundle(bundle_payload, 2**62, 0)
+                if header is None:
                     self.counters["dropped"] += 1
-                elif not self.guard.accept(msg.RADIO, bundle.header.seq, allow_equal=True):
+                elif not self.guard.accept(msg.RADIO, header.seq, allow_equal=True):
                     self._count("replayed")
-                else:  # any tick: freshness is judged by each message's age
-                    peers = self._decode_peers(bundle.peers, 2**62, oldest=0)
+                else:
+                    peers = self._fresh(heard)
                     age = woke - peers.stamps
                     fresh = age <= max_age_s
                     self.counters["stale"] = self.counters.get("stale", 0) + int((~fresh).sum())

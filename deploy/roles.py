@@ -7,7 +7,6 @@ tick boundary and closes its session.
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import os
 import signal
@@ -267,9 +266,6 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
         finally:
             os._exit(code)
 
-    # Everything loaded so far is shared with the children copy-on-write; frozen, the garbage
-    # collector of a child never writes to it (it would copy every page it walks through).
-    gc.freeze()
     children: dict[int, tuple[int, int]] = {}  # pid -> (robot, read end of its pipe)
     for robot in range(sc.n_robots):
         pid, fd = spawn(robot, 0, [])

@@ -27,7 +27,15 @@ maps = st.fixed_dictionaries(
     {},
     optional={
         key: values | st.just(good)
-        for key, good in {"v": 1, "k": "tx", "s": 3, "t": 7, "ts": 1.5, "q": 2, "g": 1}.items()
+        for key, good in {
+            "v": m.SCHEMA,
+            "k": "tx",
+            "s": 3,
+            "t": 7,
+            "ts": 1.5,
+            "q": 2,
+            "g": 1,
+        }.items()
     }
     | {"p": values, "vel": values, "a": values, "peers": values, "state": values, "c": values},
 )
@@ -40,6 +48,8 @@ def check(payload: bytes) -> None:
         assert (msg is None) == (why is not None)
     batch, drops = m.decode_tx_batch([payload, payload], 7, 2, 3, 14, 5)
     assert len(batch) + len(drops) == 2
+    header, batch, drops = m.decode_rx_batch(payload, 7, 2, 3, 14, 5)
+    assert (header is None) == (batch is None) and (header is not None or len(drops) == 1)
 
 
 @settings(max_examples=300, deadline=None)
@@ -72,6 +82,8 @@ def test_truncated_and_bit_flipped_messages_never_raise(data):
         ),
         m.encode(m.Cmd(h, rng.normal(size=2))),
         m.encode(m.Mocap(h, rng.normal(size=2), None)),
+        m.encode(m.Mocap(h, rng.normal(size=2), rng.normal(size=2))),
+        m.encode(m.Rx(m.Header(m.RADIO, 7, 1.5, 2), (b"short", bytes(200)))),
         m.encode(m.Truth(h, rng.normal(size=(4, 2)), rng.normal(size=(4, 2)))),
     ]
     payload = bytearray(data.draw(st.sampled_from(good)))

@@ -63,7 +63,7 @@ def body(**over):
         (b"\xc1garbage", "cmd", "not msgpack"),
         (m.encode(SAMPLES["cmd"])[:-3], "cmd", "not msgpack"),
         (msgpack.packb([1, 2]), "cmd", "not a map"),
-        (body(v=2), "cmd", "schema"),
+        (body(v=m.SCHEMA + 1), "cmd", "schema"),
         (body(k="tx"), "cmd", "kind"),
         (body(s=9), "cmd", "does not match its key"),
         (body(a=[[2], np.array([np.nan, 0.0]).tobytes()]), "cmd", "not finite"),
@@ -191,3 +191,68 @@ def test_accept_many_is_accept_in_turn(allow_equal):
     expected = [one.accept(int(i), int(q), allow_equal) for i, q in zip(senders, seqs, strict=True)]
     assert many.accept_many(senders, seqs, allow_equal).tolist() == expected
     assert many.rejected == one.rejected > 0 and many.last == one.last
+
+
+def _bundle(payloads, tick=7, seq=5):
+    return m.encode(m.Rx(m.Header(m.RADIO, tick, 2.5, seq), tuple(payloads)))
+
+
+def test_a_bundle_reads_its_records_in_place_as_decode_tx_batch_does():
+    payloads = [_tx(s, group=s % 5, seq=10 + s) for s in range(12)]
+    header, batch, drops = m.decode_rx_batch(_bundle(payloads), 7, 2, 3, 14, 5)
+    ref, ref_drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5)
+    assert header == m.Header(m.RADIO, 7, 2.5, 5) and drops == ref_drops == []
+    assert same(batch, ref)
+    header, batch, drops = m.decode_rx_batch(_bundle([]), 7, 2, 3, 14, 5)
+    assert header.tick == 7 and len(batch) == 0 and drops == []
+
+
+def test_a_bundle_with_bad_records_drops_just_those():
+    payloads = [_tx(0), b"\x93garbage", _tx(1, tick=3), _tx(2), _tx(0)]
+    header, batch, drops = m.decode_rx_batch(_bundle(payloads), 7, 2, 3, 14, 5)
+    assert header is not None and list(batch.ids) == [0, 2]
+    assert len(drops) == 3 and any("bytes for a record" in d for d in drops)
+    assert any("tick 3" in d for d in drops) and any("twice" in d for d in drops)
+    # An older tick is kept when the window allows it (a delayed radio).
+    _, batch, _ = m.decode_rx_batch(_bundle(payloads), 7, 2, 3, 14, 5, oldest_tick=3)
+    assert list(batch.ids) == [0, 1, 2]
+
+
+def test_a_signed_bundle_keeps_only_the_records_with_a_valid_tag():
+    signer, stranger = m.Signer(b"k" * 32), m.Signer(b"x" * 32)
+    payloads = [signer.sign(_tx(0)), stranger.sign(_tx(1)), signer.sign(_tx(2)), _tx(3)]
+    _, batch, drops = m.decode_rx_batch(_bundle(payloads), 7, 2, 3, 14, 5, signer=signer)
+    assert list(batch.ids) == [0, 2] and drops == ["tx: no valid authentication tag"] * 2
+
+
+def test_bad_mocap_and_rx_records_are_dropped_with_a_reason():
+    mocap = m.encode(m.Mocap(H, np.array([1.0, 2.0]), np.array([0.1, 0.2])))
+    flagged = bytearray(mocap)
+    flagged[6:8] = (7).to_bytes(2, "little")
+    nan = bytearray(mocap)
+    nan[-8:] = np.array([np.inf]).tobytes()
+    bundle = _bundle([_tx(0), _tx(1)])
+    many = bytearray(bundle)
+    many[12:16] = (5000).to_bytes(4, "little")
+    old = bytearray(bundle)
+    old[4:6] = (1).to_bytes(2, "little")
+    cases = [
+        (mocap[:30], "mocap", "not a mocap record"),
+        (mocap[:-8], "mocap", "bytes for D=2"),
+        (bytes(flagged), "mocap", "flags 7"),
+        (bytes(nan), "mocap", "not finite"),
+        (m.encode(m.Mocap(H, np.zeros(3), None)), "mocap", "expected (2,)"),
+        (bundle[:20], "rx", "not an rx record"),
+        (bundle[:-1], "rx", "do not add up"),
+        (bytes(many), "rx", "more than 1024"),
+        (bytes(old), "rx", "schema 1"),
+        (mocap, "rx", "not an rx record"),
+    ]
+    for payload, kind, reason in cases:
+        got, why = m.decode(payload, kind, sender=None if kind == "rx" else 3, dim=2)
+        assert got is None and reason in why, (reason, why)
+        if kind == "rx":
+            header, batch, drops = m.decode_rx_batch(payload, 7, 2, 3, 14, 5)
+            assert header is None and batch is None and reason in drops[0]
+    got, why = m.decode(mocap, "mocap", sender=4)
+    assert got is None and "does not match its key" in why
