@@ -21,35 +21,38 @@ from numba import njit, types
 # One signature, compiled at import (from numba's cache after the first time). The inputs are
 # read-only arrays of any layout, so the views of a decoded bundle (read-only: they are a
 # received buffer's) and the contiguous arrays of tests both fit it; the outputs are writable.
-def _arrays(ndim: int, dtype=types.float64, readonly: bool = True):
-    return types.Array(dtype, ndim, "A", readonly=readonly)
+def _in(ndim: int, dtype=types.float64):
+    return types.Array(dtype, ndim, "A", readonly=True)
 
 
-_IN, _OUT = _arrays, lambda ndim: _arrays(ndim, readonly=False)
+def _out(ndim: int, dtype=types.float64):
+    return types.Array(dtype, ndim, "A")
+
+
 _SIGNATURE = types.void(
     types.int64,  # robot_id
     types.int64,  # group
-    _IN(1),  # pos
-    _IN(1),  # vel
-    _IN(1, types.int64),  # ids
-    _IN(1, types.int64),  # groups
-    _IN(2),  # peer_pos
-    _IN(2),  # peer_vel
-    _IN(3),  # peer_blocks
-    _IN(4),  # peer_group_blocks
+    _in(1),  # pos
+    _in(1),  # vel
+    _in(1, types.int64),  # ids
+    _in(1, types.int64),  # groups
+    _in(2),  # peer_pos
+    _in(2),  # peer_vel
+    _in(3),  # peer_blocks
+    _in(4),  # peer_group_blocks
     types.float64,  # d_same
     types.float64,  # d_diff
     types.float64,  # radius
-    _IN(1),  # goal
+    _in(1),  # goal
     types.boolean,  # mean
-    _OUT(2),  # blocks
-    _OUT(3),  # group_blocks
-    _IN(2),  # w_in
-    _IN(1),  # b1
-    _IN(2),  # w2_t
-    _IN(1),  # b2
+    _out(2),  # blocks
+    _out(3),  # group_blocks
+    _in(2),  # w_in
+    _in(1),  # b1
+    _in(2),  # w2_t
+    _in(1),  # b2
     types.float64,  # a_max
-    _OUT(1),  # u
+    _out(1),  # u
 )
 
 
@@ -188,3 +191,42 @@ def step(
             u[c] += h * w2_t[i, c]
     for c in range(dim):
         u[c] = min(a_max, max(-a_max, u[c]))
+
+
+_WORDS = types.Array(types.int64, 2, "C", readonly=True)
+_FLOATS = types.Array(types.float64, 2, "C", readonly=True)
+
+
+@njit(
+    types.boolean(
+        _WORDS, _FLOATS, types.int64, types.int64, types.int64, types.int64, _out(2, types.int64)
+    ),
+    cache=True,
+    nogil=True,
+)
+def tx_records_ok(words, floats, first_word, shape_word, tick, oldest, ints):
+    """Whether every tx record passes every check of agent.messages (magic, schema, shapes,
+    sender, group, tick window, seq, finite numbers, no sender twice); on the way, the senders,
+    groups and sequence numbers into ints (3, M). The records are rows of words and floats, two
+    views of the same bytes: the 48-byte header is six 8-byte words (agent.messages)."""
+    m, width = words.shape
+    for r in range(m):
+        if words[r, 0] != first_word or words[r, 5] != shape_word:
+            return False
+        sender = words[r, 1] & 0xFFFFFFFF  # the low half; a negative int32 comes out > 2^31
+        group = words[r, 1] >> 32
+        t, seq = words[r, 2], words[r, 4]
+        if sender > 1 << 20 or group < 0 or group > 1023 or seq < 0:
+            return False
+        if t < 0 or t < oldest or t > tick:
+            return False
+        if not np.isfinite(floats[r, 3]):  # the stamp
+            return False
+        for c in range(6, width):  # pos, vel and blocks
+            if not np.isfinite(floats[r, c]):
+                return False
+        for q in range(r):
+            if ints[0, q] == sender:
+                return False
+        ints[0, r], ints[1, r], ints[2, r] = sender, group, seq
+    return True

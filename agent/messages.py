@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import hmac
 import math
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -374,8 +375,10 @@ def decode(
 
 # The tx message is a fixed binary record, not msgpack: an agent decodes up to ~100 of them per
 # tick, and a bundle of records of one shape decodes in one numpy call (a msgpack map per peer
-# cost 4–6 µs each). Little-endian: a 48-byte header, then float64 pos (D), vel (D), blocks
-# (K·F) and group blocks (K·W·(D+1), W = 0 without the group relay).
+# cost 4–6 µs each). Little-endian: a 48-byte header whose fields are all aligned to their
+# size (the compiled check, agent.kernel.tx_records_ok, reads it as six 8-byte words), then
+# float64 pos (D), vel (D), blocks (K·F) and group blocks (K·W·(D+1), W = 0 without the group
+# relay).
 TX_MAGIC = b"ZSTX"
 _TX_HEADER = np.dtype(
     [
@@ -383,10 +386,10 @@ _TX_HEADER = np.dtype(
         ("schema", "<u2"),
         ("reserved", "<u2"),
         ("sender", "<i4"),
+        ("group", "<i4"),
         ("tick", "<i8"),
         ("stamp", "<f8"),
         ("seq", "<i8"),
-        ("group", "<i4"),
         ("dim", "<u2"),
         ("k", "<u2"),
         ("f", "<u2"),
@@ -394,6 +397,8 @@ _TX_HEADER = np.dtype(
     ]
 )
 TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
+# The header's first 8 bytes as an int64 (magic, schema, and the reserved bytes, zero).
+_TX_WORDS = (int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0]),)
 MAX_TX_SENDER = 1 << 20
 
 
@@ -506,6 +511,44 @@ def decode_tx_batch(
     return _tx_batch(rows, where, drops, tick, shape, oldest_tick, key_senders)
 
 
+def _tx_batch_all_good(
+    rows: np.ndarray, tick: int, oldest: int, shape: tuple[int, int, int, int]
+) -> TxBatch | None:
+    """The batch of records that all pass every check, as views of them, checked by one
+    compiled call; None when any record fails one (the caller then works out why)."""
+    from agent import kernel  # numba: only the processes that decode bundles load it
+
+    d, k, f, w = shape
+    m, width = len(rows), rows.dtype.itemsize // 8
+    if m == 0 or rows.dtype.itemsize % 8:
+        return None
+    words = np.frombuffer(rows.data, "<i8").reshape(m, width)
+    floats = np.frombuffer(rows.data, _FLOAT).reshape(m, width)
+    if not words.flags.aligned:
+        return None
+    ints = np.empty((3, m), np.int64)  # sender, group, seq
+    if not kernel.tx_records_ok(
+        words, floats, _TX_WORDS[0], _tx_shape_word(shape), tick, oldest, ints
+    ):
+        return None
+    x = floats[:, _TX_HEADER.itemsize // 8 :]
+    return TxBatch(
+        ints[0],
+        ints[1],
+        x[:, :d],
+        x[:, d : 2 * d],
+        x[:, 2 * d : 2 * d + k * f].reshape(m, k, f),
+        None if w == 0 else x[:, 2 * d + k * f :].reshape(m, k, w, d + 1),
+        ints[2],
+        floats[:, _TX_HEADER.fields["stamp"][1] // 8],
+    )
+
+
+def _tx_shape_word(shape: tuple[int, int, int, int]) -> int:
+    """The header's last 8 bytes (dim, k, f, w) as a little-endian int64."""
+    return int(np.array(shape, "<u2").view("<i8")[0])
+
+
 def _tx_records(payloads, dtype: np.dtype, signer: Signer | None):
     """The records of the right size as one array, their indices in payloads, and the drops."""
     drops: list[str] = []
@@ -537,6 +580,10 @@ def _tx_batch(
     """decode_tx_batch's checks on records already read into rows (where: their indices in the
     bundle, or None for all of them in order)."""
     oldest = tick if oldest_tick is None else oldest_tick
+    if key_senders is None and not drops:
+        fast = _tx_batch_all_good(rows, tick, oldest, shape)
+        if fast is not None:
+            return fast, drops
     ticks, senders = rows["tick"], rows["sender"]
     checks = _tx_checks(rows, shape)
     off_window = (ticks < oldest) | (ticks > tick)
@@ -582,85 +629,51 @@ def _tx_batch(
     )
 
 
-# Mocap and rx are fixed binary records too (little-endian, 8-byte aligned). Mocap: a 40-byte
-# header, then float64 pos (D) and, with flag 1, vel (D). Rx: a 40-byte header, the byte length
-# of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads one after
-# another: a bundle of equal records is read by numpy where it lies, without copying.
+# Mocap and rx are fixed binary records too (little-endian, 8-byte aligned), both with the
+# 40-byte header _HEAD. Mocap: then float64 pos (D) and, with flag 1, vel (D). Rx: then the
+# byte length of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads
+# one after another: a bundle of equal records is read by numpy where it lies, without copying.
 MOCAP_MAGIC, RX_MAGIC = b"ZSMC", b"ZSRX"
-_MOCAP_HEADER = np.dtype(
-    [
-        ("magic", "S4"),
-        ("schema", "<u2"),
-        ("flags", "<u2"),
-        ("sender", "<i4"),
-        ("dim", "<u4"),
-        ("tick", "<i8"),
-        ("stamp", "<f8"),
-        ("seq", "<i8"),
-    ]
-)
-_RX_HEADER = np.dtype(
-    [
-        ("magic", "S4"),
-        ("schema", "<u2"),
-        ("reserved", "<u2"),
-        ("sender", "<i4"),
-        ("count", "<u4"),
-        ("tick", "<i8"),
-        ("stamp", "<f8"),
-        ("seq", "<i8"),
-    ]
-)
+# magic, schema, flags (mocap) or 0 (rx), sender, D (mocap) or count (rx), tick, stamp, seq.
+_HEAD = struct.Struct("<4sHHiIqdq")
 # Where the tick lies in each binary record, for a peek that decodes nothing else.
-TICK_OFFSETS = {
-    TX_MAGIC: TX_TICK_OFFSET,
-    MOCAP_MAGIC: _MOCAP_HEADER.fields["tick"][1],
-    RX_MAGIC: _RX_HEADER.fields["tick"][1],
-}
+TICK_OFFSETS = {TX_MAGIC: TX_TICK_OFFSET, MOCAP_MAGIC: 16, RX_MAGIC: 16}
 MAX_DIM = 16
+_NOT_A = {MOCAP_MAGIC: "mocap: not a mocap record", RX_MAGIC: "rx: not an rx record"}
 
 
-def _binary_header(record: np.ndarray, sender: int | None) -> Header:
-    """The header of a mocap or rx record, checked (tx records are checked in bulk)."""
-    if int(record["schema"]) != SCHEMA:
-        raise _DropError(f"schema {int(record['schema'])}, expected {SCHEMA}")
-    if not math.isfinite(float(record["stamp"])):
+def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[Header, int, int]:
+    """The header of a mocap or rx record, checked, and its two small fields (tx records are
+    checked in bulk)."""
+    if len(payload) < _HEAD.size or payload[:4] != magic:
+        raise _DropError(_NOT_A[magic])
+    _, schema, small, who, size, tick, stamp, seq = _HEAD.unpack_from(payload)
+    if schema != SCHEMA:
+        raise _DropError(f"schema {schema}, expected {SCHEMA}")
+    if not math.isfinite(stamp):
         raise _DropError("stamp: not a finite float")
-    header = Header(
-        sender=_int(int(record["sender"]), "sender", -16),
-        tick=_int(int(record["tick"]), "tick"),
-        stamp_s=float(record["stamp"]),
-        seq=_int(int(record["seq"]), "seq"),
-    )
+    header = Header(_int(who, "sender", -16), _int(tick, "tick"), stamp, _int(seq, "seq"))
     if sender is not None and header.sender != sender:
         raise _DropError(f"sender {header.sender} does not match its key ({sender})")
-    return header
+    return header, small, size
 
 
 def _encode_mocap(msg: Mocap) -> bytes:
-    h, dim = msg.header, len(msg.pos)
-    head = np.zeros((), _MOCAP_HEADER)
-    head["magic"], head["schema"], head["flags"] = MOCAP_MAGIC, SCHEMA, msg.vel is not None
-    head["sender"], head["dim"], head["tick"] = h.sender, dim, h.tick
-    head["stamp"], head["seq"] = h.stamp_s, h.seq
+    h, flags = msg.header, int(msg.vel is not None)
+    head = _HEAD.pack(MOCAP_MAGIC, SCHEMA, flags, h.sender, len(msg.pos), h.tick, h.stamp_s, h.seq)
     parts = [msg.pos] if msg.vel is None else [msg.pos, msg.vel]
-    return head.tobytes() + np.concatenate(parts).astype(_FLOAT).tobytes()
+    return head + np.concatenate(parts).astype(_FLOAT).tobytes()
 
 
 def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
-    size = _MOCAP_HEADER.itemsize
-    if len(payload) < size or payload[:4] != MOCAP_MAGIC:
-        raise _DropError("mocap: not a mocap record")
-    head = np.frombuffer(payload, _MOCAP_HEADER, count=1)[0]
-    header = _binary_header(head, sender)
-    n, flags = int(head["dim"]), int(head["flags"])
+    header, flags, n = _binary_header(payload, MOCAP_MAGIC, sender)
     if not 0 < n <= MAX_DIM or flags not in (0, 1):
         raise _DropError(f"mocap: dimension {n} or flags {flags} out of range")
     if dim is not None and n != dim:
         raise _DropError(f"pos: shape ({n},), expected ({dim},)")
-    if len(payload) != size + 8 * n * (1 + flags):
+    if len(payload) != _HEAD.size + 8 * n * (1 + flags):
         raise _DropError(f"mocap: {len(payload)} bytes for D={n}")
-    values = np.frombuffer(payload, _FLOAT, offset=size)
+    values = np.frombuffer(payload, _FLOAT, offset=_HEAD.size)
     if not np.isfinite(values).all():
         raise _DropError("pos: not finite")
     return Mocap(header, values[:n], values[n:] if flags else None)
@@ -668,28 +681,21 @@ def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
 
 def _encode_rx(msg: Rx) -> bytes:
     h, count = msg.header, len(msg.peers)
-    head = np.zeros((), _RX_HEADER)
-    head["magic"], head["schema"], head["sender"], head["count"] = RX_MAGIC, SCHEMA, h.sender, count
-    head["tick"], head["stamp"], head["seq"] = h.tick, h.stamp_s, h.seq
+    head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, h.sender, count, h.tick, h.stamp_s, h.seq)
     lengths = np.zeros(count + count % 2, "<u4")
     lengths[:count] = [len(p) for p in msg.peers]
-    return head.tobytes() + lengths.tobytes() + b"".join(msg.peers)
+    return head + lengths.tobytes() + b"".join(msg.peers)
 
 
 def _rx_parts(payload: bytes, sender: int | None) -> tuple[Header, np.ndarray, int]:
     """An rx record's header, the lengths of its payloads and where the first one starts."""
-    size = _RX_HEADER.itemsize
-    if len(payload) < size or payload[:4] != RX_MAGIC:
-        raise _DropError("rx: not an rx record")
-    head = np.frombuffer(payload, _RX_HEADER, count=1)[0]
-    header = _binary_header(head, sender)
-    count = int(head["count"])
+    header, _, count = _binary_header(payload, RX_MAGIC, sender)
     if count > MAX_PEERS:
         raise _DropError(f"peers: {count} is more than {MAX_PEERS}")
-    start = size + 4 * (count + count % 2)
+    start = _HEAD.size + 4 * (count + count % 2)
     if len(payload) < start:
         raise _DropError(f"rx: {len(payload)} bytes cannot hold {count} lengths")
-    lengths = np.frombuffer(payload, "<u4", count=count, offset=size)
+    lengths = np.frombuffer(payload, "<u4", count=count, offset=_HEAD.size)
     if start + int(lengths.sum(dtype=np.int64)) != len(payload):
         raise _DropError(f"rx: the lengths of its {count} peers do not add up to its size")
     return header, lengths, start

@@ -256,3 +256,31 @@ def test_bad_mocap_and_rx_records_are_dropped_with_a_reason():
             assert header is None and batch is None and reason in drops[0]
     got, why = m.decode(mocap, "mocap", sender=4)
     assert got is None and "does not match its key" in why
+
+
+def _corrupt(raw: bytes, field: str, value) -> bytes:
+    row = np.frombuffer(raw, m._tx_dtype(2, 3, 14, 5)).copy()
+    row[field] = value
+    return row.tobytes()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "reason"),
+    [
+        ("sender", -4, "bad sender id"),
+        ("group", 5000, "bad group"),
+        ("seq", -1, "negative tick or seq"),
+        ("stamp", np.nan, "not finite"),
+        ("schema", 1, "wrong schema"),
+        ("w", 4, "shapes differ"),
+    ],
+)
+def test_the_compiled_check_refuses_each_bad_field_and_the_numpy_one_names_it(field, value, reason):
+    payloads = [_tx(s, seq=s + 1) for s in range(5)]
+    fast, _ = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5)
+    assert isinstance(fast.pos, np.ndarray) and not fast.pos.flags.owndata  # views: the fast path
+    payloads[2] = _corrupt(payloads[2], field, value)
+    batch, drops = m.decode_tx_batch(payloads, 7, 2, 3, 14, 5)
+    assert list(batch.ids) == [0, 1, 3, 4] and len(drops) == 1 and reason in drops[0]
+    for name in ("ids", "groups", "pos", "vel", "blocks", "group_blocks", "seqs", "stamps"):
+        np.testing.assert_array_equal(getattr(batch, name), getattr(fast, name)[[0, 1, 3, 4]])
