@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from agent.errors import ConfigError
 
@@ -37,6 +36,9 @@ class VelocityEstimator:
             raise ConfigError(f"estimator: dt_s {dt_s!r} must be positive")
         p = params or KalmanParams()
         self.dim = dim
+        # filterpy brings scipy and 70 MB: imported only by an agent that estimates velocity.
+        from filterpy.kalman import KalmanFilter
+
         kf = KalmanFilter(dim_x=2 * dim, dim_z=dim)
         eye = np.eye(dim)
         kf.F = np.block([[eye, dt_s * eye], [np.zeros((dim, dim)), eye]])

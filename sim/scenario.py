@@ -8,7 +8,6 @@ from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
-from scipy.sparse import csgraph
 
 from agent.errors import ConfigError
 
@@ -107,6 +106,8 @@ def _check(ok: bool, field: str, value: object, why: str) -> None:
 def is_connected(pos: np.ndarray, radius_m: float) -> bool:
     """True if the graph linking robots closer than radius_m is connected. pos: (N, D)."""
     dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    from scipy.sparse import csgraph  # here: the run's processes import this module, not scipy
+
     n_comp, _ = csgraph.connected_components(dist < radius_m, directed=False)
     return n_comp == 1
 

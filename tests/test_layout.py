@@ -25,3 +25,22 @@ def test_every_module_opens_with_a_docstring():
     for pkg in ("agent", "coordinator", "sim", "deploy"):
         for path in (REPO / pkg).rglob("*.py"):
             assert ast.get_docstring(ast.parse(path.read_text())), f"{path} has no docstring"
+
+
+def test_the_run_processes_do_not_load_the_heavy_libraries():
+    """Router, coordinator, radio and agent loop are separate interpreters: each of torch,
+    scipy, filterpy, numba or matplotlib imported at their start costs every one of them 25 to
+    100 MB (the fork server loads torch and numba once, for all the agents)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, deploy.cli, deploy.roles, agent.runtime, sim.radio, coordinator.injector;"
+        "heavy = {'torch', 'scipy', 'filterpy', 'numba', 'matplotlib'};"
+        "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
