@@ -389,7 +389,8 @@ class RealtimeAgent(LockstepAgent):
     holds, dropping peers older than max_peer_age_ticks periods. With no new pose for
     watchdog_ticks periods it brakes. It measures how late after the pose's stamp it woke, the
     age of the pose and of every peer message it uses, and mocap-to-command latency (from the
-    pose's measurement stamp to the command's send)."""
+    pose's measurement stamp to the command's send). It commands before it broadcasts: its tx
+    is for the peers' next step, and waiting for it would only delay the command."""
 
     shared_wake = False
 
@@ -401,6 +402,7 @@ class RealtimeAgent(LockstepAgent):
             "period_ms": [],
             "peer_age_ms": [],
             "mocap_to_cmd_ms": [],
+            "wake_to_cmd_ms": [],  # the agent's own part of mocap_to_cmd, without its wait
         }
 
     def _sample(self, name: str, values) -> None:
@@ -464,9 +466,7 @@ class RealtimeAgent(LockstepAgent):
             elif vel is None:
                 vel = self.vel_est
             self.vel_est = vel
-            blocks, group_blocks = core.outgoing()
-            tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
-            self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
+            blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
             peers = msg.TxBatch.empty(core.dim, core.exchanges, nf, gshape)
             _, bundle_payload = self.rx.latest()
             if bundle_payload is not None:
@@ -485,7 +485,12 @@ class RealtimeAgent(LockstepAgent):
                     self._sample("peer_age_ms", (age[fresh] * 1e3).tolist())
             u = core.step(pos, vel, peers)
             self._send_cmd(tick, u)
-            self._sample("mocap_to_cmd_ms", [(time.monotonic() - pose_stamp) * 1e3])
+            sent = time.monotonic()
+            self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
+            self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
+            # The command first: the broadcast is for the peers' next step, not on this path.
+            tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
+            self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
             self.counters["ticks"] += 1
             self.last_pose_tick = tick
             if k % s.status_every == 0:
