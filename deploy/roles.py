@@ -229,7 +229,10 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
     with its own Zenoh session opened after the fork. A child taken down by a kill fault exits
     hard; one taken down by a restart fault tells the server (through a pipe) the tick to
     rejoin at and the live faults it knew, and the server forks the robot anew."""
-    from agent import kernel  # noqa: F401  compiled (or loaded from cache) once, before the forks
+    # Everything a child runs is loaded here, once, and shared with every child: a module
+    # first imported after the fork is a private copy in each (the numba kernel is compiled or
+    # loaded from cache here too).
+    from agent import core, kernel, runtime  # noqa: F401
     from agent import policy as policy_mod
     from sim.faults import kill, restart
 
