@@ -3,8 +3,9 @@
     python -m benchmarks.policy_speed [--policy FILE] [--out benchmarks/results/policy_speed.json]
 
 Agent step = features from 20 neighbours + aggregation (+ the group relay when the policy uses
-it) + policy forward (numpy path and the
-TorchScript artifact), timed per call with perf_counter_ns. Batched = one control step of
+it) + policy forward: the numpy reference (agent.features), with the numpy or the TorchScript
+forward, and the compiled step the agents run (agent.kernel), timed per call with
+perf_counter_ns. Batched = one control step of
 B = 40 trials × N = 100 robots, 2D, GNN (float64, the reference, and float32) vs expert,
 interleaved rounds, medians.
 """
@@ -20,12 +21,14 @@ import numpy as np
 import torch
 
 from agent import policy as policy_mod
+from agent.core import AgentCore
 from agent.features import (
     group_inputs,
     robot_blocks,
     robot_features,
     robot_group_blocks,
 )
+from agent.messages import TxBatch
 from benchmarks.timing import interleaved_medians
 from sim import controllers
 from sim.gnn import GNNController
@@ -59,6 +62,29 @@ def agent_step_latencies(pol: policy_mod.Policy, use_torch: bool, calls: int) ->
     return out / 1e3  # µs
 
 
+def compiled_step_latencies(pol: policy_mod.Policy, calls: int) -> np.ndarray:
+    """The same step as the agents run it: AgentCore.step (agent.kernel) on 20 peers' tx."""
+    rng = np.random.default_rng(0)
+    m, dim = 20, pol.manifest.dim
+    k, f, n_groups = pol.manifest.exchanges, pol.manifest.n_features, 5
+    core = AgentCore(0, 1, n_groups, pol, 5.0, 10.0, 12.0)
+    peers = TxBatch(
+        np.arange(1, m + 1),
+        rng.integers(0, n_groups, m),
+        rng.uniform(-8, 8, size=(m, dim)),
+        rng.normal(size=(m, dim)),
+        rng.normal(size=(m, k, f)),
+        rng.normal(size=(m, k, n_groups, dim + 1)),
+    )
+    pos, vel = rng.normal(size=dim), rng.normal(size=dim)
+    out = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter_ns()
+        core.step(pos, vel, peers)
+        out[i] = time.perf_counter_ns() - t0
+    return out / 1e3  # µs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--policy", type=Path, default=None)
@@ -69,9 +95,14 @@ def main() -> None:
     pol = policy_mod.load(args.policy or policy_mod.shipped_path(2), dim=2)
 
     lat = {}
-    for name, use_torch in (("numpy", False), ("torchscript", True)):
-        agent_step_latencies(pol, use_torch, 500)  # warm-up
-        us = agent_step_latencies(pol, use_torch, 20_000)
+    variants = {
+        "numpy": lambda calls: agent_step_latencies(pol, False, calls),
+        "torchscript": lambda calls: agent_step_latencies(pol, True, calls),
+        "compiled": lambda calls: compiled_step_latencies(pol, calls),
+    }
+    for name, latencies in variants.items():
+        latencies(500)  # warm-up
+        us = latencies(20_000)
         lat[name] = {
             "p50_us": round(float(np.percentile(us, 50)), 1),
             "p99_us": round(float(np.percentile(us, 99)), 1),

@@ -1,0 +1,110 @@
+"""The runtime benchmark of two versions side by side: a git revision against the working tree.
+
+    python -m benchmarks.runtime_compare --base REV [--rounds 3] [--robots 20 100]
+        [--realtime 20@20 20@50] [--ticks 300] [--out benchmarks/results/runtime_compare.json]
+
+This machine's speed drifts by a third within an hour (other guests of the host), so a figure
+measured now cannot be compared with one measured this morning. This runs `runtime_speed` on
+each version in turn, round after round, so both see the same machine, and keeps the median of
+each figure. The base revision is extracted with `git archive` into a temporary directory and
+runs with this checkout's virtual environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FIGURES = (
+    "ticks_per_s",
+    "sim_late_ms_p99",
+    "peer_age_ms_p50",
+    "peer_age_ms_p99",
+    "mocap_to_cmd_ms_p50",
+    "mocap_to_cmd_ms_p99",
+    "pss_total_mb",
+    "startup_s",
+)
+
+
+def extract(rev: str, into: Path) -> str:
+    """The tree of rev into `into`; returns the full commit id."""
+    commit = subprocess.run(
+        ["git", "rev-parse", "--verify", f"{rev}^{{commit}}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if commit.returncode != 0:
+        sys.exit(f"runtime_compare: --base {rev!r} is not a commit of {REPO}")
+    archive = into / "base.tar"
+    subprocess.run(["git", "archive", "-o", str(archive), rev], cwd=REPO, check=True)
+    with tarfile.open(archive) as tar:
+        tar.extractall(into / "tree", filter="data")
+    return commit.stdout.strip()
+
+
+def run(tree: Path, args, out: Path) -> list[dict]:
+    cmd = [sys.executable, "-m", "benchmarks.runtime_speed", "--ticks", str(args.ticks)]
+    cmd += ["--robots", *map(str, args.robots), "--realtime", *args.realtime, "--out", str(out)]
+    subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=1800)
+    return json.loads(out.read_text())["runs"]
+
+
+def summary(samples: list[list[dict]]) -> list[dict]:
+    """Per run of the list, the median of each figure over the rounds."""
+    rows = []
+    for runs in zip(*samples, strict=True):
+        row = {"robots": runs[0]["robots"], "rate_hz": runs[0]["rate_hz"]}
+        for key in FIGURES:
+            values = [r[key] for r in runs if r.get(key) is not None]
+            if values:
+                row[key] = round(statistics.median(values), 2)
+        cpu = [sum(r["cpu_ms_per_tick"].values()) for r in runs if r["cpu_ms_per_tick"]]
+        if cpu:
+            row["cpu_ms_per_tick"] = round(statistics.median(cpu), 1)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--base", required=True, help="git revision to compare the working tree with")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--robots", type=int, nargs="*", default=[20, 100])
+    ap.add_argument("--realtime", nargs="*", default=["20@20", "20@50"], metavar="N@HZ")
+    ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_compare.json"))
+    args = ap.parse_args()
+    samples: dict[str, list[list[dict]]] = {"base": [], "tree": []}
+    with tempfile.TemporaryDirectory(prefix="zenswarm-compare-") as tmp:
+        commit = extract(args.base, Path(tmp))
+        trees = {"base": Path(tmp) / "tree", "tree": REPO}
+        for r in range(args.rounds):
+            for name, tree in trees.items():
+                samples[name].append(run(tree, args, Path(tmp) / f"{name}.json"))
+            print(f"round {r + 1}/{args.rounds} done", flush=True)
+    result = {
+        "benchmark": "runtime_compare",
+        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "base": commit,
+        "rounds": args.rounds,
+        "ticks": args.ticks,
+        "medians": {name: summary(runs) for name, runs in samples.items()},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1))
+    print(json.dumps(result["medians"], indent=1))
+
+
+if __name__ == "__main__":
+    main()
