@@ -22,6 +22,7 @@ import numpy as np
 from agent import messages as msg
 from agent import policy as policy_mod
 from agent.core import AgentCore
+from benchmarks.timing import write_result
 
 GAPS_S = (0.0, 0.001, 0.01, 0.05)
 
@@ -92,12 +93,9 @@ def main() -> None:
         r["agent_slowdown"] = round(r["agent_tick_us"] / hot["agent_tick_us"], 2)
         r["pure_loop_slowdown"] = round(r["pure_loop_us"] / hot["pure_loop_us"], 2)
     result = {
-        "benchmark": "cold_wake",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "rows": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "cold_wake", result)
     print(json.dumps(result, indent=1))
 
 

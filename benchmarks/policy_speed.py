@@ -29,7 +29,7 @@ from agent.features import (
     robot_group_blocks,
 )
 from agent.messages import TxBatch
-from benchmarks.timing import interleaved_medians
+from benchmarks.timing import interleaved_medians, write_result
 from sim import controllers
 from sim.gnn import GNNController
 from sim.scenario import Scenario, draw_initial_positions
@@ -139,8 +139,6 @@ def main() -> None:
         3,
     )
     result = {
-        "benchmark": "policy_speed",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "agent_step_20_neighbours": lat,
         "batched_step_ms": {k: round(v * 1e3, 3) for k, v in step.items()},
         "batched_robot_steps_per_s": {k: round(4000 / v) for k, v in step.items()},
@@ -153,8 +151,7 @@ def main() -> None:
         ),
         "targets": {"p50_us": 50, "p99_us": 200, "gnn_over_expert_throughput": 0.5},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "policy_speed", result)
     print(json.dumps(result, indent=1))
 
 

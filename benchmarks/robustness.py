@@ -14,12 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from agent import policy as policy_mod
+from benchmarks.timing import write_result
 from deploy.launch import launch
 from sim.metrics import (
     COMPONENT_LINK_FACTOR,
@@ -112,15 +112,12 @@ def main() -> None:
             print(name, json.dumps(rows[name]["success_rate"]), flush=True)
             # Written after every scenario: a long run keeps what it has measured.
             doc = {
-                "benchmark": "robustness",
-                "when": time.strftime("%Y-%m-%d %H:%M:%S"),
                 "setting": "2D segregation, 30 robots, 3 groups, lockstep, deadline 1 s",
                 "ticks": args.ticks,
                 "trials_per_scenario": args.trials,
                 "scenarios": rows,
             }
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(doc, indent=1))
+            write_result(args.out, "robustness", doc)
 
 
 if __name__ == "__main__":

@@ -19,8 +19,9 @@ import subprocess
 import sys
 import tarfile
 import tempfile
-import time
 from pathlib import Path
+
+from benchmarks.timing import write_result
 
 REPO = Path(__file__).resolve().parents[1]
 FIGURES = (
@@ -94,15 +95,12 @@ def main() -> None:
                 samples[name].append(run(tree, args, Path(tmp) / f"{name}.json"))
             print(f"round {r + 1}/{args.rounds} done", flush=True)
     result = {
-        "benchmark": "runtime_compare",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "base": commit,
         "rounds": args.rounds,
         "ticks": args.ticks,
         "medians": {name: summary(runs) for name, runs in samples.items()},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "runtime_compare", result)
     print(json.dumps(result["medians"], indent=1))
 
 

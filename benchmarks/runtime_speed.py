@@ -27,6 +27,7 @@ from pathlib import Path
 import psutil
 
 from agent import policy as policy_mod
+from benchmarks.timing import write_result
 from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
@@ -142,8 +143,6 @@ def main() -> None:
             rows.append(run_one(int(n), args.ticks, Path(tmp), float(hz)))
             print(json.dumps(rows[-1]), flush=True)
     result = {
-        "benchmark": "runtime_speed",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "cpus": psutil.cpu_count(),
         "load_before": load_before,
         "runs": rows,
@@ -155,8 +154,7 @@ def main() -> None:
             "mocap_to_cmd_ms_p99_n20": 5,
         },
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "runtime_speed", result)
 
 
 if __name__ == "__main__":

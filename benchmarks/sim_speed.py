@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.timing import interleaved_medians
+from benchmarks.timing import interleaved_medians, write_result
 from sim import controllers
 from sim.dynamics import point_mass
 from sim.rollout import rollout
@@ -88,8 +88,6 @@ def main() -> None:
 
     robot_steps = {k: B * N / v for k, v in step_s.items()}
     result = {
-        "benchmark": "sim_speed",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
         "config": {"trials": B, "robots": N, "dim": 2, "repeats": args.repeats},
         "step_ms_median": {k: round(v * 1e3, 3) for k, v in step_s.items()},
@@ -107,8 +105,7 @@ def main() -> None:
         "metrics_share_of_run": round((t_with - t_without) / t_with, 3),
         "targets": {"robot_steps_per_s": 1_000_000, "speedup": 5, "metrics_share_below": 0.5},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "sim_speed", result)
     print(json.dumps(result, indent=1))
 
 

@@ -1,9 +1,11 @@
-"""Shared timing helper for the benchmark scripts: interleaved rounds, medians."""
+"""Shared helpers of the benchmark scripts: interleaved rounds and medians, results files."""
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -22,3 +24,11 @@ def interleaved_medians(
                 fn()
             samples[name].append((time.perf_counter() - t0) / calls)
     return {k: float(np.median(v)) for k, v in samples.items()}
+
+
+def write_result(out: Path, benchmark: str, fields: dict) -> dict:
+    """A benchmark's results file: its name, when it ran, then its fields (JSON)."""
+    doc = {"benchmark": benchmark, "when": time.strftime("%Y-%m-%d %H:%M:%S"), **fields}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1))
+    return doc

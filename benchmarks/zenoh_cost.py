@@ -31,6 +31,7 @@ from pathlib import Path
 import zenoh
 
 from agent.transport import ZenohSettings, free_tcp_port
+from benchmarks.timing import write_result
 
 SIZES = (200, 15000)
 GAPS_S = (0.01, 0.0005)
@@ -125,14 +126,11 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row))
     result = {
-        "benchmark": "zenoh_cost",
-        "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "messages": args.messages,
         "rounds": args.rounds,
         "rows": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, "zenoh_cost", result)
 
 
 if __name__ == "__main__":
