@@ -83,6 +83,17 @@ class AgentCore:
             np.zeros((k1, self.n_groups, self.dim + 1)) if self.group_relay else None
         )
 
+    @property
+    def tx_shape(self) -> tuple[int, int, int, int | None]:
+        """(D, K, F, W or None without the group relay): the shape of its peers' tx records."""
+        n_groups = self.n_groups if self.group_relay else None
+        return self.dim, self.exchanges, self.policy.manifest.n_features, n_groups
+
+    def no_peers(self) -> TxBatch:
+        """An empty batch of peers' tx records of that shape."""
+        group_shape = (self.n_groups, self.dim + 1) if self.group_relay else None
+        return TxBatch.empty(self.dim, self.exchanges, self.policy.manifest.n_features, group_shape)
+
     def outgoing(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The blocks to broadcast at tick t: z^(0..K−1)(t−1) and G^(0..K−1)(t−1)."""
         group = None if self.group_blocks is None else self.group_blocks[:-1].copy()

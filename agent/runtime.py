@@ -309,30 +309,23 @@ class LockstepAgent:
         return self.live.expected(self.roster)
 
     def _peers(self, payload: bytes | None, tick: int) -> msg.TxBatch:
-        core = self.core
-        gshape = (core.n_groups, core.dim + 1) if core.group_relay else None
-        none = msg.TxBatch.empty(core.dim, core.exchanges, core.policy.manifest.n_features, gshape)
         if payload is None:
-            return none
+            return self.core.no_peers()
         header, peers = self._bundle(payload, tick, tick - self.settings.max_peer_age_ticks)
         if header is None or header.tick != tick:
             self.counters["dropped"] += 1
-            return none
+            return self.core.no_peers()
         if not self.guard.accept(msg.RADIO, header.seq):
             self._count("replayed")
-            return none
+            return self.core.no_peers()
         return self._fresh(peers)
 
     def _bundle(self, payload: bytes, tick: int, oldest: int):
         """The header and the peers' tx records of a bundle (header None: a bad bundle)."""
-        core = self.core
         header, peers, drops = msg.decode_rx_batch(
             payload,
             tick,
-            core.dim,
-            core.exchanges,
-            core.policy.manifest.n_features,
-            core.n_groups if core.group_relay else None,
+            *self.core.tx_shape,
             oldest_tick=oldest,
             signer=self.signer,  # each record still carries its sender's tag
         )
@@ -351,14 +344,10 @@ class LockstepAgent:
 
     def _decode_peers(self, payloads, tick: int, key_senders) -> msg.TxBatch:
         """Direct mode: the tx heard straight off `tx/<id>` (their tags checked already)."""
-        core = self.core
         peers, drops = msg.decode_tx_batch(
             payloads,
             tick,
-            core.dim,
-            core.exchanges,
-            core.policy.manifest.n_features,
-            core.n_groups if core.group_relay else None,
+            *self.core.tx_shape,
             oldest_tick=tick - self.settings.max_peer_age_ticks,
             key_senders=key_senders,
         )
@@ -418,8 +407,6 @@ class RealtimeAgent(LockstepAgent):
         watchdog_s = s.watchdog_ticks * period
         max_age_s = s.max_peer_age_ticks * period
         core = self.core
-        gshape = (core.n_groups, core.dim + 1) if core.group_relay else None
-        nf = core.policy.manifest.n_features
         pose_tick, braking, k = -1, False, 0
         pos = vel = None
         pose_stamp = last_step = last_pose_at = time.monotonic()
@@ -467,7 +454,7 @@ class RealtimeAgent(LockstepAgent):
                 vel = self.vel_est
             self.vel_est = vel
             blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
-            peers = msg.TxBatch.empty(core.dim, core.exchanges, nf, gshape)
+            peers = core.no_peers()
             _, bundle_payload = self.rx.latest()
             if bundle_payload is not None:
                 # Any tick: freshness is judged by each message's age.
