@@ -398,7 +398,7 @@ _TX_HEADER = np.dtype(
 )
 TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
 # The header's first 8 bytes as an int64 (magic, schema, and the reserved bytes, zero).
-_TX_WORDS = (int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0]),)
+_TX_FIRST_WORD = int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
 MAX_TX_SENDER = 1 << 20
 
 
@@ -528,7 +528,7 @@ def _tx_batch_all_good(
         return None
     ints = np.empty((3, m), np.int64)  # sender, group, seq
     if not kernel.tx_records_ok(
-        words, floats, _TX_WORDS[0], _tx_shape_word(shape), tick, oldest, ints
+        words, floats, _TX_FIRST_WORD, _tx_shape_word(shape), tick, oldest, ints
     ):
         return None
     x = floats[:, _TX_HEADER.itemsize // 8 :]
@@ -544,6 +544,7 @@ def _tx_batch_all_good(
     )
 
 
+@functools.lru_cache(maxsize=64)
 def _tx_shape_word(shape: tuple[int, int, int, int]) -> int:
     """The header's last 8 bytes (dim, k, f, w) as a little-endian int64."""
     return int(np.array(shape, "<u2").view("<i8")[0])
