@@ -160,20 +160,19 @@ def step(
     if w:
         at = (k + 1) * f
         for b in range(k):
-            own = group_blocks[b + 1, group]
-            for c in range(width):
-                others = -own[c]
-                for g in range(w):
-                    others += group_blocks[b + 1, g, c]
-                if c < dim:
-                    z[at + c] = own[c] - own[dim] * pos[c]
-                    z[at + width + c] = others
-                else:
-                    z[at + dim] = own[dim]
-                    z[at + width + dim] = others
-            w_others = z[at + width + dim]
+            relayed = group_blocks[b + 1]
+            w_own = relayed[group, dim]
+            w_others = -w_own
+            for g in range(w):
+                w_others += relayed[g, dim]
             for c in range(dim):
-                z[at + width + c] -= w_others * pos[c]
+                others = -relayed[group, c]
+                for g in range(w):
+                    others += relayed[g, c]
+                z[at + c] = relayed[group, c] - w_own * pos[c]
+                z[at + width + c] = others - w_others * pos[c]
+            z[at + dim] = w_own
+            z[at + width + dim] = w_others
             at += 2 * width
     # Forward pass: u = clip(W2·tanh(W1·z + b1) + b2 + L·z, ±a_max), scale folded into w_in.
     hidden = b1.shape[0]
