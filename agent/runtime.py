@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from agent import messages as msg
+from agent.errors import ConfigError
 from agent.estimation import VelocityEstimator
 from agent.keys import Keys
 
@@ -41,6 +42,14 @@ class LoopSettings:
     estimator: str = "measured"  # velocity from mocap ("measured") or from positions ("kalman")
     status_every: int = 100  # ticks between status/<id> reports
     rate_hz: float = 20.0  # realtime: the loop's rate on the wall clock
+    # Realtime: the tx broadcast goes out this fraction of a period after the pose, not at
+    # once. The command path (pose -> command) then has the CPU and the network to itself;
+    # the peers use the broadcast at their next step, a period later, either way.
+    tx_phase: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.tx_phase < 1.0:
+            raise ConfigError(f"loop: tx_phase {self.tx_phase!r} must lie in [0, 1) of a period")
 
 
 class _Latest:
@@ -175,12 +184,8 @@ class LockstepAgent:
         if self.roster is None:
             self.subs.append(session.declare_subscriber(keys.robot("rx", self.id), store(self.rx)))
         else:
-            self.heard = TickInbox()
-            self.subs.append(
-                session.declare_subscriber(
-                    keys.all_robots("tx"), self.heard.callback(keys, "tx", signer)
-                )
-            )
+            self.heard, on_tx = self._tx_inbox(keys, signer)
+            self.subs.append(session.declare_subscriber(keys.all_robots("tx"), on_tx))
             self.live = LiveRobots(session, keys)
         self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
         self.pub_cmd = session.declare_publisher(keys.robot("cmd", self.id), **qos)
@@ -193,6 +198,13 @@ class LockstepAgent:
         # the process then exits the way the fault asks.
         self.halt = halt or (lambda tick: False)
         self.halted_at: int | None = None
+
+    @staticmethod
+    def _tx_inbox(keys: Keys, signer):
+        """Direct mode: where the tx heard on `tx/*` go (lockstep: by tick), and the callback
+        that files them."""
+        inbox = TickInbox()
+        return inbox, inbox.callback(keys, "tx", signer)
 
     def _header(self, tick: int) -> msg.Header:
         self.seq += 1
@@ -342,13 +354,14 @@ class LockstepAgent:
             peers = peers.take(fresh)
         return peers
 
-    def _decode_peers(self, payloads, tick: int, key_senders) -> msg.TxBatch:
-        """Direct mode: the tx heard straight off `tx/<id>` (their tags checked already)."""
+    def _decode_peers(self, payloads, tick: int, key_senders, oldest: int | None = None):
+        """Direct mode: the tx heard straight off `tx/<id>` (their tags checked already), of
+        ticks oldest..tick (by default the last max_peer_age_ticks)."""
         peers, drops = msg.decode_tx_batch(
             payloads,
             tick,
             *self.core.tx_shape,
-            oldest_tick=tick - self.settings.max_peer_age_ticks,
+            oldest_tick=tick - self.settings.max_peer_age_ticks if oldest is None else oldest,
             key_senders=key_senders,
         )
         self.counters["dropped"] += len(drops)
@@ -374,14 +387,21 @@ class LockstepAgent:
 
 class RealtimeAgent(LockstepAgent):
     """The same agent on the wall clock. The sim server (or a real mocap system) publishes
-    poses at rate_hz; the agent steps as soon as a new pose arrives, with the freshest bundle it
-    holds, dropping peers older than max_peer_age_ticks periods. With no new pose for
-    watchdog_ticks periods it brakes. It measures how late after the pose's stamp it woke, the
-    age of the pose and of every peer message it uses, and mocap-to-command latency (from the
-    pose's measurement stamp to the command's send). It commands before it broadcasts: its tx
-    is for the peers' next step, and waiting for it would only delay the command."""
+    poses at rate_hz; the agent steps as soon as a new pose arrives, with the freshest peer
+    messages it holds, dropping those older than max_peer_age_ticks periods. With no new pose
+    for watchdog_ticks periods it brakes.
 
-    shared_wake = False
+    The command path is kept short. The radio's bundle is decoded when it comes, between two
+    poses, so a pose costs only its own decode, the step and the command. The tx broadcast
+    follows tx_phase of a period later: the peers use it at their next step anyway, and sent at
+    once it would compete with the other robots' command paths for the CPU and the network.
+
+    It measures how late after the pose's stamp it woke, the age of the pose and of every peer
+    message it uses, and mocap-to-command latency (from the pose's measurement stamp to the
+    command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
+    network) a peer message's age is the time since it arrived, on this robot's own clock."""
+
+    shared_wake = True  # poses and bundles wake the one loop
 
     def __init__(self, *args, n_robots: int = 1, **kwargs):
         super().__init__(*args, **kwargs)
@@ -392,12 +412,72 @@ class RealtimeAgent(LockstepAgent):
             "peer_age_ms": [],
             "mocap_to_cmd_ms": [],
             "wake_to_cmd_ms": [],  # the agent's own part of mocap_to_cmd, without its wait
+            "peers_per_step": [],  # how many peers' messages each step used
         }
+        self.bundle_tick = -1  # the newest bundle decoded
+        self.heard_peers = self.core.no_peers()  # its peers, with their stamps
+        self.tx_due: tuple[float, bytes] | None = None  # (when, payload) of the next broadcast
+
+    @staticmethod
+    def _tx_inbox(keys: Keys, signer):
+        inbox = LatestBySender(keys, "tx", signer)
+        return inbox, inbox.on_sample
 
     def _sample(self, name: str, values) -> None:
         bucket = self.samples[name]
         if len(bucket) < 20_000:  # bounded: a long run keeps its first 20k of each
             bucket.extend(values)
+
+    def _wait(self, pose_tick: int, until: float) -> None:
+        """Until a pose newer than pose_tick, a bundle not yet decoded, a stop, or `until`."""
+        cond = self.mocap.cond
+        with cond:
+            while self.mocap.newest <= pose_tick and self.rx.newest <= self.bundle_tick:
+                left = until - time.monotonic()
+                if left <= 0 or self.stop.is_set():
+                    return
+                cond.wait(min(left, 0.25))  # a stop ends the wait within a quarter second
+
+    def _take_bundle(self) -> None:
+        """Decode the newest bundle into heard_peers (any tick: freshness is judged by each
+        message's age when it is used)."""
+        self.bundle_tick, payload = self.rx.latest()
+        peers = self.core.no_peers()
+        if payload is not None:
+            header, heard = self._bundle(payload, 2**62, 0)
+            if header is None:
+                self.counters["dropped"] += 1
+            elif not self.guard.accept(msg.RADIO, header.seq):
+                self._count("replayed")
+            else:
+                peers = self._fresh(heard)
+        self.heard_peers = peers
+
+    def _peers_now(self, woke: float, max_age_s: float) -> msg.TxBatch:
+        """The peers to step with at `woke`: no older than max_age_s."""
+        if self.roster is not None:  # direct: by arrival on this robot's clock
+            got = self.heard.fresh_items(max_age_s)
+            got.pop(self.id, None)
+            senders = list(got)
+            peers = self._decode_peers([p for _, p in got.values()], 2**62, senders, oldest=0)
+            arrived = {sender: at for sender, (at, _) in got.items()}
+            age = woke - np.array([arrived[j] for j in peers.ids.tolist()], dtype=float)
+        else:
+            if self.rx.newest > self.bundle_tick:  # a bundle came with the pose: use it
+                self._take_bundle()
+            peers = self.heard_peers
+            if len(peers.ids) == 0:
+                return peers
+            age = woke - peers.stamps
+        fresh = age <= max_age_s
+        self.counters["stale"] = self.counters.get("stale", 0) + int((~fresh).sum())
+        self._sample("peer_age_ms", (age[fresh] * 1e3).tolist())
+        return peers.take(fresh) if not fresh.all() else peers
+
+    def _broadcast_due(self, now: float, force: bool = False) -> None:
+        if self.tx_due is not None and (force or now >= self.tx_due[0]):
+            self.pub_tx.put(self.tx_due[1])
+            self.tx_due = None
 
     def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
         """Until the pose of tick max_ticks − 1 (or max_ticks poses) is handled, from the
@@ -409,22 +489,36 @@ class RealtimeAgent(LockstepAgent):
         core = self.core
         pose_tick, braking, k = -1, False, 0
         pos = vel = None
-        pose_stamp = last_step = last_pose_at = time.monotonic()
+        # The watchdog goes by when the last pose arrived, on this robot's clock (a real mocap
+        # system stamps poses with its own): braking at watchdog_s, then once a period.
+        last_step = last_pose_at = waiting_since = brake_at = time.monotonic()
         while not self.stop.is_set() and (max_ticks is None or k < max_ticks):
             wait = s.first_wait_s if pos is None else period
-            tick, payload = self.mocap.wait_newer(pose_tick, wait, abandon=self.stop.is_set)
+            until = waiting_since + wait
+            if pos is not None:
+                until = min(until, brake_at)
+            if self.tx_due is not None:
+                until = min(until, self.tx_due[0])
+            self._wait(pose_tick, until)
             woke = time.monotonic()
             if self.stop.is_set():
                 break
-            if payload is None:  # no new pose within a period
-                if pos is None or woke - last_pose_at > s.gone_s:
-                    return  # never started, or gone for good: leave (bounded)
-                if woke - pose_stamp > watchdog_s:
+            if self.mocap.newest <= pose_tick:  # no new pose: a broadcast, a bundle or a wait
+                self._broadcast_due(woke)
+                if self.rx.newest > self.bundle_tick:
+                    self._take_bundle()
+                if pos is not None and woke >= brake_at:  # the pose is stale: brake
                     if not braking:
                         self.counters["watchdog"] += 1
                         braking = True
                     self.brake(k, self.vel_est)
+                    brake_at = woke + period
+                if woke - waiting_since >= wait:
+                    waiting_since = woke  # no new pose within a period
+                    if pos is None or woke - last_pose_at > s.gone_s:
+                        return  # never started, or gone for good: leave (bounded)
                 continue
+            tick, payload = self.mocap.latest()
             pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
             pose_tick = tick
             if pose is None:
@@ -439,10 +533,12 @@ class RealtimeAgent(LockstepAgent):
             if gate == "halt":
                 return
             if gate == "silent":
-                last_pose_at = pose_stamp = woke  # its watchdog does not speak either
+                last_pose_at = waiting_since = woke  # its watchdog is quiet too
+                brake_at = woke + watchdog_s
                 continue
             k += 1
             braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
+            brake_at = woke + watchdog_s
             self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
             if pos is not None:
                 self._sample("period_ms", [(woke - last_step) * 1e3])
@@ -454,35 +550,24 @@ class RealtimeAgent(LockstepAgent):
                 vel = self.vel_est
             self.vel_est = vel
             blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
-            peers = core.no_peers()
-            _, bundle_payload = self.rx.latest()
-            if bundle_payload is not None:
-                # Any tick: freshness is judged by each message's age.
-                header, heard = self._bundle(bundle_payload, 2**62, 0)
-                if header is None:
-                    self.counters["dropped"] += 1
-                elif not self.guard.accept(msg.RADIO, header.seq, allow_equal=True):
-                    self._count("replayed")
-                else:
-                    peers = self._fresh(heard)
-                    age = woke - peers.stamps
-                    fresh = age <= max_age_s
-                    self.counters["stale"] = self.counters.get("stale", 0) + int((~fresh).sum())
-                    peers = peers.take(fresh)
-                    self._sample("peer_age_ms", (age[fresh] * 1e3).tolist())
+            peers = self._peers_now(woke, max_age_s)
+            self._sample("peers_per_step", [len(peers.ids)])
             u = core.step(pos, vel, peers)
             self._send_cmd(tick, u)
             sent = time.monotonic()
             self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
             self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
-            # The command first: the broadcast is for the peers' next step, not on this path.
+            # A broadcast still waiting (a pose came early) goes now, before the new one.
+            self._broadcast_due(sent, force=True)
             tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
-            self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
+            self.tx_due = (woke + s.tx_phase * period, msg.seal(msg.encode(tx), self.signer))
             self.counters["ticks"] += 1
             self.last_pose_tick = tick
+            waiting_since = time.monotonic()
             if k % s.status_every == 0:
                 self._status(tick, "running")
             if max_ticks is not None and tick >= max_ticks - 1:
+                self._broadcast_due(sent, force=True)
                 return
 
 
@@ -639,9 +724,13 @@ class LatestBySender:
 
     def fresh(self, max_age_s: float) -> dict[int, bytes]:
         """The payloads that arrived within the last max_age_s seconds."""
+        return {k: p for k, (_, p) in self.fresh_items(max_age_s).items()}
+
+    def fresh_items(self, max_age_s: float) -> dict[int, tuple[float, bytes]]:
+        """(arrival time, payload) of each sender heard within the last max_age_s seconds."""
         now = time.monotonic()
         with self.lock:
-            return {k: p for k, (at, p) in self.latest.items() if now - at <= max_age_s}
+            return {k: item for k, item in self.latest.items() if now - item[0] <= max_age_s}
 
 
 def follow_truth(inbox: TickInbox, ticks: int, stop: threading.Event, idle_s: float = 80.0):

@@ -12,11 +12,13 @@ from agent import policy as policy_mod
 from agent import runtime
 from agent.core import AgentCore
 from agent.keys import Keys
-from agent.runtime import LockstepAgent, LoopSettings
+from agent.errors import ConfigError
+from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 from agent.transport import ZenohSettings, free_tcp_port, open_session
 
 
-def test_an_agent_whose_mocap_stops_brakes_within_three_periods():
+@pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
+def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
     port, keys, dt = free_tcp_port(), Keys("wd"), 0.05
     pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
     cmds: list[tuple[float, m.Cmd]] = []
@@ -40,7 +42,7 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods():
         mocap = world.declare_publisher(keys.robot("mocap", 0))
         rx = world.declare_publisher(keys.robot("rx", 0))
         core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
-        agent = LockstepAgent(core, onboard, keys, LoopSettings(dt_s=dt, wait_s=2.0))
+        agent = loop(core, onboard, keys, LoopSettings(dt_s=dt, wait_s=2.0, rate_hz=1 / dt))
         runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 50}, daemon=True)
         runner.start()
         time.sleep(0.5)  # let the subscriptions reach the router
@@ -125,3 +127,9 @@ def test_latest_by_sender_wakes_its_loop_once_enough_senders_spoke():
     started = time.monotonic()
     latest.wait_count_since(time.monotonic(), 1, timeout_s=0.1)  # nobody speaks
     assert time.monotonic() - started >= 0.1
+
+
+@pytest.mark.parametrize("phase", [-0.1, 1.0, float("nan")])
+def test_a_tx_phase_outside_the_period_is_refused(phase):
+    with pytest.raises(ConfigError, match="tx_phase"):
+        LoopSettings(tx_phase=phase)

@@ -152,16 +152,21 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
         proc.wait(timeout=10)
 
 
-def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path):
+@pytest.mark.parametrize("radio", ["radio", "direct"])
+def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
+    """With the radio process, and in direct mode (each agent hears tx/* itself, as on a real
+    network): both step with their peers' messages and segregate."""
     from dataclasses import replace
 
     sc = replace(Scenario(8, 2), dt_s=1 / 20)
-    spec = RunSpec(sc, 300, str(policy_mod.shipped_path(2)), seed=3, clock="realtime")
+    pol = str(policy_mod.shipped_path(2))
+    spec = RunSpec(sc, 300, pol, seed=3, clock="realtime", radio=radio)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
     assert rt["sim_late_ms_p99"] < 10.0  # 20% of the 50 ms period
     assert 0 < rt["peer_age_ms_p50"] < rt["peer_age_ms_p99"] <= 150.0  # ≤ max_peer_age_ticks
+    assert rt["peers_per_step_p50"] >= 3  # 8 robots starting close together: most in range
     assert 0 < rt["mocap_to_cmd_ms_p50"] < 50.0
     assert res["result"]["config"]["clock"] == "realtime"
     assert res["result"]["summary"]["success_rate"] == 1.0
