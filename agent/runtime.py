@@ -44,12 +44,17 @@ class LoopSettings:
     rate_hz: float = 20.0  # realtime: the loop's rate on the wall clock
     # Realtime: the tx broadcast goes out this fraction of a period after the pose, not at
     # once. The command path (pose -> command) then has the CPU and the network to itself;
-    # the peers use the broadcast at their next step, a period later, either way.
+    # the peers use the broadcast at their next step, a period later, either way. Below 0.5:
+    # the radio gathers the tx of a pose for half a period (measured at 0.5: every peer
+    # message a period older).
     tx_phase: float = 0.25
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.tx_phase < 1.0:
-            raise ConfigError(f"loop: tx_phase {self.tx_phase!r} must lie in [0, 1) of a period")
+        if not 0.0 <= self.tx_phase < 0.5:
+            raise ConfigError(
+                f"loop: tx_phase {self.tx_phase!r} must lie in [0, 0.5) of a period"
+                " (the radio gathers tx for half a period)"
+            )
 
 
 class _Latest:

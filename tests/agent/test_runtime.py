@@ -11,8 +11,8 @@ from agent import messages as m
 from agent import policy as policy_mod
 from agent import runtime
 from agent.core import AgentCore
-from agent.keys import Keys
 from agent.errors import ConfigError
+from agent.keys import Keys
 from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 from agent.transport import ZenohSettings, free_tcp_port, open_session
 
@@ -129,7 +129,7 @@ def test_latest_by_sender_wakes_its_loop_once_enough_senders_spoke():
     assert time.monotonic() - started >= 0.1
 
 
-@pytest.mark.parametrize("phase", [-0.1, 1.0, float("nan")])
+@pytest.mark.parametrize("phase", [-0.1, 0.5, float("nan")])
 def test_a_tx_phase_outside_the_period_is_refused(phase):
     with pytest.raises(ConfigError, match="tx_phase"):
         LoopSettings(tx_phase=phase)
