@@ -392,7 +392,8 @@ def run_launch(args: argparse.Namespace) -> int:
         timing = (
             f"realtime {spec.rate_hz:g} Hz, sim lateness p99 {rt['sim_late_ms_p99']:.1f} ms,"
             f" mocap-to-command p99 {rt.get('mocap_to_cmd_ms_p99', 0):.1f} ms,"
-            f" peer age p99 {rt.get('peer_age_ms_p99', 0):.1f} ms"
+            f" peer age p99 {rt.get('peer_age_ms_p99', 0):.1f} ms,"
+            f" peers per step p50 {rt.get('peers_per_step_p50', 0):.0f}"
         )
     print(
         f"{scenario.n_robots} agent processes, {rt['ticks']} ticks in {res['wall_s']:.1f} s"
