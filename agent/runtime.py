@@ -42,8 +42,8 @@ class LoopSettings:
     estimator: str = "measured"  # velocity from mocap ("measured") or from positions ("kalman")
     status_every: int = 100  # ticks between status/<id> reports
     rate_hz: float = 20.0  # realtime: the loop's rate on the wall clock
-    # Realtime: the tx broadcast goes out this fraction of a period after the pose, not at
-    # once. The command path (pose -> command) then has the CPU and the network to itself;
+    # Realtime: the tx broadcast goes out this fraction of a period after the pose's stamp,
+    # not at once. The command path (pose -> command) then has the CPU and the network to itself;
     # the peers use the broadcast at their next step, a period later, either way. Below 0.5:
     # the radio gathers the tx of a pose for half a period (measured at 0.5: every peer
     # message a period older).
@@ -565,7 +565,12 @@ class RealtimeAgent(LockstepAgent):
             # A broadcast still waiting (a pose came early) goes now, before the new one.
             self._broadcast_due(sent, force=True)
             tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
-            self.tx_due = (woke + s.tx_phase * period, msg.seal(msg.encode(tx), self.signer))
+            # At tx_phase of the period after the pose's stamp, so that a robot that stepped
+            # late does not push its broadcast past the radio's window. Clamped: a mocap system
+            # on another clock delays it by at most the phase, or not at all.
+            phase = s.tx_phase * period
+            due = woke + min(max(phase - (woke - pose_stamp), 0.0), phase)
+            self.tx_due = (due, msg.seal(msg.encode(tx), self.signer))
             self.counters["ticks"] += 1
             self.last_pose_tick = tick
             waiting_since = time.monotonic()
