@@ -45,15 +45,15 @@ class LoopSettings:
     # Realtime: the tx broadcast goes out this fraction of a period after the pose's stamp,
     # not at once. The command path (pose -> command) then has the CPU and the network to itself;
     # the peers use the broadcast at their next step, a period later, either way. Below 0.5:
-    # the radio gathers the tx of a pose for half a period (measured at 0.5: every peer
-    # message a period older).
+    # the radio gathers the tx of a pose for 0.7 of a period (sim.radio.REALTIME_WINDOW), and
+    # the robots that step last broadcast later than the phase.
     tx_phase: float = 0.25
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.tx_phase < 0.5:
             raise ConfigError(
                 f"loop: tx_phase {self.tx_phase!r} must lie in [0, 0.5) of a period"
-                " (the radio gathers tx for half a period)"
+                " (the broadcast must reach the radio's window and the peers' next step)"
             )
 
 

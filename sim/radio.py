@@ -20,6 +20,12 @@ from agent.keys import Keys
 from agent.runtime import LatestBySender, LiveRobots, TickInbox, follow_truth
 from sim.faults import Plan, radio_loss
 
+# Realtime: how long after a truth the radio waits for the live agents' tx before it delivers
+# (a fraction of the period; it delivers at once when all have come). Agents broadcast a quarter
+# period after the pose's stamp (LoopSettings.tx_phase); a window of half a period still cut off
+# the robots that stepped last, and 1–3% of peer messages arrived a period old at 50 Hz.
+REALTIME_WINDOW = 0.7
+
 
 class Radio:
     def __init__(
@@ -80,13 +86,14 @@ class Radio:
     def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
         """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
         max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
-        arrived or half a period has passed. No added delay: the network's own is the delay."""
+        arrived or REALTIME_WINDOW of a period has passed. No added delay: the network's own is
+        the delay."""
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=60.0):
             arrived = time.monotonic()
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is not None:
                 live = len(self.live.expected(set(range(self.n))))
-                self.latest.wait_count_since(arrived, live, 0.5 * period)
+                self.latest.wait_count_since(arrived, live, REALTIME_WINDOW * period)
                 self._deliver(t, truth, self.latest.fresh(max_age_s))
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
