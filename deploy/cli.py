@@ -412,6 +412,8 @@ def run_launch(args: argparse.Namespace) -> int:
             f" | deliveries dropped by the radio: {rt.get('radio', {}).get('lost', 0)}"
             f" | replayed commands refused: {rt.get('replayed_commands', 0)}"
         )
+    for role, code in rt.get("failed_processes", {}).items():
+        print(f"warning: {role} exited with {code}; see {out}/logs/{role}.log", file=sys.stderr)
     print(f"wrote {out}/: result.json, metrics.png, snapshots.png, swarm.gif, trajectory.npz")
     return 0
 

@@ -108,6 +108,10 @@ def launch(
         wait_until(lambda: server.poll() is not None, 5.0)
         crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
         code = server.poll()
+        # The others follow the last tick and end on their own; those still running are
+        # stopped here. A process that failed (an agent that raised: the fork server exits 1)
+        # is reported, not hidden behind a run that otherwise ended well.
+        exits = group.stop_all()
     wall_s = time.monotonic() - started
     if not ok or code != 0 or not (out / "trajectory.npz").is_file():
         logs = out / "logs"
@@ -116,17 +120,25 @@ def launch(
             f"crashed: {crashed or 'none'});"
             f" see {logs}"
         )
-    return _report(spec, out, every, wall_s, started, plots)
+    failed = {name: c for name, c in exits.items() if c != 0}
+    return _report(spec, out, every, wall_s, started, plots, failed)
 
 
 def _report(
-    spec: RunSpec, out: Path, every: int, wall_s: float, started: float, plots: bool
+    spec: RunSpec,
+    out: Path,
+    every: int,
+    wall_s: float,
+    started: float,
+    plots: bool,
+    failed: dict | None = None,
 ) -> dict:
     data = np.load(out / "trajectory.npz")
     traj = data["trajectory"]  # (T + 1, N, D)
     stats = json.loads((out / "runtime.json").read_text())
     # CLOCK_MONOTONIC is one clock for every process of the machine.
     stats["startup_s"] = round(stats.pop("first_round_at") - started, 3)
+    stats["failed_processes"] = failed or {}  # role -> exit code, of those that did not exit 0
     samples = sorted((out / "agents").glob("*.npz")) if (out / "agents").is_dir() else []
     if samples:  # realtime: the agents' timing, pooled over all of them
         pooled: dict[str, list] = {}

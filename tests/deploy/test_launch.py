@@ -80,6 +80,38 @@ def test_a_killed_agent_brakes_and_the_swarm_carries_on(tmp_path):
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
 
+def test_an_agent_that_crashes_is_reported_and_nothing_is_left(tmp_path):
+    """Not a fault of the plan: an agent process dies by SIGKILL mid-run (as the OOM killer
+    would). The run goes on without it, and the launch reports the agents' failure."""
+    import signal
+    import time
+    from dataclasses import replace
+
+    import psutil
+
+    # Realtime, so that the run lasts a known time: 10 s after a start-up of about 2 s.
+    sc = replace(Scenario(6, 2), dt_s=1 / 20)
+    spec = RunSpec(sc, 200, str(policy_mod.shipped_path(2)), seed=5, clock="realtime")
+    killed: list[int] = []
+    started = time.monotonic()
+
+    def crash_one(group) -> None:
+        if killed or time.monotonic() - started < 6.0:  # once, mid-run
+            return
+        with contextlib.suppress(psutil.Error, KeyError):
+            children = psutil.Process(group.procs["agents"].pid).children()
+            if children:
+                os.kill(children[0].pid, signal.SIGKILL)  # by its PID
+                killed.append(children[0].pid)
+
+    res = launch(spec, tmp_path, progress=False, plots=False, on_poll=crash_one)
+    assert killed, "the run ended before an agent could be killed"
+    rt = res["runtime"]
+    assert rt["ticks"] == 199 and rt["missed_commands"] > 0
+    assert rt["failed_processes"] == {"agents": 1}
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
 def test_a_bad_fault_plan_is_refused_naming_the_field():
     from agent.errors import ConfigError
 
