@@ -108,9 +108,13 @@ def launch(
         wait_until(lambda: server.poll() is not None, 5.0)
         crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
         code = server.poll()
-        # The others follow the last tick and end on their own; those still running are
-        # stopped here. A process that failed (an agent that raised: the fork server exits 1)
+        # The others follow the last tick and end on their own: they are given the time to
+        # close their sessions while the router still runs (a client whose router is stopped
+        # under it can take longer than the grace period to close). Those still running then
+        # are stopped. A process that failed (an agent that raised: the fork server exits 1)
         # is reported, not hidden behind a run that otherwise ended well.
+        clients = [p for name, p in group.procs.items() if name != "router"]
+        wait_until(lambda: all(p.poll() is not None for p in clients), 5.0)
         exits = group.stop_all()
     wall_s = time.monotonic() - started
     if not ok or code != 0 or not (out / "trajectory.npz").is_file():
