@@ -57,6 +57,10 @@ class LoopSettings:
             )
 
 
+# A window that takes the tx of every tick: realtime judges each message by its age instead.
+ANY_TICK = 2**62
+
+
 class _Latest:
     """Latest payload per tick, filled by a Zenoh callback, read by the loop. Boxes may share
     one condition: a loop waiting on one is then woken by the others' payloads too."""
@@ -73,20 +77,6 @@ class _Latest:
             for old in [t for t in self.payloads if t < self.newest - 4]:
                 del self.payloads[old]
             self.cond.notify_all()
-
-    def wait_newer(
-        self, tick: int, timeout_s: float, abandon=None, poll_s: float = 0.25
-    ) -> tuple[int, bytes | None]:
-        """Realtime: the newest tick after `tick` and its payload, or (tick, None) at the
-        deadline or (polled every poll_s) once abandon() is true."""
-        deadline = time.monotonic() + timeout_s
-        with self.cond:
-            while self.newest <= tick:
-                left = deadline - time.monotonic()
-                if left <= 0 or (abandon is not None and abandon()):
-                    return tick, None
-                self.cond.wait(left if abandon is None else min(left, poll_s))
-            return self.newest, self.payloads.get(self.newest)
 
     def latest(self) -> tuple[int, bytes | None]:
         """The newest tick and its payload (realtime: the freshest data, whatever its tick)."""
@@ -325,11 +315,17 @@ class LockstepAgent:
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
 
-    def _peers(self, payload: bytes | None, tick: int) -> msg.TxBatch:
+    def _peers(self, payload: bytes | None, tick: int | None) -> msg.TxBatch:
+        """The peers of a bundle: the bundle of `tick` with the tx of its last
+        max_peer_age_ticks (lockstep), or (tick None: realtime, where each message is judged by
+        its age when it is used) any bundle with the tx of any tick."""
         if payload is None:
             return self.core.no_peers()
-        header, peers = self._bundle(payload, tick, tick - self.settings.max_peer_age_ticks)
-        if header is None or header.tick != tick:
+        if tick is None:
+            header, peers = self._bundle(payload, ANY_TICK, 0)
+        else:
+            header, peers = self._bundle(payload, tick, tick - self.settings.max_peer_age_ticks)
+        if header is None or (tick is not None and header.tick != tick):
             self.counters["dropped"] += 1
             return self.core.no_peers()
         if not self.guard.accept(msg.RADIO, header.seq):
@@ -447,16 +443,7 @@ class RealtimeAgent(LockstepAgent):
         """Decode the newest bundle into heard_peers (any tick: freshness is judged by each
         message's age when it is used)."""
         self.bundle_tick, payload = self.rx.latest()
-        peers = self.core.no_peers()
-        if payload is not None:
-            header, heard = self._bundle(payload, 2**62, 0)
-            if header is None:
-                self.counters["dropped"] += 1
-            elif not self.guard.accept(msg.RADIO, header.seq):
-                self._count("replayed")
-            else:
-                peers = self._fresh(heard)
-        self.heard_peers = peers
+        self.heard_peers = self._peers(payload, None)
 
     def _peers_now(self, woke: float, max_age_s: float) -> msg.TxBatch:
         """The peers to step with at `woke`: no older than max_age_s."""
@@ -464,7 +451,7 @@ class RealtimeAgent(LockstepAgent):
             got = self.heard.fresh_items(max_age_s)
             got.pop(self.id, None)
             senders = list(got)
-            peers = self._decode_peers([p for _, p in got.values()], 2**62, senders, oldest=0)
+            peers = self._decode_peers([p for _, p in got.values()], ANY_TICK, senders, oldest=0)
             arrived = {sender: at for sender, (at, _) in got.items()}
             age = woke - np.array([arrived[j] for j in peers.ids.tolist()], dtype=float)
         else:
