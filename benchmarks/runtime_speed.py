@@ -1,7 +1,8 @@
 """Runtime benchmark: the distributed swarm, one agent process per robot, lockstep and realtime.
 
     python -m benchmarks.runtime_speed [--robots 10 20 50 100] [--ticks 300]
-        [--realtime 100@20 20@50 20@20] [--out benchmarks/results/runtime_speed.json]
+        [--realtime 100@20 20@50 20@20] [--rt-priority 0 10]
+        [--out benchmarks/results/runtime_speed.json]
 
 Each run is `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
 server) on loopback: 2D segregation with the shipped policy, W = 5 groups (4 at N = 20, as in
@@ -12,7 +13,9 @@ to the first round), total PSS of every process (sampled while it runs, the larg
 CPU per tick by role (steady state) and how the task ended. Targets of issue 4: lockstep
 ≥ 200 ticks/s at N = 20 and ≥ 40 at N = 100; realtime p99 lateness < 20% of the period and p99
 peer age < 2 periods (N = 100 at 20 Hz, N = 20 at 50 Hz); mocap-to-command p99 ≤ 5 ms at N = 20;
-PSS ≤ 2 GB and start-up ≤ 10 s at N = 100.
+PSS ≤ 2 GB and start-up ≤ 10 s at N = 100. With several --rt-priority values (0: the normal
+scheduler, P: every process of the run on SCHED_FIFO at P, deploy/priority.py) each run is done
+once per value, one right after the other, so that they see the same machine.
 """
 
 from __future__ import annotations
@@ -76,15 +79,18 @@ class Sampler:
         return {role: used / (t1 - t0) for role, used in out.items()}
 
 
-def run_one(n: int, ticks: int, workdir: Path, rate_hz: float | None = None) -> dict:
+def run_one(
+    n: int, ticks: int, workdir: Path, rate_hz: float | None = None, rt_priority: int = 0
+) -> dict:
     """One lockstep run, or a realtime one at rate_hz."""
     groups = 4 if n == 20 else 5
     sc = Scenario(n, groups) if rate_hz is None else Scenario(n, groups, dt_s=1.0 / rate_hz)
     clock = {} if rate_hz is None else {"clock": "realtime", "rate_hz": rate_hz}
-    spec = RunSpec(sc, ticks, str(policy_mod.shipped_path(2)), seed=1, **clock)
+    pol = str(policy_mod.shipped_path(2))
+    spec = RunSpec(sc, ticks, pol, seed=1, rt_priority=rt_priority, **clock)
     sampler = Sampler()
     started = time.monotonic()
-    name = f"n{n}" + ("" if rate_hz is None else f"-{rate_hz:g}hz")
+    name = f"n{n}" + ("" if rate_hz is None else f"-{rate_hz:g}hz") + f"-rt{rt_priority}"
     res = launch(spec, workdir / name, progress=False, plots=False, on_poll=sampler)
     rt, summary = res["runtime"], res["result"]["summary"]
     # Steady state: from one second after the first round on.
@@ -97,6 +103,7 @@ def run_one(n: int, ticks: int, workdir: Path, rate_hz: float | None = None) -> 
     return {
         "clock": spec.clock,
         "rate_hz": rate_hz,
+        "rt_priority": rt_priority,
         "robots": n,
         "groups": groups,
         "ticks": rt["ticks"],
@@ -130,18 +137,26 @@ def main() -> None:
         metavar="N@HZ",
         help="realtime runs after the lockstep ones (default: 100@20 20@50 20@20)",
     )
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="run each configuration with each: 0 the normal scheduler, P SCHED_FIFO at P",
+    )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
+    configs = [(int(n), None) for n in args.robots]
+    for item in args.realtime:
+        n, hz = item.split("@")
+        configs.append((int(n), float(hz)))
     load_before = [round(x, 2) for x in psutil.getloadavg()]  # 1, 5, 15 min, before any run
     rows = []
     with tempfile.TemporaryDirectory(prefix="zenswarm-bench-") as tmp:
-        for n in args.robots:
-            rows.append(run_one(n, args.ticks, Path(tmp)))
-            print(json.dumps(rows[-1]), flush=True)
-        for item in args.realtime:
-            n, hz = item.split("@")
-            rows.append(run_one(int(n), args.ticks, Path(tmp), float(hz)))
-            print(json.dumps(rows[-1]), flush=True)
+        for n, hz in configs:  # lockstep first, then realtime
+            for rt_priority in args.rt_priority:
+                rows.append(run_one(n, args.ticks, Path(tmp), hz, rt_priority))
+                print(json.dumps(rows[-1]), flush=True)
     result = {
         "cpus": psutil.cpu_count(),
         "load_before": load_before,

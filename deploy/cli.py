@@ -127,6 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--wait", type=float, default=5.0, help="lockstep deadline per round [s]")
     la.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     la.add_argument("--rate", type=float, default=20.0, help="realtime rate [Hz]; dt = 1/rate")
+    la.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority 1..99 for every process of the run (needs root or"
+        " CAP_SYS_NICE; overrides the swarm file's clock.rt_priority); 0: the normal scheduler",
+    )
     la.add_argument("--radio", choices=["radio", "direct"], default="radio")
     la.add_argument("--radio-delay", type=int, default=0, help="radio delay [ticks]")
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
@@ -167,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("router", help="(internal) a Zenoh router for a run")
     r.add_argument("--listen", required=True)
+    r.add_argument("--rt-priority", type=int, default=0)
     for role in ("coordinator", "radio", "agents", "sim-server"):
         rp = sub.add_parser(role, help=f"(internal) the {role} process of a run")
         rp.add_argument("--spec", type=Path, required=True)
@@ -356,6 +364,10 @@ def run_launch(args: argparse.Namespace) -> int:
             flags = ", ".join("--" + f.replace("_", "-") for f in given)
             raise ConfigError(f"config: {flags} cannot be combined with a swarm file")
         spec = load_spec(args.config)
+        if args.rt_priority:  # the host's right, not the run's: the flag may override the file
+            from dataclasses import replace
+
+            spec = replace(spec, rt_priority=args.rt_priority)
         scenario = spec.scenario
     else:
         from dataclasses import replace
@@ -382,6 +394,7 @@ def run_launch(args: argparse.Namespace) -> int:
             clock=args.clock,
             rate_hz=args.rate,
             key_file=str(args.key_file) if args.key_file else None,
+            rt_priority=args.rt_priority,
         )
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)
@@ -479,12 +492,14 @@ def run_fault(args: argparse.Namespace) -> int:
 
 
 def run_role(args: argparse.Namespace) -> int:
-    from deploy import roles
+    from deploy import priority, roles
     from sim.spec import RunSpec
 
     if args.command == "router":
+        priority.use_fifo(args.rt_priority)
         return roles.run_router(args.listen)
     spec = RunSpec.load(args.spec)
+    priority.use_fifo(spec.rt_priority)  # before any Zenoh session: its threads inherit it
     if args.command == "coordinator":
         return roles.run_coordinator(spec, args.connect)
     if args.command == "radio":

@@ -24,6 +24,7 @@ import numpy as np
 
 from agent.errors import ConfigError
 from agent.transport import free_tcp_port
+from deploy import priority
 from deploy.processes import ProcessGroup, wait_until
 from sim.metrics import evaluate
 from sim.report import animate, plot_metrics, plot_snapshots, write_result
@@ -80,6 +81,7 @@ def launch(
     from agent.messages import Signer
 
     Signer.from_environment(spec.key_file)  # a bad or missing key file: one line, nothing started
+    priority.check_allowed(spec.rt_priority)  # the same for real-time scheduling
     out.mkdir(parents=True, exist_ok=True)
     spec_path = spec.save(out / "spec.json")
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples
@@ -91,7 +93,8 @@ def launch(
     started = time.monotonic()
     budget_s = 90.0 + spec.ticks * spec.wait_s
     with _terminate_as_interrupt(), ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
-        group.start("router", [*cli, "router", "--listen", endpoint], env=_child_env())
+        router = [*cli, "router", "--listen", endpoint, "--rt-priority", str(spec.rt_priority)]
+        group.start("router", router, env=_child_env())
         if not wait_until(lambda: _port_open(port), 20.0):
             raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
         for role in (r for r in ROLES if r != "radio" or spec.radio == "radio"):
@@ -186,6 +189,7 @@ def _report(
         },
         "estimator": spec.estimator,
         "mocap_noise_m": spec.mocap_noise_m,
+        "rt_priority": spec.rt_priority,
         "faults": spec.plan.records() + stats.get("live_faults", []),
         "wall_s": round(wall_s, 2),
         "runtime": stats,

@@ -199,9 +199,11 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     SIGINT (then a stop command first, then Zenoh closed). A kill or restart fault ends it at
     its tick with the fault's exit code (whoever runs it restarts it: systemd, a launcher)."""
     from agent import policy as policy_mod
+    from deploy import priority
 
     stop = _stop_event()
     pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
+    priority.use_fifo(spec.rt_priority)  # before the session: Zenoh's threads inherit it
     with open_session(zenoh) as session:
         agent = _agent_loop(spec, robot, group, pol, session)
         agent.stop = stop

@@ -5,7 +5,8 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
     [swarm]   name, robots, groups, dim, task, seed, inits, trial
     [params]  d_same_m, d_diff_m, radius_m
     [policy]  file                      (default: the shipped policy of the dimension)
-    [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate)
+    [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
+              rt_priority (SCHED_FIFO for every process of the run, 1..99; 0: off)
     [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
     [security] key_file                (the swarm key for message authentication; a path)
@@ -39,7 +40,13 @@ FIELDS: dict[str, dict[str, tuple]] = {
     },
     "params": {"d_same_m": _NUMBER, "d_diff_m": _NUMBER, "radius_m": _NUMBER},
     "policy": {"file": (str,)},
-    "clock": {"mode": (str,), "ticks": (int,), "wait_s": _NUMBER, "rate_hz": _NUMBER},
+    "clock": {
+        "mode": (str,),
+        "ticks": (int,),
+        "wait_s": _NUMBER,
+        "rate_hz": _NUMBER,
+        "rt_priority": (int,),
+    },
     "radio": {
         "mode": (str,),
         "delay_ticks": (int,),
@@ -152,6 +159,7 @@ def load_spec(path: Path):
         clock=clock.get("mode", "lockstep"),
         rate_hz=rate_hz,
         key_file=_relative(doc.get("security", {}).get("key_file"), path),
+        rt_priority=clock.get("rt_priority", 0),
     )
 
 

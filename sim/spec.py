@@ -47,6 +47,8 @@ class RunSpec:
     # Message authentication: a file holding the swarm key (or $ZENSWARM_SWARM_KEY_FILE /
     # $ZENSWARM_SWARM_KEY in every process's environment). None and no variable: none.
     key_file: str | None = None
+    # SCHED_FIFO at this priority for every process of the run (deploy/priority.py); 0: off.
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.ticks, int) or self.ticks < 1:
@@ -84,6 +86,9 @@ class RunSpec:
             )
         if not self.mocap_noise_m >= 0.0:
             raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
+        rt = self.rt_priority
+        if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 99:
+            raise ConfigError(f"clock: rt_priority {rt!r} must be an integer in 0..99 (0: off)")
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     def initial_positions(self) -> np.ndarray:

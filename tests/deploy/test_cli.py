@@ -146,3 +146,11 @@ def test_launch_refuses_run_flags_beside_a_swarm_file(capsys):
     assert main(["launch", "--config", str(demo), "--robots", "30", "--radio-loss", "0.2"]) == 2
     err = capsys.readouterr().err
     assert "--robots, --radio-loss cannot be combined with a swarm file" in err
+
+
+def test_launch_refuses_a_priority_the_kernel_has_not(capsys):
+    assert main(["launch", "--robots", "4", "--groups", "2", "--rt-priority", "100"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err == "zenswarm launch: error: clock: rt_priority 100 must be an integer in 0..99 (0: off)"
+    )

@@ -184,6 +184,37 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
         proc.wait(timeout=10)
 
 
+def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
+    """rt_priority puts every process of the run (each agent too) on SCHED_FIFO, not the
+    launcher; lockstep gives the same trajectory whatever the scheduling."""
+    import psutil
+
+    from tests.deploy.test_priority import fifo_allowed
+
+    if not fifo_allowed():
+        pytest.skip("no right to SCHED_FIFO here")
+    seen: dict[int, tuple[int, int]] = {}
+
+    def policies(group) -> None:
+        for proc in group.procs.values():
+            with contextlib.suppress(psutil.Error, OSError):
+                for p in [psutil.Process(proc.pid), *psutil.Process(proc.pid).children()]:
+                    seen[p.pid] = (
+                        os.sched_getscheduler(p.pid),
+                        os.sched_getparam(p.pid).sched_priority,
+                    )
+
+    spec = spec12(150, rt_priority=7)
+    res = launch(spec, tmp_path, progress=False, plots=False, on_poll=policies)
+    traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
+    assert deviation_from_in_process(spec, traj) < 1e-6
+    assert res["runtime"]["missed_commands"] == 0 and res["result"]["config"]["rt_priority"] == 7
+    assert len(seen) >= 5 + 12  # router, sim server, coordinator, radio, fork server, agents
+    assert set(seen.values()) == {(os.SCHED_FIFO, 7)}
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert processes_mentioning(str(tmp_path / "spec.json")) == []
+
+
 @pytest.mark.parametrize("radio", ["radio", "direct"])
 def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     """With the radio process, and in direct mode (each agent hears tx/* itself, as on a real

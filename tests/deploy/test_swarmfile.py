@@ -37,6 +37,7 @@ radius_m = 8
 [clock]
 ticks = 50
 wait_s = 2.5
+rt_priority = 10
 [radio]
 delay_ticks = 2
 loss = 0.3
@@ -56,6 +57,7 @@ robots = [3, 7]
     assert (sc.d_same_m, sc.d_diff_m) == (10.0, 5.0)  # the task's defaults
     assert (spec.ticks, spec.wait_s, spec.radio_delay_ticks, spec.radio_loss) == (50, 2.5, 2, 0.3)
     assert (spec.radio_seed, spec.estimator, spec.mocap_noise_m) == (9, "kalman", 0.01)
+    assert spec.rt_priority == 10
     assert spec.plan.killed(7, 20) and not spec.plan.killed(7, 19)
     assert not spec.plan.killed(4, 10**6)
 
@@ -72,6 +74,8 @@ robots = [3, 7]
         ("schema = 1\n[swarm]\nrobots = 5\n[radio]\nloss = 1.5", "loss 1.5 must lie in"),
         ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'fast'", "clock.mode = 'fast'"),
         ("schema = 1\n[swarm]\nrobots = 5\n[mocap]\nestimator = 'ekf'", "estimator: 'ekf'"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nrt_priority = 100", "rt_priority 100"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nrt_priority = 'high'", "rt_priority = 'high'"),
         ("schema = 1\n[swarm]\nrobots = 5\ntask = 'sort'", "swarm.task = 'sort'"),
         ("schema = 1\n[swarm]\nrobots = 5\n[policy]\nfile = 'no.pt'", "no such file"),
         ("schema = 1\n[swarm\nrobots = 5", "not TOML"),
