@@ -48,8 +48,15 @@ class LoopSettings:
     # the radio gathers the tx of a pose for 0.7 of a period (sim.radio.REALTIME_WINDOW), and
     # the robots that step last broadcast later than the phase.
     tx_phase: float = 0.25
+    # Realtime: the timing samples (latency, ages, periods) start this long after the first
+    # pose. The first poses meet cold routes and caches: at 20 agents the first three took
+    # 20-45 ms from mocap to command against 5 in the steady state, and alone they made the p99
+    # of a 300-tick run.
+    warmup_s: float = 1.0
 
     def __post_init__(self) -> None:
+        if not self.warmup_s >= 0.0:
+            raise ConfigError(f"loop: warmup_s {self.warmup_s!r} must be ≥ 0")
         if not 0.0 <= self.tx_phase < 0.5:
             raise ConfigError(
                 f"loop: tx_phase {self.tx_phase!r} must lie in [0, 0.5) of a period"
@@ -69,9 +76,13 @@ class _Latest:
         self.cond = cond or threading.Condition()
         self.payloads: dict[int, bytes] = {}
         self.newest = -1
+        self.arrived = 0.0  # when the newest payload came (Zenoh's thread, monotonic clock)
+        self.taken_arrived = 0.0  # the same, of the payload latest() returned last
 
     def put(self, tick: int, payload: bytes) -> None:
         with self.cond:
+            if tick >= self.newest:
+                self.arrived = time.monotonic()
             self.payloads[tick] = payload
             self.newest = max(self.newest, tick)
             for old in [t for t in self.payloads if t < self.newest - 4]:
@@ -81,6 +92,7 @@ class _Latest:
     def latest(self) -> tuple[int, bytes | None]:
         """The newest tick and its payload (realtime: the freshest data, whatever its tick)."""
         with self.cond:
+            self.taken_arrived = self.arrived
             return self.newest, self.payloads.get(self.newest)
 
     def wait_for(
@@ -414,10 +426,14 @@ class RealtimeAgent(LockstepAgent):
             "mocap_to_cmd_ms": [],
             "wake_to_cmd_ms": [],  # the agent's own part of mocap_to_cmd, without its wait
             "peers_per_step": [],  # how many peers' messages each step used
+            # From the pose's stamp to its arrival in this process (Zenoh's callback): the
+            # network's and the mocap source's part of wake_after_pose_ms.
+            "pose_arrival_ms": [],
         }
         self.bundle_tick = -1  # the newest bundle decoded
         self.heard_peers = self.core.no_peers()  # its peers, with their stamps
         self.tx_due: tuple[float, bytes] | None = None  # (when, payload) of the next broadcast
+        self.sampling = False  # off until warmup_s after the first pose
 
     @staticmethod
     def _tx_inbox(keys: Keys, signer):
@@ -425,6 +441,8 @@ class RealtimeAgent(LockstepAgent):
         return inbox, inbox.on_sample
 
     def _sample(self, name: str, values) -> None:
+        if not self.sampling:
+            return
         bucket = self.samples[name]
         if len(bucket) < 20_000:  # bounded: a long run keeps its first 20k of each
             bucket.extend(values)
@@ -480,6 +498,7 @@ class RealtimeAgent(LockstepAgent):
         max_age_s = s.max_peer_age_ticks * period
         core = self.core
         pose_tick, braking, k = -1, False, 0
+        sample_from = float("inf")  # set by the first pose
         pos = vel = None
         # The watchdog goes by when the last pose arrived, on this robot's clock (a real mocap
         # system stamps poses with its own): braking at watchdog_s, then once a period.
@@ -529,9 +548,13 @@ class RealtimeAgent(LockstepAgent):
                 brake_at = woke + watchdog_s
                 continue
             k += 1
+            if k == 1:
+                sample_from = woke + s.warmup_s
+            self.sampling = woke >= sample_from
             braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
             brake_at = woke + watchdog_s
             self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
+            self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
             if pos is not None:
                 self._sample("period_ms", [(woke - last_step) * 1e3])
             last_step = woke

@@ -129,6 +129,12 @@ def test_latest_by_sender_wakes_its_loop_once_enough_senders_spoke():
     assert time.monotonic() - started >= 0.1
 
 
+@pytest.mark.parametrize("warmup", [-1.0, float("nan")])
+def test_a_negative_warm_up_is_refused(warmup):
+    with pytest.raises(ConfigError, match="warmup_s"):
+        LoopSettings(warmup_s=warmup)
+
+
 @pytest.mark.parametrize("phase", [-0.1, 0.5, float("nan")])
 def test_a_tx_phase_outside_the_period_is_refused(phase):
     with pytest.raises(ConfigError, match="tx_phase"):

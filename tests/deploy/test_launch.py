@@ -231,6 +231,9 @@ def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     assert 0 < rt["peer_age_ms_p50"] < rt["peer_age_ms_p99"] <= 150.0  # ≤ max_peer_age_ticks
     assert rt["peers_per_step_p50"] >= 3  # 8 robots starting close together: most in range
     assert 0 < rt["mocap_to_cmd_ms_p50"] < 50.0
+    assert 0 < rt["pose_arrival_ms_p50"] <= rt["wake_after_pose_ms_p50"]
+    with np.load(tmp_path / "agents" / "0.npz") as agent0:  # the first second is warm-up
+        assert 274 <= len(agent0["mocap_to_cmd_ms"]) <= 281  # of 299 poses at 20 Hz
     assert res["result"]["config"]["clock"] == "realtime"
     assert res["result"]["summary"]["success_rate"] == 1.0
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
