@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--rt-priority",
         type=int,
         default=0,
-        help="SCHED_FIFO priority 1..99 for every process of the run (needs root or"
+        help="SCHED_FIFO priority 1..98 for every process of the run (needs root or"
         " CAP_SYS_NICE; overrides the swarm file's clock.rt_priority); 0: the normal scheduler",
     )
     la.add_argument("--radio", choices=["radio", "direct"], default="radio")

@@ -64,8 +64,13 @@ def _terminate_as_interrupt():
 def _child_env() -> dict:
     """Every process of the run gets one malloc arena: the Zenoh and Python threads of a process
     would otherwise each fill an arena of their own (measured on a 50-agent run: 1175 against
-    1295 MB PSS in all, the same ticks per second)."""
-    return {**os.environ, "MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "1")}
+    1295 MB PSS in all, the same ticks per second). And no OpenBLAS worker thread: numpy's
+    import starts one per spare core, idle in a run whose arrays are small, one more thread per
+    process for the scheduler (and one that rt_priority, set after the import, would miss)."""
+    env = {**os.environ}
+    for name, value in (("MALLOC_ARENA_MAX", "1"), ("OPENBLAS_NUM_THREADS", "1")):
+        env.setdefault(name, value)
+    return env
 
 
 def launch(

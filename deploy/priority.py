@@ -2,9 +2,10 @@
 
     [clock] rt_priority = 10      (swarm file)    zenswarm launch --rt-priority 10
 
-0, the default, leaves every process under the normal scheduler. 1..99 puts each process of the
+0, the default, leaves every process under the normal scheduler. 1..98 puts each process of the
 run (router, sim server, coordinator, radio, the agents' fork server and so every agent) on
-SCHED_FIFO at that priority, all equal; the launcher itself stays normal. It is set before the
+SCHED_FIFO at that priority, all equal, but for the sim server's own loop (one above, see
+below); the launcher itself stays normal. It is set before the
 process opens its Zenoh session, so Zenoh's threads inherit it, and a forked agent inherits it
 from its fork server. PX4 and ArduPilot run their loops on SCHED_FIFO on Linux for the same
 reason: a woken control loop runs at once and is not preempted halfway by other work.
@@ -14,8 +15,13 @@ benchmarks.runtime_speed --rt-priority 0 10`), a task runs until it blocks inste
 preempted: fewer context switches, about a quarter less CPU per tick and 40-50% more lockstep
 ticks per second. A ladder of priorities (sim server over coordinator over router over radio
 over agents) was slower than the normal scheduler: every message preempted its receiver's
-reader. The kernel's real-time throttling (sched_rt_runtime_us, 95% by default) still leaves the
-rest of the machine a share if a run saturates it.
+reader. Only the sim server's loop thread runs one above the rest (CLOCK_ABOVE), once its Zenoh
+session is open, so that its threads stay with the others: it is the clock and the physics,
+which on a real swarm no robot's computer can delay. With everything equal its wake-up at 50 Hz
+waited behind the agents' burst (lateness p99 3.4-7.3 ms, a fifth to a third of the period);
+raised, 0.2-0.5 ms, and lockstep runs as fast. The kernel's real-time throttling
+(sched_rt_runtime_us, 95% by default) still leaves the rest of the machine a share if a run
+saturates it.
 
 It needs the right to: root, CAP_SYS_NICE, or an RLIMIT_RTPRIO (`ulimit -r`) of at least the
 priority. Without it the launcher refuses the run before starting anything.
@@ -29,6 +35,7 @@ import threading
 from agent.errors import ConfigError
 
 FIELD = "clock: rt_priority"
+CLOCK_ABOVE = 1  # the sim server's loop, above the rest of the run
 
 
 def use_fifo(priority: int) -> None:

@@ -135,6 +135,10 @@ def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
             if missing:
                 print(f"sim-server: never saw {sorted(missing)}", flush=True)
                 return 3
+            if spec.rt_priority:  # its loop alone one above the rest (deploy/priority.py)
+                from deploy import priority
+
+                priority.use_fifo(spec.rt_priority + priority.CLOCK_ABOVE)
             stats = server.run_realtime() if spec.clock == "realtime" else server.run()
         finally:
             server.close()

@@ -6,7 +6,7 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
     [params]  d_same_m, d_diff_m, radius_m
     [policy]  file                      (default: the shipped policy of the dimension)
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
-              rt_priority (SCHED_FIFO for every process of the run, 1..99; 0: off)
+              rt_priority (SCHED_FIFO for every process of the run, 1..98; 0: off)
     [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
     [security] key_file                (the swarm key for message authentication; a path)

@@ -87,8 +87,9 @@ class RunSpec:
         if not self.mocap_noise_m >= 0.0:
             raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
         rt = self.rt_priority
-        if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 99:
-            raise ConfigError(f"clock: rt_priority {rt!r} must be an integer in 0..99 (0: off)")
+        if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 98:
+            # 99 is the kernel's top; the sim server's loop runs one above the rest
+            raise ConfigError(f"clock: rt_priority {rt!r} must be an integer in 0..98 (0: off)")
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     def initial_positions(self) -> np.ndarray:

@@ -152,5 +152,5 @@ def test_launch_refuses_a_priority_the_kernel_has_not(capsys):
     assert main(["launch", "--robots", "4", "--groups", "2", "--rt-priority", "100"]) == 2
     err = capsys.readouterr().err.strip()
     assert (
-        err == "zenswarm launch: error: clock: rt_priority 100 must be an integer in 0..99 (0: off)"
+        err == "zenswarm launch: error: clock: rt_priority 100 must be an integer in 0..98 (0: off)"
     )

@@ -186,31 +186,41 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
 
 def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
     """rt_priority puts every process of the run (each agent too) on SCHED_FIFO, not the
-    launcher; lockstep gives the same trajectory whatever the scheduling."""
+    launcher, and the sim server's loop one above; lockstep gives the same trajectory whatever
+    the scheduling."""
     import psutil
 
     from tests.deploy.test_priority import fifo_allowed
 
     if not fifo_allowed():
         pytest.skip("no right to SCHED_FIFO here")
-    seen: dict[int, tuple[int, int]] = {}
+    main_of: dict[int, tuple[int, int]] = {}  # process -> its main thread's (policy, priority)
+    zenoh_threads: set[tuple[int, int]] = set()  # those of Zenoh's threads, in every process
+    sim_server: list[int] = []
 
     def policies(group) -> None:
+        sim_server[:] = [group.procs["sim-server"].pid] if "sim-server" in group.procs else []
         for proc in group.procs.values():
             with contextlib.suppress(psutil.Error, OSError):
                 for p in [psutil.Process(proc.pid), *psutil.Process(proc.pid).children()]:
-                    seen[p.pid] = (
-                        os.sched_getscheduler(p.pid),
-                        os.sched_getparam(p.pid).sched_priority,
-                    )
+                    for thread in p.threads():  # Linux schedules each thread by itself
+                        got = (os.sched_getscheduler(thread.id), os.sched_getparam(thread.id))
+                        got = (got[0], got[1].sched_priority)
+                        if thread.id == p.pid:
+                            main_of[p.pid] = got
+                        with open(f"/proc/{p.pid}/task/{thread.id}/comm") as f:
+                            if f.read().startswith(("app-", "net-", "acc-", "tx-", "rx-")):
+                                zenoh_threads.add(got)
 
     spec = spec12(150, rt_priority=7)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=policies)
     traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
     assert deviation_from_in_process(spec, traj) < 1e-6
     assert res["runtime"]["missed_commands"] == 0 and res["result"]["config"]["rt_priority"] == 7
-    assert len(seen) >= 5 + 12  # router, sim server, coordinator, radio, fork server, agents
-    assert set(seen.values()) == {(os.SCHED_FIFO, 7)}
+    assert len(main_of) >= 5 + 12  # router, sim server, coordinator, radio, fork server, agents
+    assert main_of.pop(sim_server[0]) == (os.SCHED_FIFO, 8)  # the clock, one above
+    assert set(main_of.values()) == {(os.SCHED_FIFO, 7)}
+    assert zenoh_threads == {(os.SCHED_FIFO, 7)}  # the sim server's too
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 

@@ -53,7 +53,7 @@ def test_priority_zero_changes_nothing(monkeypatch):
     priority.check_allowed(0)
 
 
-@pytest.mark.parametrize("value", [-1, 100, True, 2.5])
+@pytest.mark.parametrize("value", [-1, 99, True, 2.5])
 def test_the_run_spec_refuses_a_priority_out_of_range(value):
     with pytest.raises(ConfigError, match=rf"clock: rt_priority {value!r} must be an integer"):
         RunSpec(Scenario(4, 2), 10, str(policy_mod.shipped_path(2)), rt_priority=value)
