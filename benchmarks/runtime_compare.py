@@ -14,26 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 import tarfile
 import tempfile
 from pathlib import Path
 
+from benchmarks.runtime_speed import summary
 from benchmarks.timing import write_result
 
 REPO = Path(__file__).resolve().parents[1]
-FIGURES = (
-    "ticks_per_s",
-    "sim_late_ms_p99",
-    "peer_age_ms_p50",
-    "peer_age_ms_p99",
-    "mocap_to_cmd_ms_p50",
-    "mocap_to_cmd_ms_p99",
-    "pss_total_mb",
-    "startup_s",
-)
 
 
 def extract(rev: str, into: Path) -> str:
@@ -59,22 +49,6 @@ def run(tree: Path, args, out: Path) -> list[dict]:
     cmd += ["--robots", *map(str, args.robots), "--realtime", *args.realtime, "--out", str(out)]
     subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=1800)
     return json.loads(out.read_text())["runs"]
-
-
-def summary(samples: list[list[dict]]) -> list[dict]:
-    """Per run of the list, the median of each figure over the rounds."""
-    rows = []
-    for runs in zip(*samples, strict=True):
-        row = {"robots": runs[0]["robots"], "rate_hz": runs[0]["rate_hz"]}
-        for key in FIGURES:
-            values = [r[key] for r in runs if r.get(key) is not None]
-            if values:
-                row[key] = round(statistics.median(values), 2)
-        cpu = [sum(r["cpu_ms_per_tick"].values()) for r in runs if r["cpu_ms_per_tick"]]
-        if cpu:
-            row["cpu_ms_per_tick"] = round(statistics.median(cpu), 1)
-        rows.append(row)
-    return rows
 
 
 def main() -> None:

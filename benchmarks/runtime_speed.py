@@ -1,7 +1,7 @@
 """Runtime benchmark: the distributed swarm, one agent process per robot, lockstep and realtime.
 
     python -m benchmarks.runtime_speed [--robots 10 20 50 100] [--ticks 300]
-        [--realtime 100@20 20@50 20@20] [--rt-priority 0 10]
+        [--realtime 100@20 20@50 20@20] [--rt-priority 0 10] [--rounds 1]
         [--out benchmarks/results/runtime_speed.json]
 
 Each run is `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
@@ -15,7 +15,8 @@ CPU per tick by role (steady state) and how the task ended. Targets of issue 4: 
 peer age < 2 periods (N = 100 at 20 Hz, N = 20 at 50 Hz); mocap-to-command p99 ≤ 5 ms at N = 20;
 PSS ≤ 2 GB and start-up ≤ 10 s at N = 100. With several --rt-priority values (0: the normal
 scheduler, P: every process of the run on SCHED_FIFO at P, deploy/priority.py) each run is done
-once per value, one right after the other, so that they see the same machine.
+once per value, one right after the other, so that they see the same machine; with --rounds K
+the whole list K times over, and `medians` holds the median of each figure.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +36,39 @@ from benchmarks.timing import write_result
 from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
+
+FIGURES = (
+    "ticks_per_s",
+    "round_ms_p50",
+    "round_ms_p99",
+    "sim_late_ms_p99",
+    "peer_age_ms_p50",
+    "peer_age_ms_p99",
+    "mocap_to_cmd_ms_p50",
+    "mocap_to_cmd_ms_p99",
+    "pose_arrival_ms_p50",
+    "wake_to_cmd_ms_p99",
+    "missed_commands",
+    "pss_total_mb",
+    "startup_s",
+)
+
+
+def summary(samples: list[list[dict]]) -> list[dict]:
+    """Per run of the list, the median of each figure over the rounds."""
+    rows = []
+    for runs in zip(*samples, strict=True):
+        row = {"robots": runs[0]["robots"], "rate_hz": runs[0]["rate_hz"]}
+        row["rt_priority"] = runs[0].get("rt_priority", 0)  # older revisions: always 0
+        for key in FIGURES:
+            values = [r[key] for r in runs if r.get(key) is not None]
+            if values:
+                row[key] = round(statistics.median(values), 2)
+        cpu = [sum(r["cpu_ms_per_tick"].values()) for r in runs if r["cpu_ms_per_tick"]]
+        if cpu:
+            row["cpu_ms_per_tick"] = round(statistics.median(cpu), 1)
+        rows.append(row)
+    return rows
 
 
 class Sampler:
@@ -144,23 +179,31 @@ def main() -> None:
         default=[0],
         help="run each configuration with each: 0 the normal scheduler, P SCHED_FIFO at P",
     )
+    ap.add_argument("--rounds", type=int, default=1, help="the whole list this many times")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error(f"--rounds {args.rounds} must be at least 1")
     configs = [(int(n), None) for n in args.robots]
     for item in args.realtime:
         n, hz = item.split("@")
         configs.append((int(n), float(hz)))
     load_before = [round(x, 2) for x in psutil.getloadavg()]  # 1, 5, 15 min, before any run
-    rows = []
+    rounds: list[list[dict]] = []
     with tempfile.TemporaryDirectory(prefix="zenswarm-bench-") as tmp:
-        for n, hz in configs:  # lockstep first, then realtime
-            for rt_priority in args.rt_priority:
-                rows.append(run_one(n, args.ticks, Path(tmp), hz, rt_priority))
-                print(json.dumps(rows[-1]), flush=True)
+        for r in range(args.rounds):
+            rows: list[dict] = []
+            for n, hz in configs:  # lockstep first, then realtime
+                for rt_priority in args.rt_priority:
+                    rows.append(run_one(n, args.ticks, Path(tmp), hz, rt_priority))
+                    print(json.dumps({"round": r + 1, **rows[-1]}), flush=True)
+            rounds.append(rows)
     result = {
         "cpus": psutil.cpu_count(),
         "load_before": load_before,
-        "runs": rows,
+        "rounds": args.rounds,
+        "runs": [{"round": r + 1, **row} for r, rows in enumerate(rounds) for row in rows],
+        "medians": summary(rounds),
         "targets": {
             "lockstep_ticks_per_s": {"20": 200, "100": 40},
             "pss_mb_100": 2048,
