@@ -1,6 +1,7 @@
 """`zenswarm agent`: one robot's agent as its own process against a given Zenoh endpoint, as on a
 robot's computer; it commands, and on SIGTERM sends a stop command and exits cleanly."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -26,9 +27,15 @@ wait_s = 2.0
 """
 
 
-def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path):
+@pytest.mark.parametrize("rt_priority", [0, 5])
+def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path, rt_priority):
+    """On the normal scheduler, and on SCHED_FIFO as its swarm file asks (where allowed)."""
+    from tests.deploy.test_priority import fifo_allowed
+
+    if rt_priority and not fifo_allowed():
+        pytest.skip("no right to SCHED_FIFO here")
     config = tmp_path / "swarm.toml"
-    config.write_text(SWARM)
+    config.write_text(SWARM + f"rt_priority = {rt_priority}\n")
     port, keys = free_tcp_port(), Keys("onboard")
     cmds: list[m.Cmd] = []
 
@@ -58,6 +65,11 @@ def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path):
                 token = alive.try_recv()
                 time.sleep(0.05)
             assert token is not None and str(token.key_expr).endswith("alive/1")
+            policy = (os.SCHED_FIFO, rt_priority) if rt_priority else (os.SCHED_OTHER, 0)
+            assert (
+                os.sched_getscheduler(proc.pid),
+                os.sched_getparam(proc.pid).sched_priority,
+            ) == (policy)
             time.sleep(0.3)  # its subscriptions reach the router
             for t in range(3):
                 h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
