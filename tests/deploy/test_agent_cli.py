@@ -65,11 +65,9 @@ def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path, rt_priority):
                 token = alive.try_recv()
                 time.sleep(0.05)
             assert token is not None and str(token.key_expr).endswith("alive/1")
-            policy = (os.SCHED_FIFO, rt_priority) if rt_priority else (os.SCHED_OTHER, 0)
-            assert (
-                os.sched_getscheduler(proc.pid),
-                os.sched_getparam(proc.pid).sched_priority,
-            ) == (policy)
+            want = (os.SCHED_FIFO, rt_priority) if rt_priority else (os.SCHED_OTHER, 0)
+            got = (os.sched_getscheduler(proc.pid), os.sched_getparam(proc.pid).sched_priority)
+            assert got == want
             time.sleep(0.3)  # its subscriptions reach the router
             for t in range(3):
                 h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
