@@ -23,6 +23,12 @@ raised, 0.2-0.5 ms, and lockstep runs as fast. The kernel's real-time throttling
 (sched_rt_runtime_us, 95% by default) still leaves the rest of the machine a share if a run
 saturates it.
 
+Tried and not kept: fixing each agent to one CPU as well (robot i on the i-th CPU). Lockstep
+N = 100 ran 13% faster (21.7 against 19.1 ticks/s, medians of 4 side-by-side rounds), but in a
+test the fork server then spun in the kernel at SCHED_FIFO, with SIGKILL pending, while the
+exiting children pinned to its CPU, at the same priority, could not run: a pinned real-time
+task has no other CPU to escape to. Unpinned, the kernel moves it.
+
 It needs the right to: root, CAP_SYS_NICE, or an RLIMIT_RTPRIO (`ulimit -r`) of at least the
 priority. Without it the launcher refuses the run before starting anything.
 """

@@ -312,18 +312,24 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     assert sum(res["runtime"]["missed_by_robot"]) - res["runtime"]["missed_by_robot"][2] <= 2
 
 
-def test_kill_and_restart_injected_live(tmp_path):
+@pytest.mark.parametrize("rt_priority", [0, 10])
+def test_kill_and_restart_injected_live(tmp_path, rt_priority):
     """`zenswarm fault kill` and `zenswarm fault restart` while the swarm runs: the killed
     agent's process is gone and its robot stops commanding for good; the restarted robot's
     agent is a new process that rejoins 25 ticks later with empty blocks; the swarm carries
-    on and no process is left."""
+    on and no process is left. On SCHED_FIFO too: the fork server forks the restarted agent
+    while the swarm runs at the same priority."""
+    from tests.deploy.test_priority import fifo_allowed
+
+    if rt_priority and not fifo_allowed():
+        pytest.skip("no right to SCHED_FIFO here")
     answers: list = []
     inject = inject_live(
         answers,
         [["kill", "--robots", "7"], ["restart", "--robots", "3", "--for-ticks", "25"]],
         delay_s=5.0,  # into the run (it starts in about 3 s)
     )
-    spec = spec12(1500, wait_s=0.5)
+    spec = spec12(1500, wait_s=0.5, rt_priority=rt_priority)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     killed, restarted = answers[1], answers[2]
     assert killed.returncode == 0 and '"kind": "kill"' in killed.stdout, killed.stderr
