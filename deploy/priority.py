@@ -4,24 +4,23 @@
 
 0, the default, leaves every process under the normal scheduler. 1..98 puts each process of the
 run (router, sim server, coordinator, radio, the agents' fork server and so every agent) on
-SCHED_FIFO at that priority, all equal, but for the sim server's own loop (one above, see
-below); the launcher itself stays normal. It is set before the
-process opens its Zenoh session, so Zenoh's threads inherit it, and a forked agent inherits it
-from its fork server. PX4 and ArduPilot run their loops on SCHED_FIFO on Linux for the same
-reason: a woken control loop runs at once and is not preempted halfway by other work.
+SCHED_FIFO at that priority, all equal but for the sim server's own loop (one above, see
+below); the launcher itself stays normal. It is set before the process opens its Zenoh session,
+so Zenoh's threads inherit it, and a forked agent inherits it from its fork server. PX4 and
+ArduPilot run their loops on SCHED_FIFO on Linux for the same reason: a woken control loop runs
+at once and is not preempted halfway by other work.
 
-On this 2-core machine, with every process of a run on one priority (`python -m
-benchmarks.runtime_speed --rt-priority 0 10`), a task runs until it blocks instead of being
-preempted: fewer context switches, about a quarter less CPU per tick and 40-50% more lockstep
-ticks per second. A ladder of priorities (sim server over coordinator over router over radio
-over agents) was slower than the normal scheduler: every message preempted its receiver's
-reader. Only the sim server's loop thread runs one above the rest (CLOCK_ABOVE), once its Zenoh
-session is open, so that its threads stay with the others: it is the clock and the physics,
-which on a real swarm no robot's computer can delay. With everything equal its wake-up at 50 Hz
-waited behind the agents' burst (lateness p99 3.4-7.3 ms, a fifth to a third of the period);
-raised, 0.2-0.5 ms, and lockstep runs as fast. The kernel's real-time throttling
-(sched_rt_runtime_us, 95% by default) still leaves the rest of the machine a share if a run
-saturates it.
+On this 2-core machine (`python -m benchmarks.runtime_speed --rt-priority 0 10 --rounds 3`) a
+task then runs until it blocks instead of being preempted: a fifth to a half less CPU per tick,
+and lockstep runs 40-100% more ticks per second (N = 20: 82.8 against 132; N = 100: 10.4
+against 15.8). A ladder of priorities (sim server over coordinator over router over radio over
+agents) was slower than the normal scheduler: every message preempted its receiver's reader.
+Only the sim server's loop thread runs one above the rest (CLOCK_ABOVE), once its Zenoh session
+is open, so that its threads stay with the others: it is the clock and the physics, which on a
+real swarm no robot's computer can delay. With everything equal its wake-up at 50 Hz waited
+behind the agents' burst (lateness p99 3.4-7.3 ms, a fifth to a third of the period); raised,
+0.2-0.5 ms, and lockstep runs as fast. The kernel's real-time throttling (sched_rt_runtime_us,
+95% by default) still leaves the rest of the machine a share if a run saturates it.
 
 Tried and not kept: fixing each agent to one CPU as well (robot i on the i-th CPU). Lockstep
 N = 100 ran 13% faster (21.7 against 19.1 ticks/s, medians of 4 side-by-side rounds), but in a
@@ -56,6 +55,8 @@ def use_fifo(priority: int) -> None:
             f"{FIELD} {priority} needs the right to real-time scheduling (root, CAP_SYS_NICE"
             f" or `ulimit -r` ≥ {priority}): {exc.strerror}; or set it to 0"
         ) from None
+    except OSError as exc:  # a priority this kernel does not have
+        raise ConfigError(f"{FIELD} {priority} refused by the kernel: {exc.strerror}") from None
 
 
 def check_allowed(priority: int) -> None:

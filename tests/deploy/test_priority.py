@@ -39,6 +39,11 @@ def test_without_the_right_it_is_refused_naming_the_value(monkeypatch):
     assert "Operation not permitted" in message and "set it to 0" in message
 
 
+def test_a_priority_the_kernel_refuses_is_named():
+    with pytest.raises(ConfigError, match=r"clock: rt_priority 200 refused by the kernel"):
+        priority.use_fifo(200)  # past RunSpec's check: an internal role's flag
+
+
 def test_a_launch_without_the_right_starts_nothing(monkeypatch, tmp_path):
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     spec = RunSpec(Scenario(4, 2), 10, str(policy_mod.shipped_path(2)), rt_priority=10)
