@@ -1,6 +1,7 @@
 """What one Zenoh message costs the Python process that receives it, on this machine.
 
-    python -m benchmarks.zenoh_cost [--messages 400] [--out benchmarks/results/zenoh_cost.json]
+    python -m benchmarks.zenoh_cost [--messages 400] [--sizes 200 15000]
+        [--out benchmarks/results/zenoh_cost.json]
 
 A publisher sends messages of 200 bytes (a pose) and 15 kB (a 19-peer bundle) through a loopback
 router to a subscriber in a fresh interpreter, which counts its CPU time (all its threads, and
@@ -102,10 +103,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--messages", type=int, default=400)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians kept")
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="payload bytes")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/zenoh_cost.json"))
     args = ap.parse_args()
     port = free_tcp_port()
-    cases = [(m, s, g) for s in SIZES for g in GAPS_S for m in MODES]
+    cases = [(m, s, g) for s in args.sizes for g in GAPS_S for m in MODES]
     samples: dict[tuple, list[dict]] = {c: [] for c in cases}
     router = zenoh.open(ZenohSettings.loopback_router(port).config())
     try:
