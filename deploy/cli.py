@@ -135,6 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
         " CAP_SYS_NICE; overrides the swarm file's clock.rt_priority); 0: the normal scheduler",
     )
     la.add_argument("--radio", choices=["radio", "direct"], default="radio")
+    la.add_argument(
+        "--network",
+        choices=["hubs", "router"],
+        help="how the processes link over loopback Zenoh: hubs (the sim server, coordinator and"
+        " radio listen, each agent links to them: one hop a message; the default with the"
+        " radio) or router (every process a client of one router: two hops; direct mode);"
+        " overrides the swarm file's network.mode",
+    )
     la.add_argument("--radio-delay", type=int, default=0, help="radio delay [ticks]")
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
     la.add_argument("--estimator", choices=["measured", "kalman"], default="measured")
@@ -178,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
     for role in ("coordinator", "radio", "agents", "sim-server"):
         rp = sub.add_parser(role, help=f"(internal) the {role} process of a run")
         rp.add_argument("--spec", type=Path, required=True)
-        rp.add_argument("--connect", required=True)
+        rp.add_argument("--connect", action="append", default=[])
+        rp.add_argument("--listen", action="append", default=[])
+        rp.add_argument("--mode", choices=["client", "peer"], default="client")
         if role in ("sim-server", "radio", "agents"):
             rp.add_argument("--out", type=Path, required=True)
 
@@ -368,6 +378,10 @@ def run_launch(args: argparse.Namespace) -> int:
             from dataclasses import replace
 
             spec = replace(spec, rt_priority=args.rt_priority)
+        if args.network:  # how this host links the processes, not what the run is
+            from dataclasses import replace
+
+            spec = replace(spec, network=args.network)
         scenario = spec.scenario
     else:
         from dataclasses import replace
@@ -395,6 +409,7 @@ def run_launch(args: argparse.Namespace) -> int:
             rate_hz=args.rate,
             key_file=str(args.key_file) if args.key_file else None,
             rt_priority=args.rt_priority,
+            network=args.network,
         )
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)
@@ -499,14 +514,15 @@ def run_role(args: argparse.Namespace) -> int:
         priority.use_fifo(args.rt_priority)
         return roles.run_router(args.listen)
     spec = RunSpec.load(args.spec)
+    zenoh = roles.launched(args.mode, args.connect, args.listen)
     priority.use_fifo(spec.rt_priority)  # before any Zenoh session: its threads inherit it
     if args.command == "coordinator":
-        return roles.run_coordinator(spec, args.connect)
+        return roles.run_coordinator(spec, zenoh)
     if args.command == "radio":
-        return roles.run_radio(spec, args.connect, args.out)
+        return roles.run_radio(spec, zenoh, args.out)
     if args.command == "agents":
-        return roles.run_agents(spec, args.connect, args.out)
-    return roles.run_sim_server(spec, args.connect, args.out)
+        return roles.run_agents(spec, zenoh, args.out)
+    return roles.run_sim_server(spec, zenoh, args.out)
 
 
 def _print_summary(run, path: Path, wall_s: float) -> None:

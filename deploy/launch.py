@@ -2,8 +2,10 @@
 
     zenswarm launch --robots 20 --groups 4 --ticks 600 --out runs/launch
 
-A Zenoh router on 127.0.0.1 (a free port per run), the sim server, the coordinator, the radio
-and one agent process per robot (forked from one server that has loaded torch and the policy).
+The sim server, the coordinator, the radio and one agent process per robot (forked from one
+server that has loaded torch and the policy), linked over Zenoh on 127.0.0.1 with a free port
+per endpoint (`network`): the hubs listen and each agent links to them, or (direct mode) every
+process is a client of one router.
 Everything is stopped by PID at the end, on Ctrl-C and on error. The run directory gets
 spec.json, logs/, trajectory.npz, result.json (foundation schema plus runtime stats), plots.
 """
@@ -32,6 +34,46 @@ from sim.rollout import Rollout
 from sim.spec import RunSpec
 
 ROLES = ("coordinator", "radio", "agents", "sim-server")
+HUBS = ("sim-server", "coordinator", "radio")  # the processes every agent talks to
+
+
+def network_args(spec: RunSpec) -> dict[str, list[str]]:
+    """The Zenoh flags of each process of the run, and under "router" the router's endpoint
+    (none: no router). Every endpoint is tcp/127.0.0.1 on a port that was free.
+
+    "hubs": the sim server, the coordinator and the radio listen, in peer mode; the coordinator
+    and the radio link to the sim server (truth, faults), each agent to the three of them. Zenoh
+    peers deliver to the peers they are linked to and route nothing further (no gossip), so a
+    message takes one hop, where a router takes two and forwards every one of them: measured at
+    N = 20, a sixth more ticks per second, a fifth more on SCHED_FIFO (README, Benchmarks)."""
+    roles = [r for r in ROLES if r != "radio" or spec.radio == "radio"]
+    ports: set[int] = set()
+    while len(ports) < len(HUBS):  # distinct: the OS may hand out a port it just freed again
+        ports.add(free_tcp_port())
+    free = iter(sorted(ports))
+    if spec.network == "router":
+        endpoint = f"tcp/127.0.0.1:{next(free)}"
+        return {"router": [endpoint], **{r: ["--connect", endpoint] for r in roles}}
+    hubs = {r: f"tcp/127.0.0.1:{next(free)}" for r in HUBS if r in roles}
+    args = {"router": []}
+    for role in roles:
+        if role in hubs:
+            links = [] if role == "sim-server" else [hubs["sim-server"]]
+            args[role] = ["--mode", "peer", "--listen", hubs[role]]
+        else:
+            links = list(hubs.values())
+            args[role] = ["--mode", "peer"]
+        for endpoint in links:
+            args[role] += ["--connect", endpoint]
+    return args
+
+
+def fault_endpoint(args: dict[str, list[str]]) -> str:
+    """Where `zenswarm fault --connect` reaches the run's sim server."""
+    if args["router"]:
+        return args["router"][0]
+    flags = args["sim-server"]
+    return flags[flags.index("--listen") + 1]
 
 
 def _port_open(port: int) -> bool:
@@ -91,20 +133,32 @@ def launch(
     spec_path = spec.save(out / "spec.json")
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples
         stale.unlink()
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    net = network_args(spec)
+    (out / "network.json").write_text(
+        json.dumps({"mode": spec.network, "fault_endpoint": fault_endpoint(net), **net}, indent=1)
+    )
+    if progress:
+        print(
+            f"zenoh: {spec.network} on 127.0.0.1; live faults: zenswarm fault KIND"
+            f" --connect {fault_endpoint(net)}",
+            flush=True,
+        )
     cli = [sys.executable, "-m", "deploy.cli"]
-    common = ["--spec", str(spec_path), "--connect", endpoint]
     started = time.monotonic()
     budget_s = 90.0 + spec.ticks * spec.wait_s
     with _terminate_as_interrupt(), ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
-        router = [*cli, "router", "--listen", endpoint, "--rt-priority", str(spec.rt_priority)]
-        group.start("router", router, env=_child_env())
-        if not wait_until(lambda: _port_open(port), 20.0):
-            raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
-        for role in (r for r in ROLES if r != "radio" or spec.radio == "radio"):
+        if net["router"]:
+            endpoint = net["router"][0]
+            port = int(endpoint.rsplit(":", 1)[1])
+            router = [*cli, "router", "--listen", endpoint, "--rt-priority", str(spec.rt_priority)]
+            group.start("router", router, env=_child_env())
+            if not wait_until(lambda: _port_open(port), 20.0):
+                raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
+        # All at once: a peer retries an endpoint that does not listen yet (deploy/roles.py).
+        for role in (r for r in ROLES if r in net):
             extra = ["--out", str(out)] if role in ("sim-server", "radio", "agents") else []
-            group.start(role, [*cli, role, *common, *extra], env=_child_env())
+            argv = [*cli, role, "--spec", str(spec_path), *net[role], *extra]
+            group.start(role, argv, env=_child_env())
         server = group.procs["sim-server"]
 
         def finished() -> bool:
@@ -117,10 +171,10 @@ def launch(
         crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
         code = server.poll()
         # The others follow the last tick and end on their own: they are given the time to
-        # close their sessions while the router still runs (a client whose router is stopped
-        # under it can take longer than the grace period to close). Those still running then
-        # are stopped. A process that failed (an agent that raised: the fork server exits 1)
-        # is reported, not hidden behind a run that otherwise ended well.
+        # close their sessions while the router (if any) still runs (a client whose router is
+        # stopped under it can take longer than the grace period to close). Those still
+        # running then are stopped. A process that failed (an agent that raised: the fork
+        # server exits 1) is reported, not hidden behind a run that otherwise ended well.
         clients = [p for name, p in group.procs.items() if name != "router"]
         wait_until(lambda: all(p.poll() is not None for p in clients), 5.0)
         exits = group.stop_all()
@@ -195,6 +249,7 @@ def _report(
         "estimator": spec.estimator,
         "mocap_noise_m": spec.mocap_noise_m,
         "rt_priority": spec.rt_priority,
+        "network": spec.network,
         "faults": spec.plan.records() + stats.get("live_faults", []),
         "wall_s": round(wall_s, 2),
         "runtime": stats,

@@ -29,6 +29,23 @@ def _stop_event() -> threading.Event:
     return stop
 
 
+# How a peer of a run connects. It retries an endpoint that does not listen yet every 50-200 ms
+# (Zenoh's default starts at a second): the launcher starts every process at once, and the
+# hubs are up within one. And its session opens at once: Zenoh's scouting delay (500 ms) would
+# otherwise hold the open of one peer in six that links to three hubs (measured: 5 of 30 opens
+# took 0.50 s, the rest 3 ms; a restarted agent then missed 85 more rounds than its fault's).
+PEER = {
+    "connect/retry": {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 1.5},
+    "scouting/delay": 0,
+}
+
+
+def launched(mode: str, connect: list[str], listen: list[str]) -> ZenohSettings:
+    """The Zenoh settings the launcher gave a process of its run (deploy/launch.py)."""
+    extra = PEER if mode == "peer" else {}
+    return ZenohSettings(mode=mode, connect=tuple(connect), listen=tuple(listen), extra=extra)
+
+
 def run_router(listen: str) -> int:
     stop = _stop_event()
     with open_session(ZenohSettings(mode="router", listen=(listen,))):
@@ -55,10 +72,10 @@ def _signer(spec: RunSpec):
     return Signer.from_environment(spec.key_file)
 
 
-def _run_node(spec: RunSpec, connect: str, make_node) -> int:
-    """Open a client session, build the node, run its bounded loop, always close both."""
+def _run_node(spec: RunSpec, zenoh: ZenohSettings, make_node) -> int:
+    """Open its session, build the node, run its bounded loop, always close both."""
     stop = _stop_event()
-    with open_session(ZenohSettings(connect=(connect,))) as session:
+    with open_session(zenoh) as session:
         node = make_node(session, Keys(spec.swarm))
         node.stop = stop
         try:
@@ -72,13 +89,13 @@ def _run_node(spec: RunSpec, connect: str, make_node) -> int:
     return 0
 
 
-def run_coordinator(spec: RunSpec, connect: str) -> int:
+def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
     from coordinator.injector import Coordinator
 
     sc = spec.scenario
     return _run_node(
         spec,
-        connect,
+        zenoh,
         lambda s, k: Coordinator(
             s,
             k,
@@ -92,7 +109,7 @@ def run_coordinator(spec: RunSpec, connect: str) -> int:
     )
 
 
-def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
+def run_radio(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     from sim.radio import Radio
 
     sc = spec.scenario
@@ -112,20 +129,20 @@ def run_radio(spec: RunSpec, connect: str, out: Path) -> int:
         )
 
     radios = []
-    code = _run_node(spec, connect, lambda s, k: radios.append(make(s, k)) or radios[-1])
+    code = _run_node(spec, zenoh, lambda s, k: radios.append(make(s, k)) or radios[-1])
     stats = {"delivered": radios[0].delivered, "lost": radios[0].lost} if radios else {}
     (out / "radio.json").write_text(json.dumps(stats))
     return code
 
 
-def run_sim_server(spec: RunSpec, connect: str, out: Path) -> int:
+def run_sim_server(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     from sim.server import SimServer, wait_for_tokens
 
     stop = _stop_event()
     keys = Keys(spec.swarm)
     services = {"coordinator"} | ({"radio"} if spec.radio == "radio" else set())
     names = {str(i) for i in range(spec.scenario.n_robots)} | services
-    with open_session(ZenohSettings(connect=(connect,))) as session:
+    with open_session(zenoh) as session:
         server = SimServer(spec, session, _signer(spec))
         server.stop = stop
         try:
@@ -230,7 +247,7 @@ def _run_agent(agent, robot: int, ticks: int, start: int = 0) -> int | None:
     return kill.EXIT_CODE if agent.plan.killed(robot, agent.halted_at) else restart.EXIT_CODE
 
 
-def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
+def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     """The fork server: load torch and the policy once, then one child process per robot, each
     with its own Zenoh session opened after the fork. A child taken down by a kill fault exits
     hard; one taken down by a restart fault tells the server (through a pipe) the tick to
@@ -255,7 +272,7 @@ def run_agents(spec: RunSpec, connect: str, out: Path) -> int:
         code = 1  # the agent of one robot, in the child
         try:
             stop = _stop_event()
-            with open_session(ZenohSettings(connect=(connect,))) as session:
+            with open_session(zenoh) as session:
                 agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
                 agent.stop = stop
                 fault_exit = _run_agent(agent, robot, spec.ticks, start)

@@ -9,6 +9,8 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
               rt_priority (SCHED_FIFO for every process of the run, 1..98; 0: off)
     [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
+    [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
+              the radio, router in direct mode)
     [security] key_file                (the swarm key for message authentication; a path)
     [[faults]] kind, at_tick, robots
 
@@ -56,6 +58,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
     },
     "mocap": {"noise_m": _NUMBER, "estimator": (str,)},
     "security": {"key_file": (str,)},
+    "network": {"mode": (str,)},
 }
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -160,6 +163,7 @@ def load_spec(path: Path):
         rate_hz=rate_hz,
         key_file=_relative(doc.get("security", {}).get("key_file"), path),
         rt_priority=clock.get("rt_priority", 0),
+        network=doc.get("network", {}).get("mode"),
     )
 
 

@@ -16,6 +16,11 @@ from sim.scenario import Scenario, draw_initial_positions, load_initial_position
 SPEC_SCHEMA = 1
 RADIO_MODES = ("radio", "direct")
 CLOCKS = ("lockstep", "realtime")
+# How the launcher links the processes of a run over loopback Zenoh (deploy/launch.py):
+# "hubs": the sim server, coordinator and radio listen, each agent links to those three and
+# nothing else, and every message takes one hop; "router": every process a client of one
+# router, two hops. Direct mode needs the router: its agents hear each other.
+NETWORKS = ("hubs", "router")
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,8 @@ class RunSpec:
     key_file: str | None = None
     # SCHED_FIFO at this priority for every process of the run (deploy/priority.py); 0: off.
     rt_priority: int = 0
+    # NETWORKS; None: "hubs" with the radio, "router" in direct mode.
+    network: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.ticks, int) or self.ticks < 1:
@@ -90,6 +97,15 @@ class RunSpec:
         if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 98:
             # 99 is the kernel's top; the sim server's loop runs one above the rest
             raise ConfigError(f"clock: rt_priority {rt!r} must be an integer in 0..98 (0: off)")
+        if self.network is None:
+            object.__setattr__(self, "network", "hubs" if self.radio == "radio" else "router")
+        if self.network not in NETWORKS:
+            raise ConfigError(f"network: mode {self.network!r} (choose from {', '.join(NETWORKS)})")
+        if self.network == "hubs" and self.radio == "direct":
+            raise ConfigError(
+                "network: mode 'hubs' needs the radio process; in direct mode the agents hear"
+                " each other, which takes the router (network mode 'router')"
+            )
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     def initial_positions(self) -> np.ndarray:

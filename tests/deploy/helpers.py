@@ -24,7 +24,7 @@ def deviation_from_in_process(spec: RunSpec, traj: np.ndarray) -> float:
 
 def inject_live(answers: list, requests: list[list[str]], delay_s: float):
     """An on_poll for `launch`: once the sim server runs, a thread waits delay_s and then runs
-    `zenswarm fault` with each request's arguments against the run's router, appending each
+    `zenswarm fault` with each request's arguments against the run's sim server, appending each
     finished process to answers (after a None that marks the start)."""
     import subprocess
     import sys
@@ -34,8 +34,8 @@ def inject_live(answers: list, requests: list[list[str]], delay_s: float):
     def on_poll(group) -> None:
         if answers or "sim-server" not in group.procs:
             return
-        argv = group.procs["router"].args
-        endpoint = argv[argv.index("--listen") + 1]
+        argv = group.procs["sim-server"].args  # it listens (hubs) or is the router's client
+        endpoint = argv[argv.index("--listen" if "--listen" in argv else "--connect") + 1]
 
         def ask() -> None:
             time.sleep(delay_s)

@@ -154,3 +154,19 @@ def test_launch_refuses_a_priority_the_kernel_has_not(capsys):
     assert (
         err == "zenswarm launch: error: clock: rt_priority 100 must be an integer in 0..98 (0: off)"
     )
+
+
+def test_launch_refuses_hubs_in_direct_mode(capsys):
+    argv = ["launch", "--robots", "4", "--groups", "2", "--radio", "direct", "--network", "hubs"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("zenswarm launch: error: network: mode 'hubs' needs the radio process")
+
+
+@pytest.mark.parametrize(("radio", "network"), [("radio", "hubs"), ("direct", "router")])
+def test_the_network_follows_the_radio_unless_named(radio, network):
+    from sim.scenario import Scenario
+    from sim.spec import RunSpec
+
+    assert RunSpec(Scenario(4, 2), 10, "p.pt", radio=radio).network == network
+    assert RunSpec(Scenario(4, 2), 10, "p.pt", network="router").network == "router"

@@ -102,9 +102,10 @@ def attacked_run(tmp_path, key_file, ticks=300, wait_s=5.0):
     """A lockstep run of 8 robots under the rogue; returns (runtime stats, the largest deviation
     from the clean in-process rollout, messages the rogue sent)."""
     sc = Scenario(8, 2)
-    spec = RunSpec(
-        sc, ticks, str(policy_mod.shipped_path(2)), seed=3, key_file=key_file, wait_s=wait_s
-    )
+    # On a router the rogue reaches every process of the run. (With the launcher's default
+    # hubs an agent listens on nothing: the rogue could reach the hubs only.)
+    pol = str(policy_mod.shipped_path(2))
+    spec = RunSpec(sc, ticks, pol, seed=3, key_file=key_file, wait_s=wait_s, network="router")
     rogue = Rogue(Keys(spec.swarm), sc.n_robots)
     try:
         res = launch(spec, tmp_path / "run", progress=False, plots=False, on_poll=rogue)

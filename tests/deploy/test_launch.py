@@ -35,30 +35,74 @@ def spec12(ticks: int, **options) -> RunSpec:
     return RunSpec(Scenario(12, 3), ticks, str(policy_mod.shipped_path(2)), seed=3, **options)
 
 
-@pytest.fixture(scope="module", params=["radio", "direct"])
+class AgentLinks:
+    """A launch's on_poll: the TCP sockets of each agent process, every 0.1 s of the run."""
+
+    def __init__(self) -> None:
+        self.of: dict[int, list[list]] = {}  # agent pid -> its samples
+
+    def __call__(self, group) -> None:
+        import psutil
+
+        if "agents" not in group.procs:
+            return
+        with contextlib.suppress(psutil.Error):
+            for agent in psutil.Process(group.procs["agents"].pid).children():
+                with contextlib.suppress(psutil.Error):
+                    self.of.setdefault(agent.pid, []).append(agent.net_connections(kind="tcp"))
+
+
+@pytest.fixture(scope="module", params=["radio/hubs", "radio/router", "direct/router"])
 def run12(tmp_path_factory, request):
-    out = tmp_path_factory.mktemp(f"launch12-{request.param}")
-    spec = spec12(300, radio=request.param)
-    return spec, out, launch(spec, out, progress=False)
+    radio, network = request.param.split("/")
+    out = tmp_path_factory.mktemp(f"launch12-{radio}-{network}")
+    spec = spec12(300, radio=radio, network=network)
+    links = AgentLinks()
+    return spec, out, launch(spec, out, progress=False, on_poll=links), links
 
 
 def test_distributed_run_reproduces_the_in_process_rollout(run12):
-    """With the radio process and in direct mode (agents keep the peers within R)."""
-    spec, out, res = run12
+    """With the radio process (on hubs and on a router) and in direct mode (agents keep the
+    peers within R)."""
+    spec, out, res, _ = run12
     traj = np.load(out / "trajectory.npz")["trajectory"]
     assert traj.shape == (301, 12, 2) and res["runtime"]["missed_commands"] == 0
     assert deviation_from_in_process(spec, traj) < 1e-6
 
 
 def test_the_run_directory_has_the_foundation_outputs(run12):
-    _, out, res = run12
+    spec, out, res, _ = run12
     for name in ("result.json", "metrics.png", "snapshots.png", "trajectory.npz", "spec.json"):
         assert (out / name).is_file()
     assert res["result"]["schema"] == 1 and res["result"]["config"]["clock"] == "lockstep"
+    assert res["result"]["config"]["network"] == spec.network
+
+
+def test_each_agent_links_to_the_hubs_or_the_router_and_listens_on_nothing(run12):
+    """On loopback only. With hubs an agent holds one link to each of the sim server, the
+    coordinator and the radio (the endpoints in network.json); on a router one link to it."""
+    import json
+
+    spec, out, _, links = run12
+    net = json.loads((out / "network.json").read_text())
+    if spec.network == "hubs":
+        want = {e for e in net["agents"] if e.startswith("tcp/")}
+        assert len(want) == 3
+    else:
+        want = set(net["router"])
+    assert len(links.of) == 12
+    for samples in links.of.values():
+        linked = []
+        for conns in samples:
+            assert not [c for c in conns if c.status == "LISTEN"]
+            assert {c.laddr.ip for c in conns} <= {"127.0.0.1"}
+            up = [c for c in conns if c.status == "ESTABLISHED"]
+            linked.append({f"tcp/{c.raddr.ip}:{c.raddr.port}" for c in up})
+        assert all(peers <= want for peers in linked) and want in linked
 
 
 def test_no_process_of_the_run_is_left(run12):
-    _, out, _ = run12
+    _, out, _, _ = run12
     assert processes_mentioning(str(out / "spec.json")) == []
 
 
@@ -164,11 +208,12 @@ def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
     try:
         launcher = psutil.Process(proc.pid)
         deadline = time.monotonic() + 60
-        # Wait until the run is up: 5 role processes and 8 agents forked by the fork server.
-        while time.monotonic() < deadline and len(seen) < 5 + 8:
+        # Wait until the run is up: 4 role processes (sim server, coordinator, radio, fork
+        # server; on hubs, no router) and 8 agents forked by the fork server.
+        while time.monotonic() < deadline and len(seen) < 4 + 8:
             seen |= set(launcher.children(recursive=True))
             time.sleep(0.2)
-        assert len(seen) >= 13, f"the run did not start: {len(seen)} processes"
+        assert len(seen) >= 12, f"the run did not start: {len(seen)} processes"
         time.sleep(1.0)
         seen |= set(launcher.children(recursive=True))
         proc.send_signal(getattr(signal, sig.split(",")[0]))
@@ -217,7 +262,7 @@ def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
     traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
     assert deviation_from_in_process(spec, traj) < 1e-6
     assert res["runtime"]["missed_commands"] == 0 and res["result"]["config"]["rt_priority"] == 7
-    assert len(main_of) >= 5 + 12  # router, sim server, coordinator, radio, fork server, agents
+    assert len(main_of) >= 4 + 12  # sim server, coordinator, radio, fork server, agents
     assert main_of.pop(sim_server[0]) == (os.SCHED_FIFO, 8)  # the clock, one above
     assert set(main_of.values()) == {(os.SCHED_FIFO, 7)}
     assert zenoh_threads == {(os.SCHED_FIFO, 7)}  # the sim server's too
@@ -329,7 +374,8 @@ def test_kill_and_restart_injected_live(tmp_path, rt_priority):
         [["kill", "--robots", "7"], ["restart", "--robots", "3", "--for-ticks", "25"]],
         delay_s=5.0,  # into the run (it starts in about 3 s)
     )
-    spec = spec12(1500, wait_s=0.5, rt_priority=rt_priority)
+    ticks = 3000  # on hubs and SCHED_FIFO about 200 ticks/s: the run outlasts both requests
+    spec = spec12(ticks, wait_s=0.5, rt_priority=rt_priority)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     killed, restarted = answers[1], answers[2]
     assert killed.returncode == 0 and '"kind": "kill"' in killed.stdout, killed.stderr
@@ -339,9 +385,9 @@ def test_kill_and_restart_injected_live(tmp_path, rt_priority):
     kill_at, restart = faults["kill"]["at_tick"], faults["restart"]
     assert restart["until_tick"] - restart["at_tick"] == 25
     assert rt["last_command_tick"][7] < kill_at + 3  # dead (at most a tick or two late)
-    assert rt["missed_by_robot"][7] >= 1500 - kill_at - 3
+    assert rt["missed_by_robot"][7] >= ticks - kill_at - 3
     assert 24 <= rt["missed_by_robot"][3] <= 28  # down 25 ticks, then back
-    assert rt["last_command_tick"][3] == 1499
+    assert rt["last_command_tick"][3] == ticks - 1
     others = [r for r in range(12) if r not in (3, 7)]
     assert sum(rt["missed_by_robot"][r] for r in others) <= 3
     assert processes_mentioning(str(tmp_path / "spec.json")) == []

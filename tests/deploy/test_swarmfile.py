@@ -45,6 +45,8 @@ seed = 9
 [mocap]
 noise_m = 0.01
 estimator = "kalman"
+[network]
+mode = "router"
 [[faults]]
 kind = "kill"
 at_tick = 20
@@ -57,7 +59,7 @@ robots = [3, 7]
     assert (sc.d_same_m, sc.d_diff_m) == (10.0, 5.0)  # the task's defaults
     assert (spec.ticks, spec.wait_s, spec.radio_delay_ticks, spec.radio_loss) == (50, 2.5, 2, 0.3)
     assert (spec.radio_seed, spec.estimator, spec.mocap_noise_m) == (9, "kalman", 0.01)
-    assert spec.rt_priority == 10
+    assert spec.rt_priority == 10 and spec.network == "router"
     assert spec.plan.killed(7, 20) and not spec.plan.killed(7, 19)
     assert not spec.plan.killed(4, 10**6)
 
@@ -77,6 +79,11 @@ robots = [3, 7]
         ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nrt_priority = 100", "rt_priority 100"),
         ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nrt_priority = 'high'", "rt_priority = 'high'"),
         ("schema = 1\n[swarm]\nrobots = 5\ntask = 'sort'", "swarm.task = 'sort'"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[network]\nmode = 'mesh'", "network: mode 'mesh'"),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[radio]\nmode = 'direct'\n[network]\nmode = 'hubs'",
+            "network: mode 'hubs' needs the radio process",
+        ),
         ("schema = 1\n[swarm]\nrobots = 5\n[policy]\nfile = 'no.pt'", "no such file"),
         ("schema = 1\n[swarm\nrobots = 5", "not TOML"),
         (
