@@ -1,7 +1,8 @@
 """The runtime benchmark of two versions side by side: a git revision against the working tree.
 
     python -m benchmarks.runtime_compare --base REV [--rounds 3] [--robots 20 100]
-        [--realtime 20@20 20@50] [--ticks 300] [--out benchmarks/results/runtime_compare.json]
+        [--realtime 20@20 20@50] [--rt-priority 0 10] [--ticks 300]
+        [--out benchmarks/results/runtime_compare.json]
 
 This machine's speed drifts by a third within an hour (other guests of the host), so a figure
 measured now cannot be compared with one measured this morning. This runs `runtime_speed` on
@@ -47,6 +48,8 @@ def extract(rev: str, into: Path) -> str:
 def run(tree: Path, args, out: Path) -> list[dict]:
     cmd = [sys.executable, "-m", "benchmarks.runtime_speed", "--ticks", str(args.ticks)]
     cmd += ["--robots", *map(str, args.robots), "--realtime", *args.realtime, "--out", str(out)]
+    if args.rt_priority != [0]:  # a base older than the option runs the normal scheduler only
+        cmd += ["--rt-priority", *map(str, args.rt_priority)]
     subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=1800)
     return json.loads(out.read_text())["runs"]
 
@@ -57,6 +60,13 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--robots", type=int, nargs="*", default=[20, 100])
     ap.add_argument("--realtime", nargs="*", default=["20@20", "20@50"], metavar="N@HZ")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="each run on each: 0 the normal scheduler, P SCHED_FIFO at P (runtime_speed)",
+    )
     ap.add_argument("--ticks", type=int, default=300)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_compare.json"))
     args = ap.parse_args()
@@ -72,6 +82,7 @@ def main() -> None:
         "base": commit,
         "rounds": args.rounds,
         "ticks": args.ticks,
+        "rt_priority": args.rt_priority,
         "medians": {name: summary(runs) for name, runs in samples.items()},
     }
     write_result(args.out, "runtime_compare", result)

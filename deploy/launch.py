@@ -103,15 +103,31 @@ def _terminate_as_interrupt():
             signal.signal(sig, handler)
 
 
-def _child_env() -> dict:
+# Zenoh's runtimes in an agent's process (RON, zenoh-runtime's ZENOH_RUNTIME): one worker
+# thread, on which the receiving, sending, accepting and networking tasks run too ("handover").
+# An agent's traffic is two messages in and two out per tick: one thread carries it, and 100
+# agents sharing 2 cores then wake 100 threads per message round instead of about 500. Measured
+# side by side (README, Benchmarks): lockstep N = 100 15-25% more ticks per second. The hubs
+# keep Zenoh's default runtimes: each carries the traffic of every agent.
+AGENT_ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app),"
+    " net: (handover: app), acc: (handover: app))"
+)
+
+
+def _child_env(role: str = "") -> dict:
     """Every process of the run gets one malloc arena: the Zenoh and Python threads of a process
     would otherwise each fill an arena of their own (measured on a 50-agent run: 1175 against
     1295 MB PSS in all, the same ticks per second). And no OpenBLAS worker thread: numpy's
     import starts one per spare core, idle in a run whose arrays are small, one more thread per
-    process for the scheduler (and one that rt_priority, set after the import, would miss)."""
+    process for the scheduler (and one that rt_priority, set after the import, would miss).
+    The agents' processes get one Zenoh runtime thread (AGENT_ZENOH_RUNTIME). A variable the
+    user has set stands."""
     env = {**os.environ}
     for name, value in (("MALLOC_ARENA_MAX", "1"), ("OPENBLAS_NUM_THREADS", "1")):
         env.setdefault(name, value)
+    if role == "agents":
+        env.setdefault("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME)
     return env
 
 
@@ -158,7 +174,7 @@ def launch(
         for role in (r for r in ROLES if r in net):
             extra = ["--out", str(out)] if role in ("sim-server", "radio", "agents") else []
             argv = [*cli, role, "--spec", str(spec_path), *net[role], *extra]
-            group.start(role, argv, env=_child_env())
+            group.start(role, argv, env=_child_env(role))
         server = group.procs["sim-server"]
 
         def finished() -> bool:

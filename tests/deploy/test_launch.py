@@ -40,6 +40,7 @@ class AgentLinks:
 
     def __init__(self) -> None:
         self.of: dict[int, list[list]] = {}  # agent pid -> its samples
+        self.zenoh_threads: dict[int, set[str]] = {}  # agent pid -> its Zenoh threads' names
 
     def __call__(self, group) -> None:
         import psutil
@@ -48,8 +49,14 @@ class AgentLinks:
             return
         with contextlib.suppress(psutil.Error):
             for agent in psutil.Process(group.procs["agents"].pid).children():
-                with contextlib.suppress(psutil.Error):
+                with contextlib.suppress(psutil.Error, OSError):
                     self.of.setdefault(agent.pid, []).append(agent.net_connections(kind="tcp"))
+                    names = self.zenoh_threads.setdefault(agent.pid, set())
+                    for thread in agent.threads():
+                        with open(f"/proc/{agent.pid}/task/{thread.id}/comm") as f:
+                            name = f.read().strip()
+                        if name.startswith(("app-", "net-", "acc-", "tx-", "rx-")):
+                            names.add(name)
 
 
 @pytest.fixture(scope="module", params=["radio/hubs", "radio/router", "direct/router"])
@@ -99,6 +106,17 @@ def test_each_agent_links_to_the_hubs_or_the_router_and_listens_on_nothing(run12
             up = [c for c in conns if c.status == "ESTABLISHED"]
             linked.append({f"tcp/{c.raddr.ip}:{c.raddr.port}" for c in up})
         assert all(peers <= want for peers in linked) and want in linked
+
+
+def test_each_agent_runs_zenoh_on_one_runtime_thread(run12):
+    """The launcher's AGENT_ZENOH_RUNTIME: Zenoh's receiving, sending, accepting and
+    networking runtimes are handed over to the app runtime (no rx-, tx-, acc-, net- threads:
+    the hubs have them all). Its threads are app-0, the one worker, and those tokio starts
+    for blocking tasks (connecting), idle once the links are up."""
+    _, _, _, links = run12
+    assert len(links.zenoh_threads) == 12
+    for names in links.zenoh_threads.values():
+        assert "app-0" in names and {n.split("-")[0] for n in names} == {"app"}
 
 
 def test_no_process_of_the_run_is_left(run12):
