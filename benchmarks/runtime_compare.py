@@ -21,7 +21,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
-from benchmarks.runtime_speed import summary
+from benchmarks.runtime_speed import add_rt_priority, summary
 from benchmarks.timing import write_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,13 +60,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--robots", type=int, nargs="*", default=[20, 100])
     ap.add_argument("--realtime", nargs="*", default=["20@20", "20@50"], metavar="N@HZ")
-    ap.add_argument(
-        "--rt-priority",
-        type=int,
-        nargs="+",
-        default=[0],
-        help="each run on each: 0 the normal scheduler, P SCHED_FIFO at P (runtime_speed)",
-    )
+    add_rt_priority(ap)
     ap.add_argument("--ticks", type=int, default=300)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_compare.json"))
     args = ap.parse_args()

@@ -54,6 +54,17 @@ FIGURES = (
 )
 
 
+def add_rt_priority(ap: argparse.ArgumentParser) -> None:
+    """--rt-priority P...: each run on each; 0 the normal scheduler, P SCHED_FIFO at P."""
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="run each configuration with each: 0 the normal scheduler, P SCHED_FIFO at P",
+    )
+
+
 def summary(samples: list[list[dict]]) -> list[dict]:
     """Per run of the list, the median of each figure over the rounds."""
     rows = []
@@ -172,13 +183,7 @@ def main() -> None:
         metavar="N@HZ",
         help="realtime runs after the lockstep ones (default: 100@20 20@50 20@20)",
     )
-    ap.add_argument(
-        "--rt-priority",
-        type=int,
-        nargs="+",
-        default=[0],
-        help="run each configuration with each: 0 the normal scheduler, P SCHED_FIFO at P",
-    )
+    add_rt_priority(ap)
     ap.add_argument("--rounds", type=int, default=1, help="the whole list this many times")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
