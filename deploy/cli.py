@@ -374,14 +374,14 @@ def run_launch(args: argparse.Namespace) -> int:
             flags = ", ".join("--" + f.replace("_", "-") for f in given)
             raise ConfigError(f"config: {flags} cannot be combined with a swarm file")
         spec = load_spec(args.config)
-        if args.rt_priority:  # the host's right, not the run's: the flag may override the file
+        # The host's matters, not the run's, so these flags may override the file: the right
+        # to real-time scheduling, and how this host links the processes.
+        host = {"rt_priority": args.rt_priority, "network": args.network}
+        host = {name: value for name, value in host.items() if value}
+        if host:
             from dataclasses import replace
 
-            spec = replace(spec, rt_priority=args.rt_priority)
-        if args.network:  # how this host links the processes, not what the run is
-            from dataclasses import replace
-
-            spec = replace(spec, network=args.network)
+            spec = replace(spec, **host)
         scenario = spec.scenario
     else:
         from dataclasses import replace

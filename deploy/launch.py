@@ -150,13 +150,14 @@ def launch(
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples
         stale.unlink()
     net = network_args(spec)
+    faults_at = fault_endpoint(net)
     (out / "network.json").write_text(
-        json.dumps({"mode": spec.network, "fault_endpoint": fault_endpoint(net), **net}, indent=1)
+        json.dumps({"mode": spec.network, "fault_endpoint": faults_at, **net}, indent=1)
     )
     if progress:
         print(
             f"zenoh: {spec.network} on 127.0.0.1; live faults: zenswarm fault KIND"
-            f" --connect {fault_endpoint(net)}",
+            f" --connect {faults_at}",
             flush=True,
         )
     cli = [sys.executable, "-m", "deploy.cli"]
