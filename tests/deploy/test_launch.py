@@ -296,7 +296,9 @@ def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
 
     sc = replace(Scenario(8, 2), dt_s=1 / 20)
     pol = str(policy_mod.shipped_path(2))
-    spec = RunSpec(sc, 300, pol, seed=3, clock="realtime", radio=radio)
+    # Seed 4: the in-process rollout segregates by step 121 (seed 3 only by step 422, so a
+    # 300-tick realtime run of it segregated or not by the luck of its timing).
+    spec = RunSpec(sc, 300, pol, seed=4, clock="realtime", radio=radio)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
