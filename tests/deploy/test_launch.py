@@ -16,6 +16,10 @@ from .helpers import deviation_from_in_process, inject_live
 pytestmark = pytest.mark.slow
 
 
+# What Zenoh's runtimes name their threads (tokio): app-0, rx-1, ...
+ZENOH_THREADS = ("app-", "net-", "acc-", "tx-", "rx-")
+
+
 def processes_mentioning(text: str) -> list[int]:
     """PIDs whose command line mentions text (read-only: nothing is signalled by name)."""
     found = []
@@ -55,7 +59,7 @@ class AgentLinks:
                     for thread in agent.threads():
                         with open(f"/proc/{agent.pid}/task/{thread.id}/comm") as f:
                             name = f.read().strip()
-                        if name.startswith(("app-", "net-", "acc-", "tx-", "rx-")):
+                        if name.startswith(ZENOH_THREADS):
                             names.add(name)
 
 
@@ -272,7 +276,7 @@ def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
                         if thread.id == p.pid:
                             main_of[p.pid] = got
                         with open(f"/proc/{p.pid}/task/{thread.id}/comm") as f:
-                            if f.read().startswith(("app-", "net-", "acc-", "tx-", "rx-")):
+                            if f.read().startswith(ZENOH_THREADS):
                                 zenoh_threads.add(got)
 
     spec = spec12(150, rt_priority=7)
