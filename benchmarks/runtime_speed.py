@@ -4,14 +4,15 @@
         [--realtime 100@20 20@50 20@20] [--rt-priority 0 10] [--rounds 1]
         [--out benchmarks/results/runtime_speed.json]
 
-Each run is `deploy.launch` (router, sim server, coordinator, radio, N agents forked from one
-server) on loopback: 2D segregation with the shipped policy, W = 5 groups (4 at N = 20, as in
-the demo). Lockstep runs record ticks per second and the round time (p50/p99); realtime runs the
-sim server's lateness, how long after a pose's stamp the agents woke, the age of the peer
-messages they used and mocap-to-command latency. Every run also records start-up time (launch
-to the first round), total PSS of every process (sampled while it runs, the largest sample),
-CPU per tick by role (steady state) and how the task ended. Targets of issue 4: lockstep
-≥ 200 ticks/s at N = 20 and ≥ 40 at N = 100; realtime p99 lateness < 20% of the period and p99
+Each run is `deploy.launch` (sim server, coordinator, radio, N agents forked from one server, on
+the hubs network) on loopback: 2D segregation with the shipped policy, W = 5 groups (4 at
+N = 20, as in the demo). Lockstep runs record ticks per second and the round time (p50/p99);
+realtime runs the sim server's lateness, how long after a pose's stamp the agents woke, the age
+of the peer messages they used and mocap-to-command latency. Every run also records start-up
+time (launch to the first round), total PSS of every process (sampled every 10 s while it runs,
+the largest sample), CPU per tick by role (steady state), how the task ended and the CPU the
+sampling itself took. Targets of issue 4: lockstep ≥ 200 ticks/s at N = 20 and ≥ 40 at
+N = 100; realtime p99 lateness < 20% of the period and p99
 peer age < 2 periods (N = 100 at 20 Hz, N = 20 at 50 Hz); mocap-to-command p99 ≤ 5 ms at N = 20;
 PSS ≤ 2 GB and start-up ≤ 10 s at N = 100. With several --rt-priority values (0: the normal
 scheduler, P: every process of the run on SCHED_FIFO at P, deploy/priority.py) each run is done
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -82,36 +84,66 @@ def summary(samples: list[list[dict]]) -> list[dict]:
     return rows
 
 
-class Sampler:
-    """PSS and CPU times of every process of a run, by role, while it runs."""
+def descendants(pid: int) -> list[int]:
+    """Every process below pid, from /proc/<pid>/task/<tid>/children: a few small reads, where
+    psutil's children() reads the stat file of every process on the machine (20 ms for 100)."""
+    out, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        with contextlib.suppress(OSError):
+            for tid in os.listdir(f"/proc/{parent}/task"):
+                with contextlib.suppress(OSError), open(f"/proc/{parent}/task/{tid}/children") as f:
+                    kids = [int(k) for k in f.read().split()]
+                    out += kids
+                    todo += kids
+    return out
 
-    def __init__(self, every_s: float = 2.0) -> None:
-        self.every_s, self.last = every_s, 0.0
+
+class Sampler:
+    """PSS and CPU times of every process of a run, by role, while it runs.
+
+    The sampling takes CPU from the run it measures, so it is kept cheap: CPU times every
+    `cpu_every_s` from /proc (the launcher calls this every 0.1 s), PSS, which walks every
+    page table of every process, `pss_first_s` after the first call and every `pss_every_s`
+    after that. The sampler's own CPU is counted (`own_cpu_s`)."""
+
+    def __init__(
+        self, cpu_every_s: float = 0.25, pss_first_s: float = 3.0, pss_every_s: float = 10.0
+    ) -> None:
+        self.cpu_every_s, self.pss_first_s, self.pss_every_s = cpu_every_s, pss_first_s, pss_every_s
+        self.first = self.last_cpu = self.next_pss = None
         self.pss_max_mb = 0.0
+        self.own_cpu_s = 0.0
         self.snapshots: list[tuple[float, dict[int, tuple[str, float]]]] = []
+        self.ticks_s = os.sysconf("SC_CLK_TCK")
 
     def __call__(self, group) -> None:
+        now = time.monotonic()
+        if self.first is None:
+            self.first, self.next_pss = now, now + self.pss_first_s
+        elif now - self.last_cpu < self.cpu_every_s:
+            return
+        self.last_cpu = now
+        started = time.process_time()
         procs = []
         for role, popen in group.procs.items():
-            with contextlib.suppress(psutil.Error):
-                parent = psutil.Process(popen.pid)
-                procs.append((role, parent))
-                procs += [("agent", c) for c in parent.children(recursive=True)]
+            procs.append((role, popen.pid))
+            procs += [("agent", pid) for pid in descendants(popen.pid)]
         cpu = {}
-        for role, p in procs:
-            with contextlib.suppress(psutil.Error):
-                t = p.cpu_times()
-                cpu[p.pid] = (role, t.user + t.system)
-        now = time.monotonic()
+        for role, pid in procs:
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                with open(f"/proc/{pid}/stat", "rb") as f:
+                    fields = f.read().rsplit(b")", 1)[1].split()
+                cpu[pid] = (role, (int(fields[11]) + int(fields[12])) / self.ticks_s)
         self.snapshots.append((now, cpu))
-        if now - self.last < self.every_s:
-            return
-        self.last = now
-        total = 0.0
-        for _, p in procs:
-            with contextlib.suppress(psutil.Error):
-                total += p.memory_full_info().pss / 2**20
-        self.pss_max_mb = max(self.pss_max_mb, total)
+        if now >= self.next_pss:
+            self.next_pss = now + self.pss_every_s
+            total = 0.0
+            for _, pid in procs:
+                with contextlib.suppress(psutil.Error):
+                    total += psutil.Process(pid).memory_full_info().pss / 2**20
+            self.pss_max_mb = max(self.pss_max_mb, total)
+        self.own_cpu_s += time.process_time() - started
 
     def cpu_cores_by_role(self, since: float) -> dict[str, float]:
         """Cores used by each role between `since` and the last snapshot (start-up excluded)."""
@@ -159,6 +191,7 @@ def run_one(
         "pss_total_mb": round(sampler.pss_max_mb, 1),
         "cpu_ms_per_tick": {k: round(v / rt["ticks_per_s"] * 1e3, 2) for k, v in cores.items()},
         "cores_used": round(sum(cores.values()), 2),
+        "sampler_cpu_s": round(sampler.own_cpu_s, 2),
         "missed_commands": rt["missed_commands"],
         "success": summary["success_rate"],
         "final_components": summary["final"]["components"],
