@@ -139,3 +139,98 @@ def test_a_negative_warm_up_is_refused(warmup):
 def test_a_tx_phase_outside_the_period_is_refused(phase):
     with pytest.raises(ConfigError, match="tx_phase"):
         LoopSettings(tx_phase=phase)
+
+
+class _Recorder:
+    """A publisher that keeps what it was given."""
+
+    def __init__(self, kind: str) -> None:
+        self.kind, self.sent = kind, []
+
+    def put(self, payload: bytes) -> None:
+        self.sent.append(m.decode(payload, self.kind, dim=2)[0])
+
+
+def _driven_agent(wait_s: float):
+    """A lockstep agent on a session of its own, its messages handed to it as its Zenoh
+    callbacks would hand them (box, then _advance_guarded), its output recorded."""
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    session = open_session(ZenohSettings(mode="peer"))
+    core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
+    agent = LockstepAgent(core, session, Keys("ev"), LoopSettings(dt_s=0.05, wait_s=wait_s))
+    agent.pub_tx, agent.pub_cmd, agent.pub_status = (
+        _Recorder("tx"),
+        _Recorder("cmd"),
+        _Recorder("status"),
+    )
+
+    def pose(t: int) -> None:
+        h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
+        agent.mocap.put(t, m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), np.zeros(2))))
+        agent._advance_guarded()
+
+    def bundle(t: int) -> None:
+        h = m.Header(m.RADIO, t, time.monotonic(), t + 1)
+        agent.rx.put(t, m.encode(m.Rx(h, ())))
+        agent._advance_guarded()
+
+    return agent, session, pose, bundle
+
+
+def _wait(predicate, timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_the_callbacks_drive_a_lockstep_round_and_the_loop_keeps_its_deadline():
+    agent, session, pose, bundle = _driven_agent(wait_s=0.3)
+    with session:
+        pose(0)  # before the loop has begun: kept, not acted on
+        assert agent.pub_tx.sent == []
+        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
+        runner.start()
+        assert _wait(lambda: len(agent.pub_tx.sent) == 1)  # the loop takes the waiting pose
+        bundle(0)  # the bundle's callback sends the command
+        assert [c.header.tick for c in agent.pub_cmd.sent] == [0]
+        pose(1)
+        pose(2)  # the next pose while the bundle of 1 is awaited: round 1 is given up
+        assert agent.counters["late_rounds"] == 1
+        assert [t.header.tick for t in agent.pub_tx.sent] == [0, 1, 2]
+        # No bundle for tick 2: the loop commands from no peers at the round's deadline.
+        sent_at = time.monotonic()
+        assert _wait(lambda: len(agent.pub_cmd.sent) == 2)
+        assert 0.3 - 0.05 <= time.monotonic() - sent_at <= 0.3 + 0.3 + 0.2  # wait_s + a slice
+        runner.join(timeout=3.0)
+        assert not runner.is_alive()  # tick 3 = max_ticks: the loop has ended
+        assert [c.header.tick for c in agent.pub_cmd.sent] == [0, 2]
+        pose(3)
+        bundle(3)  # nothing is said after the loop ended
+        assert len(agent.pub_tx.sent) == 3 and len(agent.pub_cmd.sent) == 2
+
+
+def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it():
+    agent, session, pose, bundle = _driven_agent(wait_s=5.0)
+    errors = []
+
+    def broken_step(*args):
+        raise ValueError("step: a broken policy")
+
+    agent.core.step = broken_step
+
+    def run():
+        try:
+            agent.run(max_ticks=10)
+        except ValueError as exc:
+            errors.append(exc)
+
+    with session:
+        runner = threading.Thread(target=run, daemon=True)
+        runner.start()
+        time.sleep(0.05)
+        pose(0)
+        bundle(0)  # the step raises on the bundle's callback
+        runner.join(timeout=2.0)
+        assert not runner.is_alive(), "the loop hung after a callback failed"
+    assert [str(e) for e in errors] == ["step: a broken policy"]
