@@ -219,9 +219,18 @@ class LockstepAgent:
             return on_sample
 
         qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
-        self.subs = [session.declare_subscriber(keys.robot("mocap", self.id), store(self.mocap))]
+
+        # indirect=True (zenoh-python's default, named because the loop relies on it): each
+        # callback runs on a Python thread of its own, fed by Zenoh's network thread, so the
+        # callbacks that drive a lockstep round (compute and publish, no waits) never hold up
+        # Zenoh's own threads.
+        def subscribe(topic: str, box: _Latest):
+            handler = zenoh.handlers.Callback(store(box), indirect=True)
+            return session.declare_subscriber(keys.robot(topic, self.id), handler)
+
+        self.subs = [subscribe("mocap", self.mocap)]
         if self.roster is None:
-            self.subs.append(session.declare_subscriber(keys.robot("rx", self.id), store(self.rx)))
+            self.subs.append(subscribe("rx", self.rx))
         else:
             self.heard, on_tx = self._tx_inbox(keys, signer)
             self.subs.append(session.declare_subscriber(keys.all_robots("tx"), on_tx))

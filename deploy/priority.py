@@ -3,12 +3,12 @@
     [clock] rt_priority = 10      (swarm file)    zenswarm launch --rt-priority 10
 
 0, the default, leaves every process under the normal scheduler. 1..98 puts each process of the
-run (router, sim server, coordinator, radio, the agents' fork server and so every agent) on
-SCHED_FIFO at that priority, all equal but for the sim server's own loop (one above, see
-below); the launcher itself stays normal. It is set before the process opens its Zenoh session,
-so Zenoh's threads inherit it, and a forked agent inherits it from its fork server. PX4 and
-ArduPilot run their loops on SCHED_FIFO on Linux for the same reason: a woken control loop runs
-at once and is not preempted halfway by other work.
+run (sim server, coordinator, radio, the router of `--network router`, the agents' fork server
+and so every agent) on SCHED_FIFO at that priority, all equal but for the sim server's own loop
+(one above, see below); the launcher itself stays normal. It is set before the process opens its
+Zenoh session, so Zenoh's threads inherit it, and a forked agent inherits it from its fork
+server. PX4 and ArduPilot run their loops on SCHED_FIFO on Linux for the same reason: a woken
+control loop runs at once and is not preempted halfway by other work.
 
 On this 2-core machine (`python -m benchmarks.runtime_speed --rt-priority 0 10 --rounds 3`) a
 task then runs until it blocks instead of being preempted: a fifth to a half less CPU per tick,
