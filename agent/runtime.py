@@ -157,10 +157,11 @@ class LockstepAgent:
     """The lockstep loop. With a radio it is driven by its messages: the pose's callback sends
     the tx and the bundle's sends the command (`_advance`, on the Zenoh callback's thread), and
     the thread that calls `run` only keeps the deadlines (the round's, the watchdog's) and the
-    stop. A message then wakes one thread of this process instead of two: 14% less CPU per
-    agent tick at N = 100, measured side by side. With `direct_roster` (the ids of the swarm)
-    there is no radio: the agent subscribes to every `tx/*` itself, waits in `run` for the live
-    robots' tx of the tick and keeps the peers within R by its own view (AgentCore does that)."""
+    stop. A message then wakes one thread of this process instead of two (lockstep 4-21% more
+    ticks per second, measured side by side: README, Benchmarks). With `direct_roster` (the ids
+    of the swarm) there is no radio: the agent subscribes to every `tx/*` itself, waits in `run`
+    for the live robots' tx of the tick and keeps the peers within R by its own view (AgentCore
+    does that)."""
 
     shared_wake = True
     event_driven = True  # with a radio; False: the loop waits for each message (realtime)
@@ -289,7 +290,7 @@ class LockstepAgent:
     def _supervise(self, max_ticks: int | None, start_tick: int) -> None:
         """The event-driven loop's deadlines, while the callbacks take the rounds."""
         r, s = self.round, self.settings
-        watchdog_s = s.watchdog_override_s or s.watchdog_ticks * s.dt_s  # stale pose age
+        watchdog_s = self._watchdog_s()
         # The callbacks do not wake this thread when a round moves on (that was the wake per
         # message saved), so it wakes at least this often to see a new round's deadlines: a
         # deadline is then kept to within this much. And a stop (SIGTERM) is seen within it.
@@ -323,6 +324,11 @@ class LockstepAgent:
                         r.braking = True
                     if stale > s.gone_s:  # no pose for so long that the run is gone: leave
                         r.phase = "done"
+
+    def _watchdog_s(self) -> float:
+        """How old the pose may grow before the robot brakes."""
+        s = self.settings
+        return s.watchdog_override_s or s.watchdog_ticks * s.dt_s
 
     def _advance_guarded(self) -> None:
         """_advance on a Zenoh callback's thread: an error ends the loop, and `run` raises it."""
@@ -413,7 +419,7 @@ class LockstepAgent:
         """Direct mode: the loop waits for its pose, then for the tx of the live robots."""
         tick = start_tick
         s = self.settings
-        watchdog_s = s.watchdog_override_s or s.watchdog_ticks * s.dt_s  # stale pose age
+        watchdog_s = self._watchdog_s()
         last_pose_at = time.monotonic()
         braking = False
         while not self.stop.is_set() and (max_ticks is None or tick < max_ticks):
