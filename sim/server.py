@@ -106,6 +106,12 @@ class SimServer:
                 if accel is not None:
                     u[robot] = accel
             self._count_misses(t, got.keys())
+            if t == 0 and self.plan.live:
+                # A fault asked for while the run started may have been announced before some
+                # process's link to this one was up (its subscription and its question for the
+                # list both went nowhere). Every robot that commanded in round 0 is linked now:
+                # the list once more, before the pose of tick 1.
+                self.pub_faults.put(self._sealed_live())
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)

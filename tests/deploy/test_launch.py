@@ -381,6 +381,19 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     assert sum(res["runtime"]["missed_by_robot"]) - res["runtime"]["missed_by_robot"][2] <= 2
 
 
+def test_a_kill_asked_for_while_the_run_starts_is_honoured(tmp_path):
+    """A fault asked for in the first second, while agents are still linking to the sim server,
+    is announced before some of them can hear it; the sim server says it again once round 0 is
+    in. Without that, robot 7 kept commanding to the end of the run (measured: its last
+    command at tick 399 of 400)."""
+    answers: list = []
+    inject = inject_live(answers, [["kill", "--robots", "7"]], delay_s=1.0)
+    res = launch(spec12(400, wait_s=0.5), tmp_path, progress=False, plots=False, on_poll=inject)
+    assert answers[1].returncode == 0, answers[1].stderr
+    (kill,) = res["result"]["config"]["faults"]
+    assert res["runtime"]["last_command_tick"][7] < kill["at_tick"] + 3
+
+
 @pytest.mark.parametrize("rt_priority", [0, 10])
 def test_kill_and_restart_injected_live(tmp_path, rt_priority):
     """`zenswarm fault kill` and `zenswarm fault restart` while the swarm runs: the killed
