@@ -155,18 +155,22 @@ def test_an_agent_that_crashes_is_reported_and_nothing_is_left(tmp_path):
 
     import psutil
 
-    # Realtime, so that the run lasts a known time: 10 s after a start-up of about 2 s.
+    # Realtime, so that the run lasts a known time: 10 s after its start-up. The start-up takes
+    # 2 s on a quiet machine and over 6 s on a slow one, so the kill waits for all six agents to
+    # have been up 4 s (a kill before robot 0 had joined made the sim server give up on it).
     sc = replace(Scenario(6, 2), dt_s=1 / 20)
     spec = RunSpec(sc, 200, str(policy_mod.shipped_path(2)), seed=5, clock="realtime")
     killed: list[int] = []
-    started = time.monotonic()
+    all_up: list[float] = []
 
     def crash_one(group) -> None:
-        if killed or time.monotonic() - started < 6.0:  # once, mid-run
+        if killed:
             return
         with contextlib.suppress(psutil.Error, KeyError):
             children = psutil.Process(group.procs["agents"].pid).children()
-            if children:
+            if len(children) == 6 and not all_up:
+                all_up.append(time.monotonic())
+            if all_up and time.monotonic() - all_up[0] >= 4.0:  # once, mid-run
                 os.kill(children[0].pid, signal.SIGKILL)  # by its PID
                 killed.append(children[0].pid)
 
