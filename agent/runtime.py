@@ -474,9 +474,6 @@ class LockstepAgent:
             return "silent"
         return None
 
-    def _round_over(self, tick: int):
-        return lambda: self.mocap.newest > tick or self.stop.is_set()
-
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
 
