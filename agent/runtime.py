@@ -277,7 +277,7 @@ class LockstepAgent:
 
     def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
         """Lockstep from start_tick (a restarted agent: the tick it rejoins at) to max_ticks."""
-        if self.roster is not None:
+        if not self.event_driven:
             return self._run_direct(max_ticks, start_tick)
         try:
             self._supervise(max_ticks, start_tick)
@@ -380,7 +380,7 @@ class LockstepAgent:
                         continue
                     if time.monotonic() < r.bundle_due:
                         return
-                self._finish_round(tick, *r.pose, self._peers(bundle, tick), r.braking)
+                self._finish_round(tick, *r.pose, self._peers(bundle, tick))
                 r.tick, r.phase = tick + 1, "pose"
 
     def _take_pose(self, tick: int, payload: bytes):
@@ -407,13 +407,14 @@ class LockstepAgent:
         self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
         return pos, vel
 
-    def _finish_round(self, tick: int, pos, vel, peers: msg.TxBatch, braking: bool) -> None:
-        """The step from the round's peers, and its command."""
+    def _finish_round(self, tick: int, pos, vel, peers: msg.TxBatch) -> None:
+        """The step from the round's peers, and its command (a round with a pose is never one
+        of braking: the pose ended that)."""
         u = self.core.step(pos, vel, peers)
         self._send_cmd(tick, u)
         self.counters["ticks"] += 1
         if tick % self.settings.status_every == 0:
-            self._status(tick, "braking" if braking else "running")
+            self._status(tick, "running")
 
     def _run_direct(self, max_ticks: int | None, start_tick: int) -> None:
         """Direct mode: the loop waits for its pose, then for the tx of the live robots."""
@@ -457,7 +458,7 @@ class LockstepAgent:
             heard = self.heard.wait_all(tick, self._live_peers, s.wait_s, self.stop)
             heard.pop(self.id, None)
             peers = self._decode_peers(list(heard.values()), tick, list(heard))
-            self._finish_round(tick, *taken, peers, braking)
+            self._finish_round(tick, *taken, peers)
             tick += 1
 
     def _gate(self, tick: int) -> str | None:
