@@ -63,6 +63,7 @@ class SimServer:
         # tick here, then every process follows `fault/active`.
         self.plan = LivePlan(spec.plan.faults, spec.scenario.n_robots)
         self.tick = 0
+        self.all_linked = False  # every robot not seen dead has commanded once
         self.pub_faults = session.declare_publisher(self.keys.fault_active)
         self.queryable = session.declare_queryable(self.keys.fault_inject, self._on_fault)
         self.queryable_active = session.declare_queryable(
@@ -106,12 +107,7 @@ class SimServer:
                 if accel is not None:
                     u[robot] = accel
             self._count_misses(t, got.keys())
-            if t == 0 and self.plan.live:
-                # A fault asked for while the run started may have been announced before some
-                # process's link to this one was up (its subscription and its question for the
-                # list both went nowhere). Every robot that commanded in round 0 is linked now:
-                # the list once more, before the pose of tick 1.
-                self.pub_faults.put(self._sealed_live())
+            self._say_faults_once_linked(got.keys())
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
@@ -141,6 +137,20 @@ class SimServer:
             self.missed_by_robot[r] += 1
         self.last_cmd_tick.update({r: t for r in commanded if r in self.last_cmd_tick})
         self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
+
+    def _say_faults_once_linked(self, commanded) -> None:
+        """The live fault list once more, the first time every robot not seen dead has
+        commanded. A fault asked for while the run started may have been announced before some
+        agent's link to this process was up (its subscription and its question for the list
+        both went nowhere: in lockstep robot 7 then ignored its kill to the end of the run).
+        A robot that has commanded is linked; a fault asked for later is announced on links
+        that are up."""
+        if self.all_linked:
+            return
+        if set(commanded) >= self.live.expected(self.ids):
+            self.all_linked = True
+            if self.plan.live:
+                self.pub_faults.put(self._sealed_live())
 
     def _stats(self) -> dict:
         """What both clocks report of commands and faults."""
@@ -213,6 +223,7 @@ class SimServer:
                     if accel is not None:
                         u[robot] = accel
                 self._count_misses(t, fresh.keys())
+                self._say_faults_once_linked(fresh.keys())
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
             self._publish_truth(t, time.monotonic(), state)

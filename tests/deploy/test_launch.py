@@ -385,17 +385,28 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     assert sum(res["runtime"]["missed_by_robot"]) - res["runtime"]["missed_by_robot"][2] <= 2
 
 
-def test_a_kill_asked_for_while_the_run_starts_is_honoured(tmp_path):
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_kill_asked_for_while_the_run_starts_is_honoured(tmp_path, clock):
     """A fault asked for in the first second, while agents are still linking to the sim server,
-    is announced before some of them can hear it; the sim server says it again once round 0 is
-    in. Without that, robot 7 kept commanding to the end of the run (measured: its last
-    command at tick 399 of 400)."""
+    is announced before some of them can hear it; the sim server says it again once every
+    robot not seen dead has commanded (round 0 in lockstep). Without that, robot 7 kept
+    commanding to the end of the run (measured in lockstep: its last command at tick 399 of
+    400)."""
+    from dataclasses import replace
+
     answers: list = []
     inject = inject_live(answers, [["kill", "--robots", "7"]], delay_s=1.0)
-    res = launch(spec12(400, wait_s=0.5), tmp_path, progress=False, plots=False, on_poll=inject)
+    if clock == "lockstep":
+        spec = spec12(400, wait_s=0.5)
+    else:  # 12 s at 20 Hz
+        sc = replace(Scenario(12, 3), dt_s=1 / 20)
+        spec = RunSpec(sc, 240, str(policy_mod.shipped_path(2)), seed=3, clock="realtime")
+    res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     assert answers[1].returncode == 0, answers[1].stderr
     (kill,) = res["result"]["config"]["faults"]
-    assert res["runtime"]["last_command_tick"][7] < kill["at_tick"] + 3
+    # Realtime: a command counts until it is 3 periods old.
+    assert res["runtime"]["last_command_tick"][7] < kill["at_tick"] + 5
+    assert res["runtime"]["last_command_tick"][0] >= spec.ticks - 2  # the others went on
 
 
 @pytest.mark.parametrize("rt_priority", [0, 10])
