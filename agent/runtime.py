@@ -549,34 +549,64 @@ class LockstepAgent:
             self.live.close()
 
 
+@dataclass
+class _Pace:
+    """Where an event-driven realtime agent is (RealtimeAgent): the pose callback steps, the
+    thread that calls `run` keeps the broadcast's time, the watchdog and the stop."""
+
+    phase: str = "idle"  # "running", "done"
+    max_ticks: int | None = None
+    start_tick: int = 0
+    pose_tick: int = -1  # the newest pose looked at
+    k: int = 0  # poses stepped on
+    pos: np.ndarray | None = None  # of the last step (None: no step yet)
+    braking: bool = False
+    last_step: float = 0.0
+    last_pose_at: float = 0.0  # when the last pose (stepped on, or heard while silent) came
+    brake_at: float = float("inf")
+    sample_from: float = float("inf")  # set by the first pose
+    tx_guess: float = float("inf")  # when the next pose's broadcast will be about due
+    sleep_until: float = 0.0  # when the thread of `run` wakes next, if nothing wakes it
+    failed: Exception | None = None  # what ended the loop on a callback's thread
+
+
+# The broadcast goes out up to this much before its time: the thread that sends it wakes once
+# a period at about that time, and it is not woken again for a difference this small.
+TX_SLACK_S = 0.001
+
+
 class RealtimeAgent(LockstepAgent):
     """The same agent on the wall clock. The sim server (or a real mocap system) publishes
     poses at rate_hz; the agent steps as soon as a new pose arrives, with the freshest peer
     messages it holds, dropping those older than max_peer_age_ticks periods. With no new pose
     for watchdog_ticks periods it brakes.
 
-    The command path is kept short. The radio's bundle is decoded when it comes, between two
-    poses, so a pose costs only its own decode, the step and the command. The tx broadcast
-    follows tx_phase of a period later: the peers use it at their next step anyway, and sent at
-    once it would compete with the other robots' command paths for the CPU and the network.
+    It is driven by its messages, as the lockstep agent is: the pose's Zenoh callback steps and
+    sends the command, the bundle's decodes the bundle (between two poses, so that a pose costs
+    only its own decode, the step and the command). The thread that calls `run` sends the tx
+    broadcast tx_phase of a period after the pose (the peers use it at their next step anyway,
+    and sent at once it would compete with the other robots' command paths for the CPU and the
+    network), brakes on a stale pose and sees the stop. It wakes about once a period, at the
+    broadcast's time; a pose wakes it only when its broadcast falls before that.
 
-    It measures how late after the pose's stamp it woke, the age of the pose and of every peer
-    message it uses, and mocap-to-command latency (from the pose's measurement stamp to the
-    command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
+    It measures how late after the pose's stamp the callback ran, the age of the pose and of
+    every peer message it uses, and mocap-to-command latency (from the pose's measurement stamp
+    to the command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
     network) a peer message's age is the time since it arrived, on this robot's own clock."""
 
-    shared_wake = True  # poses and bundles wake the one loop
-    event_driven = False  # the loop keeps the wall clock
+    shared_wake = False  # nothing waits on the boxes: the callbacks drive the loop
 
     def __init__(self, *args, n_robots: int = 1, **kwargs):
         super().__init__(*args, **kwargs)
+        self.event_driven = True  # direct mode too: the pose drives the step
+        self.round = _Pace()
         self.n_robots = n_robots
         self.samples: dict[str, list[float]] = {
-            "wake_after_pose_ms": [],
+            "wake_after_pose_ms": [],  # to the pose's callback
             "period_ms": [],
             "peer_age_ms": [],
             "mocap_to_cmd_ms": [],
-            "wake_to_cmd_ms": [],  # the agent's own part of mocap_to_cmd, without its wait
+            "wake_to_cmd_ms": [],  # the agent's own part of mocap_to_cmd
             "peers_per_step": [],  # how many peers' messages each step used
             # From the pose's stamp to its arrival in this process (Zenoh's callback): the
             # network's and the mocap source's part of wake_after_pose_ms.
@@ -598,16 +628,6 @@ class RealtimeAgent(LockstepAgent):
         bucket = self.samples[name]
         if len(bucket) < 20_000:  # bounded: a long run keeps its first 20k of each
             bucket.extend(values)
-
-    def _wait(self, pose_tick: int, until: float) -> None:
-        """Until a pose newer than pose_tick, a bundle not yet decoded, a stop, or `until`."""
-        cond = self.mocap.cond
-        with cond:
-            while self.mocap.newest <= pose_tick and self.rx.newest <= self.bundle_tick:
-                left = until - time.monotonic()
-                if left <= 0 or self.stop.is_set():
-                    return
-                cond.wait(min(left, 0.25))  # a stop ends the wait within a quarter second
 
     def _take_bundle(self) -> None:
         """Decode the newest bundle into heard_peers (any tick: freshness is judged by each
@@ -637,110 +657,137 @@ class RealtimeAgent(LockstepAgent):
         return peers.take(fresh) if not fresh.all() else peers
 
     def _broadcast_due(self, now: float, force: bool = False) -> None:
-        if self.tx_due is not None and (force or now >= self.tx_due[0]):
+        if self.tx_due is not None and (force or now >= self.tx_due[0] - TX_SLACK_S):
             self.pub_tx.put(self.tx_due[1])
             self.tx_due = None
 
-    def run(self, max_ticks: int | None = None, start_tick: int = 0) -> None:
+    def _period_s(self) -> float:
+        return 1.0 / self.settings.rate_hz
+
+    def _supervise(self, max_ticks: int | None, start_tick: int) -> None:
         """Until the pose of tick max_ticks − 1 (or max_ticks poses) is handled, from the
-        freshest pose at or after start_tick (a restarted agent rejoins there)."""
-        s = self.settings
-        period = 1.0 / s.rate_hz
-        watchdog_s = s.watchdog_ticks * period
-        max_age_s = s.max_peer_age_ticks * period
-        core = self.core
-        pose_tick, braking, k = -1, False, 0
-        sample_from = float("inf")  # set by the first pose
-        pos = vel = None
-        # The watchdog goes by when the last pose arrived, on this robot's clock (a real mocap
-        # system stamps poses with its own): braking at watchdog_s, then once a period.
-        last_step = last_pose_at = waiting_since = brake_at = time.monotonic()
-        while not self.stop.is_set() and (max_ticks is None or k < max_ticks):
-            wait = s.first_wait_s if pos is None else period
-            until = waiting_since + wait
-            if pos is not None:
-                until = min(until, brake_at)
-            if self.tx_due is not None:
-                until = min(until, self.tx_due[0])
-            self._wait(pose_tick, until)
-            woke = time.monotonic()
-            if self.stop.is_set():
-                break
-            if self.mocap.newest <= pose_tick:  # no new pose: a broadcast, a bundle or a wait
-                self._broadcast_due(woke)
-                if self.rx.newest > self.bundle_tick:
-                    self._take_bundle()
-                if pos is not None and woke >= brake_at:  # the pose is stale: brake
-                    if not braking:
+        freshest pose at or after start_tick (a restarted agent rejoins there). The callbacks
+        step; this thread sends the broadcasts when they are due, brakes when the pose is
+        stale (the watchdog goes by when the last pose arrived, on this robot's clock: a real
+        mocap system stamps poses with its own) and leaves when no pose came for first_wait_s
+        (none yet) or gone_s."""
+        r, s = self.round, self.settings
+        period = self._period_s()
+        with self.lock:
+            r.max_ticks, r.start_tick, r.phase = max_ticks, start_tick, "running"
+            r.last_pose_at = r.last_step = time.monotonic()
+            self._advance()  # a pose that came before the loop began
+        while True:
+            with self.lock:
+                if r.phase == "done" or self.stop.is_set():
+                    break
+                now = time.monotonic()
+                self._broadcast_due(now)
+                if r.pos is not None and now >= r.brake_at:  # the pose is stale: brake
+                    if not r.braking:
                         self.counters["watchdog"] += 1
-                        braking = True
-                    self.brake(k, self.vel_est)
-                    brake_at = woke + period
-                if woke - waiting_since >= wait:
-                    waiting_since = woke  # no new pose within a period
-                    if pos is None or woke - last_pose_at > s.gone_s:
-                        return  # never started, or gone for good: leave (bounded)
-                continue
-            tick, payload = self.mocap.latest()
-            pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
-            pose_tick = tick
-            if pose is None:
-                self.counters["dropped"] += 1
-                continue
-            if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
-                self._count("replayed")
-                continue
-            if tick < start_tick:  # a restarted agent: not yet back
-                continue
-            gate = self._gate(tick)
-            if gate == "halt":
-                return
-            if gate == "silent":
-                last_pose_at = waiting_since = woke  # its watchdog is quiet too
-                brake_at = woke + watchdog_s
-                continue
-            k += 1
-            if k == 1:
-                sample_from = woke + s.warmup_s
-            self.sampling = woke >= sample_from
-            braking, last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
-            brake_at = woke + watchdog_s
-            self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
-            self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
-            if pos is not None:
-                self._sample("period_ms", [(woke - last_step) * 1e3])
-            last_step = woke
-            pos, vel = pose.pos, pose.vel
-            if self.kalman is not None:
-                pos, vel = self.kalman.step(pose.pos)
-            elif vel is None:
-                vel = self.vel_est
-            self.vel_est = vel
-            blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
-            peers = self._peers_now(woke, max_age_s)
-            self._sample("peers_per_step", [len(peers.ids)])
-            u = core.step(pos, vel, peers)
-            self._send_cmd(tick, u)
-            sent = time.monotonic()
-            self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
-            self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
-            # A broadcast still waiting (a pose came early) goes now, before the new one.
+                        r.braking = True
+                    self.brake(self.last_pose_tick + 1, self.vel_est)  # in its stead
+                    r.brake_at = now + period
+                leave_at = r.last_pose_at + (s.first_wait_s if r.pos is None else s.gone_s)
+                if now >= leave_at:
+                    break  # never started, or gone for good (bounded)
+                # The next broadcast's time: its own, or a period after the last one's (poses
+                # come once a period; a pose whose broadcast is due before wakes this thread).
+                tx_at = self.tx_due[0] if self.tx_due is not None else r.tx_guess
+                due = [now + 0.25, leave_at, r.brake_at]  # a stop is seen within 0.25 s
+                if tx_at > now:
+                    due.append(tx_at)
+                r.sleep_until = min(due)
+            self.wake.wait(max(0.0, r.sleep_until - now))
+            self.wake.clear()
+
+    def _advance(self) -> None:
+        """What a message that came lets the loop do (the lock held): step on a new pose, or
+        decode a new bundle."""
+        r = self.round
+        if r.phase != "running":  # not before the loop has begun, nor after
+            return
+        if self.stop.is_set() or (r.max_ticks is not None and r.k >= r.max_ticks):
+            r.phase = "done"
+            self.wake.set()
+            return
+        if self.mocap.newest > r.pose_tick:
+            self._step_on_pose()
+        elif self.roster is None and self.rx.newest > self.bundle_tick:
+            self._take_bundle()
+
+    def _step_on_pose(self) -> None:
+        """The newest pose: checked, through the fault gate and the estimator, the step and its
+        command; the broadcast is made ready for its time."""
+        r, s, core = self.round, self.settings, self.core
+        period = self._period_s()
+        woke = time.monotonic()
+        tick, payload = self.mocap.latest()
+        r.pose_tick = tick
+        pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
+        if pose is None:
+            self.counters["dropped"] += 1
+            return
+        if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
+            self._count("replayed")
+            return
+        if tick < r.start_tick:  # a restarted agent: not yet back
+            return
+        gate = self._gate(tick)
+        if gate == "halt":
+            r.phase = "done"
+            self.wake.set()
+            return
+        if gate == "silent":
+            r.last_pose_at = woke  # its watchdog is quiet too
+            r.brake_at = woke + s.watchdog_ticks * period
+            return
+        r.k += 1
+        if r.k == 1:
+            r.sample_from = woke + s.warmup_s
+        self.sampling = woke >= r.sample_from
+        r.braking, r.last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
+        r.brake_at = woke + s.watchdog_ticks * period
+        self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
+        self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
+        if r.pos is not None:
+            self._sample("period_ms", [(woke - r.last_step) * 1e3])
+        r.last_step = woke
+        pos, vel = pose.pos, pose.vel
+        if self.kalman is not None:
+            pos, vel = self.kalman.step(pose.pos)
+        elif vel is None:
+            vel = self.vel_est
+        r.pos, self.vel_est = pos, vel
+        blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
+        peers = self._peers_now(woke, s.max_peer_age_ticks * period)
+        self._sample("peers_per_step", [len(peers.ids)])
+        u = core.step(pos, vel, peers)
+        self._send_cmd(tick, u)
+        sent = time.monotonic()
+        self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
+        self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
+        # A broadcast still waiting (a pose came early) goes now, before the new one.
+        self._broadcast_due(sent, force=True)
+        tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
+        # At tx_phase of the period after the pose's stamp, so that a robot that stepped
+        # late does not push its broadcast past the radio's window. Clamped: a mocap system
+        # on another clock delays it by at most the phase, or not at all.
+        phase = s.tx_phase * period
+        due = woke + min(max(phase - (woke - pose_stamp), 0.0), phase)
+        self.tx_due = (due, msg.seal(msg.encode(tx), self.signer))
+        r.tx_guess = due + period
+        self.counters["ticks"] += 1
+        self.last_pose_tick = tick
+        if r.k % s.status_every == 0:
+            self._status(tick, "running")
+        if r.max_ticks is not None and tick >= r.max_ticks - 1:
             self._broadcast_due(sent, force=True)
-            tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
-            # At tx_phase of the period after the pose's stamp, so that a robot that stepped
-            # late does not push its broadcast past the radio's window. Clamped: a mocap system
-            # on another clock delays it by at most the phase, or not at all.
-            phase = s.tx_phase * period
-            due = woke + min(max(phase - (woke - pose_stamp), 0.0), phase)
-            self.tx_due = (due, msg.seal(msg.encode(tx), self.signer))
-            self.counters["ticks"] += 1
-            self.last_pose_tick = tick
-            waiting_since = time.monotonic()
-            if k % s.status_every == 0:
-                self._status(tick, "running")
-            if max_ticks is not None and tick >= max_ticks - 1:
-                self._broadcast_due(sent, force=True)
-                return
+            r.phase = "done"
+            self.wake.set()
+        elif r.sleep_until > due + TX_SLACK_S:  # the thread of `run` sleeps past it: wake it
+            self.wake.set()
 
 
 class TickInbox:

@@ -78,6 +78,10 @@ def main() -> None:
         "ticks": args.ticks,
         "rt_priority": args.rt_priority,
         "medians": {name: summary(runs) for name, runs in samples.items()},
+        # Each round's figures too, to see the spread behind a median: [version][round][run].
+        "by_round": {
+            name: [summary([runs]) for runs in rounds] for name, rounds in samples.items()
+        },
     }
     write_result(args.out, "runtime_compare", result)
     print(json.dumps(result["medians"], indent=1))

@@ -145,19 +145,20 @@ class _Recorder:
     """A publisher that keeps what it was given."""
 
     def __init__(self, kind: str) -> None:
-        self.kind, self.sent = kind, []
+        self.kind, self.sent, self.at = kind, [], []
 
     def put(self, payload: bytes) -> None:
         self.sent.append(m.decode(payload, self.kind, dim=2)[0])
+        self.at.append(time.monotonic())
 
 
-def _driven_agent(wait_s: float):
-    """A lockstep agent on a session of its own, its messages handed to it as its Zenoh
-    callbacks would hand them (box, then _advance_guarded), its output recorded."""
+def _driven_agent(wait_s: float = 5.0, loop=LockstepAgent, **settings):
+    """An agent on a session of its own, its messages handed to it as its Zenoh callbacks
+    would hand them (box, then _advance_guarded), its output recorded."""
     pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
     session = open_session(ZenohSettings(mode="peer"))
     core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
-    agent = LockstepAgent(core, session, Keys("ev"), LoopSettings(dt_s=0.05, wait_s=wait_s))
+    agent = loop(core, session, Keys("ev"), LoopSettings(dt_s=0.05, wait_s=wait_s, **settings))
     agent.pub_tx, agent.pub_cmd, agent.pub_status = (
         _Recorder("tx"),
         _Recorder("cmd"),
@@ -210,8 +211,41 @@ def test_the_callbacks_drive_a_lockstep_round_and_the_loop_keeps_its_deadline():
         assert len(agent.pub_tx.sent) == 3 and len(agent.pub_cmd.sent) == 2
 
 
-def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it():
-    agent, session, pose, bundle = _driven_agent(wait_s=5.0)
+def test_the_pose_drives_a_realtime_step_and_the_loop_sends_the_broadcast_later():
+    """Realtime: the pose's callback steps and commands at once; the broadcast of that pose
+    goes tx_phase of a period after the pose's stamp, from the thread of `run`; a bundle is
+    decoded on its own callback, before the next pose."""
+    agent, session, pose, bundle = _driven_agent(
+        loop=RealtimeAgent, rate_hz=20.0, tx_phase=0.25, warmup_s=0.0
+    )
+    with session:
+        pose(0)  # before the loop has begun: kept, not acted on
+        assert agent.pub_cmd.sent == []
+        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
+        runner.start()
+        assert _wait(lambda: len(agent.pub_cmd.sent) == 1)  # the loop takes the waiting pose
+        assert _wait(lambda: len(agent.pub_tx.sent) == 1)
+        bundle(0)
+        assert agent.bundle_tick == 0  # decoded on the bundle's callback
+        before = time.monotonic()
+        pose(1)  # the step runs on the pose's callback: its command is out when it returns
+        assert [c.header.tick for c in agent.pub_cmd.sent] == [0, 1]
+        assert len(agent.pub_tx.sent) == 1  # not yet: it waits for its time
+        assert _wait(lambda: len(agent.pub_tx.sent) == 2)
+        # A quarter of the 50 ms period after the pose's stamp (up to TX_SLACK_S early).
+        assert 0.0125 - 0.0015 <= agent.pub_tx.at[1] - before <= 0.0125 + 0.1
+        pose(2)  # the last tick: its broadcast goes at once and the loop ends
+        assert [t.header.tick for t in agent.pub_tx.sent] == [0, 1, 2]
+        runner.join(timeout=3.0)
+        assert not runner.is_alive()
+        pose(3)  # nothing is said after the loop ended
+        assert len(agent.pub_cmd.sent) == 3 and len(agent.pub_tx.sent) == 3
+        assert agent.counters["ticks"] == 3 and agent.counters["watchdog"] == 0
+
+
+@pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
+def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it(loop):
+    agent, session, pose, bundle = _driven_agent(loop=loop)
     errors = []
 
     def broken_step(*args):
@@ -229,8 +263,8 @@ def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it():
         runner = threading.Thread(target=run, daemon=True)
         runner.start()
         time.sleep(0.05)
-        pose(0)
-        bundle(0)  # the step raises on the bundle's callback
+        pose(0)  # realtime: the step raises on the pose's callback
+        bundle(0)  # lockstep: on the bundle's
         runner.join(timeout=2.0)
         assert not runner.is_alive(), "the loop hung after a callback failed"
     assert [str(e) for e in errors] == ["step: a broken policy"]
