@@ -178,6 +178,13 @@ def _driven_agent(wait_s: float = 5.0, loop=LockstepAgent, **settings):
     return agent, session, pose, bundle
 
 
+def _running(agent, max_ticks: int) -> threading.Thread:
+    """The agent's loop on a thread of its own, started."""
+    runner = threading.Thread(target=agent.run, kwargs={"max_ticks": max_ticks}, daemon=True)
+    runner.start()
+    return runner
+
+
 def _wait(predicate, timeout_s: float = 3.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while not predicate() and time.monotonic() < deadline:
@@ -190,8 +197,7 @@ def test_the_callbacks_drive_a_lockstep_round_and_the_loop_keeps_its_deadline():
     with session:
         pose(0)  # before the loop has begun: kept, not acted on
         assert agent.pub_tx.sent == []
-        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
-        runner.start()
+        runner = _running(agent, max_ticks=3)
         assert _wait(lambda: len(agent.pub_tx.sent) == 1)  # the loop takes the waiting pose
         bundle(0)  # the bundle's callback sends the command
         assert [c.header.tick for c in agent.pub_cmd.sent] == [0]
@@ -221,8 +227,7 @@ def test_the_pose_drives_a_realtime_step_and_the_loop_sends_the_broadcast_later(
     with session:
         pose(0)  # before the loop has begun: kept, not acted on
         assert agent.pub_cmd.sent == []
-        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
-        runner.start()
+        runner = _running(agent, max_ticks=3)
         assert _wait(lambda: len(agent.pub_cmd.sent) == 1)  # the loop takes the waiting pose
         assert _wait(lambda: len(agent.pub_tx.sent) == 1)
         bundle(0)
