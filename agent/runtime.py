@@ -69,11 +69,11 @@ ANY_TICK = 2**62
 
 
 class _Latest:
-    """Latest payload per tick, filled by a Zenoh callback, read by the loop. Boxes may share
-    one condition: a loop waiting on one is then woken by the others' payloads too."""
+    """Latest payload per tick, filled by a Zenoh callback, read by the callbacks that drive
+    the loop (or, direct lockstep, waited for by the loop: wait_for)."""
 
-    def __init__(self, cond: threading.Condition | None = None) -> None:
-        self.cond = cond or threading.Condition()
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
         self.payloads: dict[int, bytes] = {}
         self.newest = -1
         self.arrived = 0.0  # when the newest payload came (Zenoh's thread, monotonic clock)
@@ -163,8 +163,7 @@ class LockstepAgent:
     for the live robots' tx of the tick and keeps the peers within R by its own view (AgentCore
     does that)."""
 
-    shared_wake = True
-    event_driven = True  # with a radio; False: the loop waits for each message (realtime)
+    event_driven = True  # with a radio; False (direct mode): the loop waits for each message
 
     def __init__(
         self,
@@ -186,11 +185,7 @@ class LockstepAgent:
         self.seq = msg.first_seq()
         self.guard = msg.SeqGuard()  # mocap, bundles and peers: replayed or reordered -> dropped
         self.stop = threading.Event()
-        # Lockstep waits for the bundle until it comes or the next pose does: one condition for
-        # both, so the pose wakes that wait at once (it polled every 5 ms, which cost a tenth of
-        # an agent's CPU at N = 100). Realtime waits for poses only and keeps them apart.
-        self.mocap = _Latest()
-        self.rx = _Latest(self.mocap.cond if self.shared_wake else None)
+        self.mocap, self.rx = _Latest(), _Latest()
         self.last_pose_tick = -1
         self.vel_est = np.zeros(core.dim)
         # The round, for the callbacks that drive it (event_driven): its tick, what it waits
@@ -587,14 +582,13 @@ class RealtimeAgent(LockstepAgent):
     broadcast tx_phase of a period after the pose (the peers use it at their next step anyway,
     and sent at once it would compete with the other robots' command paths for the CPU and the
     network), brakes on a stale pose and sees the stop. It wakes about once a period, at the
-    broadcast's time; a pose wakes it only when its broadcast falls before that.
+    broadcast's time; a pose wakes it only when its broadcast falls before that, and a pose
+    met past its broadcast's time (the robot stepped late) sends it at once itself.
 
     It measures how late after the pose's stamp the callback ran, the age of the pose and of
     every peer message it uses, and mocap-to-command latency (from the pose's measurement stamp
     to the command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
     network) a peer message's age is the time since it arrived, on this robot's own clock."""
-
-    shared_wake = False  # nothing waits on the boxes: the callbacks drive the loop
 
     def __init__(self, *args, n_robots: int = 1, **kwargs):
         super().__init__(*args, **kwargs)
@@ -782,12 +776,13 @@ class RealtimeAgent(LockstepAgent):
         self.last_pose_tick = tick
         if r.k % s.status_every == 0:
             self._status(tick, "running")
-        if r.max_ticks is not None and tick >= r.max_ticks - 1:
-            self._broadcast_due(sent, force=True)
+        last = r.max_ticks is not None and tick >= r.max_ticks - 1
+        self._broadcast_due(time.monotonic(), force=last)  # due already (it stepped late): now
+        if last:
             r.phase = "done"
             self.wake.set()
-        elif r.sleep_until > due + TX_SLACK_S:  # the thread of `run` sleeps past it: wake it
-            self.wake.set()
+        elif self.tx_due is not None and r.sleep_until > due + TX_SLACK_S:
+            self.wake.set()  # the thread of `run` would sleep past the broadcast: wake it
 
 
 class TickInbox:

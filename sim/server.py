@@ -23,6 +23,11 @@ from sim.dynamics import point_mass
 from sim.faults import LivePlan
 from sim.spec import RunSpec
 
+# How many misses the run's stats list by (tick, robot), the first ones: enough for the
+# start-up of a realtime run (every robot may miss the first tick or two before its first
+# command is in) and some more.
+MISSES_LISTED = 100
+
 
 def wait_for_tokens(
     session: zenoh.Session,
@@ -72,7 +77,7 @@ class SimServer:
         )
         self.stop = threading.Event()
         self.misses = 0
-        self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first 20 misses
+        self.missed_first: list[tuple[int, int]] = []  # (tick, robot) of the first misses
         self.round_s: list[float] = []
         self.seq0 = msg.first_seq()
         self.missed_by_robot = [0] * spec.scenario.n_robots
@@ -136,7 +141,8 @@ class SimServer:
         for r in missing:
             self.missed_by_robot[r] += 1
         self.last_cmd_tick.update({r: t for r in commanded if r in self.last_cmd_tick})
-        self.missed_first.extend((t, r) for r in sorted(missing)[: 20 - len(self.missed_first)])
+        room = MISSES_LISTED - len(self.missed_first)
+        self.missed_first.extend((t, r) for r in sorted(missing)[:room])
 
     def _say_faults_once_linked(self, commanded) -> None:
         """The live fault list once more, the first time every robot not seen dead has

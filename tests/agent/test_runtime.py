@@ -165,8 +165,8 @@ def _driven_agent(wait_s: float = 5.0, loop=LockstepAgent, **settings):
         _Recorder("status"),
     )
 
-    def pose(t: int) -> None:
-        h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
+    def pose(t: int, age_s: float = 0.0) -> None:
+        h = m.Header(m.COORDINATOR, t, time.monotonic() - age_s, t + 1)
         agent.mocap.put(t, m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), np.zeros(2))))
         agent._advance_guarded()
 
@@ -227,7 +227,7 @@ def test_the_pose_drives_a_realtime_step_and_the_loop_sends_the_broadcast_later(
     with session:
         pose(0)  # before the loop has begun: kept, not acted on
         assert agent.pub_cmd.sent == []
-        runner = _running(agent, max_ticks=3)
+        runner = _running(agent, max_ticks=4)
         assert _wait(lambda: len(agent.pub_cmd.sent) == 1)  # the loop takes the waiting pose
         assert _wait(lambda: len(agent.pub_tx.sent) == 1)
         bundle(0)
@@ -239,13 +239,15 @@ def test_the_pose_drives_a_realtime_step_and_the_loop_sends_the_broadcast_later(
         assert _wait(lambda: len(agent.pub_tx.sent) == 2)
         # A quarter of the 50 ms period after the pose's stamp (up to TX_SLACK_S early).
         assert 0.0125 - 0.0015 <= agent.pub_tx.at[1] - before <= 0.0125 + 0.1
-        pose(2)  # the last tick: its broadcast goes at once and the loop ends
+        pose(2, age_s=0.03)  # a pose met late, past its broadcast's time: it goes at once
         assert [t.header.tick for t in agent.pub_tx.sent] == [0, 1, 2]
+        pose(3)  # the last tick: its broadcast goes at once and the loop ends
+        assert [t.header.tick for t in agent.pub_tx.sent] == [0, 1, 2, 3]
         runner.join(timeout=3.0)
         assert not runner.is_alive()
-        pose(3)  # nothing is said after the loop ended
-        assert len(agent.pub_cmd.sent) == 3 and len(agent.pub_tx.sent) == 3
-        assert agent.counters["ticks"] == 3 and agent.counters["watchdog"] == 0
+        pose(4)  # nothing is said after the loop ended
+        assert len(agent.pub_cmd.sent) == 4 and len(agent.pub_tx.sent) == 4
+        assert agent.counters["ticks"] == 4 and agent.counters["watchdog"] == 0
 
 
 @pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])

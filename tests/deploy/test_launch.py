@@ -460,9 +460,12 @@ def test_realtime_agents_freeze_and_restart_too(tmp_path):
     )
     res = launch(spec, tmp_path, progress=False, plots=False)
     missed = res["runtime"]["missed_by_robot"]
-    # A command counts as missing once it is 3 periods old.
+    # A command counts as missing once it is 3 periods old, and every robot may miss the first
+    # tick or two while its first command is on its way (on a slow host: all 8 at tick 1).
     assert 34 <= missed[1] <= 40 and 24 <= missed[2] <= 32
-    assert sum(missed) - missed[1] - missed[2] <= 4
+    listed = res["runtime"]["missed_first"]
+    assert len(listed) == sum(missed)  # all of them
+    assert sum(1 for t, r in listed if r not in (1, 2) and t > 3) <= 4  # the others went on
     assert res["runtime"]["last_command_tick"][2] >= 235  # back after its restart
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
