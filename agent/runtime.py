@@ -554,7 +554,6 @@ class _Pace:
     start_tick: int = 0
     pose_tick: int = -1  # the newest pose looked at
     k: int = 0  # poses stepped on
-    pos: np.ndarray | None = None  # of the last step (None: no step yet)
     braking: bool = False
     last_step: float = 0.0
     last_pose_at: float = 0.0  # when the last pose (stepped on, or heard while silent) came
@@ -590,11 +589,10 @@ class RealtimeAgent(LockstepAgent):
     to the command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
     network) a peer message's age is the time since it arrived, on this robot's own clock."""
 
-    def __init__(self, *args, n_robots: int = 1, **kwargs):
+    def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.event_driven = True  # direct mode too: the pose drives the step
         self.round = _Pace()
-        self.n_robots = n_robots
         self.samples: dict[str, list[float]] = {
             "wake_after_pose_ms": [],  # to the pose's callback
             "period_ms": [],
@@ -677,13 +675,13 @@ class RealtimeAgent(LockstepAgent):
                     break
                 now = time.monotonic()
                 self._broadcast_due(now)
-                if r.pos is not None and now >= r.brake_at:  # the pose is stale: brake
+                if r.k > 0 and now >= r.brake_at:  # the pose is stale: brake
                     if not r.braking:
                         self.counters["watchdog"] += 1
                         r.braking = True
                     self.brake(self.last_pose_tick + 1, self.vel_est)  # in its stead
                     r.brake_at = now + period
-                leave_at = r.last_pose_at + (s.first_wait_s if r.pos is None else s.gone_s)
+                leave_at = r.last_pose_at + (s.first_wait_s if r.k == 0 else s.gone_s)
                 if now >= leave_at:
                     break  # never started, or gone for good (bounded)
                 # The next broadcast's time: its own, or a period after the last one's (poses
@@ -745,7 +743,7 @@ class RealtimeAgent(LockstepAgent):
         r.brake_at = woke + s.watchdog_ticks * period
         self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
         self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
-        if r.pos is not None:
+        if r.k > 1:
             self._sample("period_ms", [(woke - r.last_step) * 1e3])
         r.last_step = woke
         pos, vel = pose.pos, pose.vel
@@ -753,7 +751,7 @@ class RealtimeAgent(LockstepAgent):
             pos, vel = self.kalman.step(pose.pos)
         elif vel is None:
             vel = self.vel_est
-        r.pos, self.vel_est = pos, vel
+        self.vel_est = vel
         blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
         peers = self._peers_now(woke, s.max_peer_age_ticks * period)
         self._sample("peers_per_step", [len(peers.ids)])

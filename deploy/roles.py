@@ -185,7 +185,6 @@ def _agent_loop(
     core = AgentCore(robot, group, sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m)
     realtime = spec.clock == "realtime"
     loop = RealtimeAgent if realtime else LockstepAgent
-    extra = {"n_robots": sc.n_robots} if realtime else {}
     settings = LoopSettings(
         dt_s=sc.dt_s,
         a_max=sc.a_max,
@@ -209,7 +208,6 @@ def _agent_loop(
         announce=start_tick == 0,
         silent=lambda tick: plan.silent(robot, tick),
         halt=lambda tick: plan.halts(robot, tick),
-        **extra,
     )
     agent.plan = plan
     return agent
