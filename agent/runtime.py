@@ -391,15 +391,22 @@ class LockstepAgent:
         gate = self._gate(tick)
         if gate is not None:
             return gate
-        pos, vel = pose.pos, pose.vel
-        if self.kalman is not None:  # velocity (and a smoothed position) from positions
-            pos, vel = self.kalman.step(pose.pos)
-        elif vel is None:
-            vel = self.vel_est
-        self.last_pose_tick, self.vel_est = tick, vel
+        pos, vel = self._estimate(pose)
+        self.last_pose_tick = tick
         blocks, group_blocks = self.core.outgoing()
         tx = msg.Tx(self._header(tick), self.core.group, pos, vel, blocks, group_blocks)
         self.pub_tx.put(msg.seal(msg.encode(tx), self.signer))
+        return pos, vel
+
+    def _estimate(self, pose: msg.Mocap) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity from a pose: as measured, or from the Kalman filter (velocity
+        and a smoothed position from positions); a pose without velocity keeps the last one."""
+        pos, vel = pose.pos, pose.vel
+        if self.kalman is not None:
+            pos, vel = self.kalman.step(pose.pos)
+        elif vel is None:
+            vel = self.vel_est
+        self.vel_est = vel
         return pos, vel
 
     def _finish_round(self, tick: int, pos, vel, peers: msg.TxBatch) -> None:
@@ -746,12 +753,7 @@ class RealtimeAgent(LockstepAgent):
         if r.k > 1:
             self._sample("period_ms", [(woke - r.last_step) * 1e3])
         r.last_step = woke
-        pos, vel = pose.pos, pose.vel
-        if self.kalman is not None:
-            pos, vel = self.kalman.step(pose.pos)
-        elif vel is None:
-            vel = self.vel_est
-        self.vel_est = vel
+        pos, vel = self._estimate(pose)
         blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
         peers = self._peers_now(woke, s.max_peer_age_ticks * period)
         self._sample("peers_per_step", [len(peers.ids)])
