@@ -83,7 +83,8 @@ def test_distributed_run_reproduces_the_in_process_rollout(run12):
 
 def test_the_run_directory_has_the_foundation_outputs(run12):
     spec, out, res, _ = run12
-    for name in ("result.json", "metrics.png", "snapshots.png", "trajectory.npz", "spec.json"):
+    outputs = ("result.json", "metrics.png", "snapshots.png", "swarm.gif", "trajectory.npz")
+    for name in (*outputs, "spec.json"):
         assert (out / name).is_file()
     assert res["result"]["schema"] == 1 and res["result"]["config"]["clock"] == "lockstep"
     assert res["result"]["config"]["network"] == spec.network
