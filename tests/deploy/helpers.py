@@ -22,14 +22,29 @@ def deviation_from_in_process(spec: RunSpec, traj: np.ndarray) -> float:
     return max(worst, float(np.abs(state.pos[0] - traj[-1]).max()))
 
 
-def inject_live(answers: list, requests: list[list[str]], delay_s: float):
-    """An on_poll for `launch`: once the sim server runs, a thread waits delay_s and then runs
-    `zenswarm fault` with each request's arguments against the run's sim server, appending each
-    finished process to answers (after a None that marks the start)."""
+def inject_live(
+    answers: list,
+    requests: list[list[str]],
+    delay_s: float,
+    after_ticks: int = 0,
+    rt_priority: int = 0,
+):
+    """An on_poll for `launch`: once the sim server runs, a thread waits delay_s (and, with
+    after_ticks, until the sim server has published that many ticks of truth, at most 60 s)
+    and then runs `zenswarm fault` with each request's arguments against the run's sim
+    server, appending each finished process to answers (after a None that marks the start).
+    With rt_priority, the requests run on SCHED_FIFO at it, as the run's processes do: on the
+    normal scheduler they would wait for the cores a saturating run leaves (measured: 4.6 s
+    for one request, 400 ticks)."""
     import subprocess
     import sys
     import threading
     import time
+
+    from agent.keys import Keys
+    from agent.transport import open_session
+    from deploy.priority import use_fifo
+    from deploy.roles import launched
 
     def on_poll(group) -> None:
         if answers or "sim-server" not in group.procs:
@@ -37,8 +52,21 @@ def inject_live(answers: list, requests: list[list[str]], delay_s: float):
         argv = group.procs["sim-server"].args  # it listens (hubs) or is the router's client
         endpoint = argv[argv.index("--listen" if "--listen" in argv else "--connect") + 1]
 
+        def wait_for_ticks() -> None:
+            seen = threading.Semaphore(0)
+            # A peer, as the run's processes are: it retries until the sim server listens.
+            with open_session(launched("peer", [endpoint], [])) as session:
+                sub = session.declare_subscriber(Keys().truth, lambda _: seen.release())
+                for _ in range(after_ticks):
+                    if not seen.acquire(timeout=60.0):
+                        break
+                sub.undeclare()
+
         def ask() -> None:
+            use_fifo(rt_priority)  # this thread, and the processes it starts
             time.sleep(delay_s)
+            if after_ticks:
+                wait_for_ticks()
             for extra in requests:
                 answers.append(
                     subprocess.run(

@@ -373,9 +373,12 @@ def test_a_fault_injected_live_takes_effect_and_is_recorded(tmp_path):
     inject = inject_live(
         answers,
         [["mocap_dropout", "--robots", "2", "--for-ticks", "30"], ["radio_loss", "--rate", "1.5"]],
-        delay_s=1.0,  # the CLI waits for the sim server to answer
+        delay_s=0.0,
+        after_ticks=20,  # into the run
     )
-    spec = spec12(1200, wait_s=0.5)
+    # A request takes 0.5-1.5 s; this run makes 25 ticks/s on a slow host (the dropout came
+    # at tick 56), about 100 on a fast one.
+    spec = spec12(400, wait_s=0.5)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     ok, bad = answers[1], answers[2]
     assert ok.returncode == 0 and '"kind": "mocap_dropout"' in ok.stdout, ok.stderr
@@ -425,9 +428,14 @@ def test_kill_and_restart_injected_live(tmp_path, rt_priority):
     inject = inject_live(
         answers,
         [["kill", "--robots", "7"], ["restart", "--robots", "3", "--for-ticks", "25"]],
-        delay_s=5.0,  # into the run (it starts in about 3 s)
+        delay_s=0.0,
+        after_ticks=20,  # into the run
+        rt_priority=rt_priority,
     )
-    ticks = 3000  # on hubs and SCHED_FIFO about 200 ticks/s: the run outlasts both requests
+    # Each request takes 0.5-1.5 s (a new interpreter and session): at 200 ticks/s (on hubs
+    # and SCHED_FIFO, a fast host) both are done and the restart is over before tick 650.
+    # Measured on a slow host: the kill 21-45 ticks after tick 20, the restart 24-64 after it.
+    ticks = 1200
     spec = spec12(ticks, wait_s=0.5, rt_priority=rt_priority)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     killed, restarted = answers[1], answers[2]
