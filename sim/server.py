@@ -27,6 +27,7 @@ from sim.spec import RunSpec
 # start-up of a realtime run (every robot may miss the first tick or two before its first
 # command is in) and some more.
 MISSES_LISTED = 100
+LATEST_LISTED = 5  # of the realtime clock's ticks, the latest ones in runtime.json
 
 
 def wait_for_tokens(
@@ -247,6 +248,12 @@ class SimServer:
             "rate_hz": spec.rate_hz,
             "sim_late_ms_p50": float(np.percentile(late_ms, 50)),
             "sim_late_ms_p99": float(np.percentile(late_ms, 99)),
+            # The LATEST_LISTED latest ticks, [tick, ms], latest first: start-up, a stall of the
+            # host, or a burst of the run's own work.
+            "sim_late_worst": [
+                [int(t), round(float(late_ms[t]), 3)]
+                for t in np.argsort(-late_ms, kind="stable")[:LATEST_LISTED]
+            ],
         }
 
     def close(self) -> None:
