@@ -30,9 +30,10 @@ def inject_live(
     rt_priority: int = 0,
 ):
     """An on_poll for `launch`: once the sim server runs, a thread waits delay_s (and, with
-    after_ticks, until the sim server has published that many ticks of truth, at most 60 s)
-    and then runs `zenswarm fault` with each request's arguments against the run's sim
-    server, appending each finished process to answers (after a None that marks the start).
+    after_ticks, until the sim server has published that many ticks of truth; it gives up
+    after 60 s without one) and then runs `zenswarm fault` with each request's arguments
+    against the run's sim server, appending each finished process to answers (after a None
+    that marks the start).
     With rt_priority, the requests run on SCHED_FIFO at it, as the run's processes do: on the
     normal scheduler they would wait for the cores a saturating run leaves (measured: 4.6 s
     for one request, 400 ticks)."""
