@@ -82,4 +82,6 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
     try:
         return zenoh.open(settings.config())
     except zenoh.ZError as exc:
-        raise ConfigError(f"zenoh: cannot open a {settings.mode} session ({exc})") from None
+        # Zenoh's message ends with the Rust source line it came from: of no use here.
+        why = str(exc).split("  at /")[0].strip()
+        raise ConfigError(f"zenoh: cannot open a {settings.mode} session ({why})") from None

@@ -42,3 +42,12 @@ def test_router_and_clients_exchange_messages_on_loopback():
 def test_bad_settings_are_refused(kwargs, needle):
     with pytest.raises(ConfigError, match=needle):
         ZenohSettings(**kwargs)
+
+
+def test_a_client_with_no_router_gets_one_line_naming_the_endpoint():
+    port = free_tcp_port()  # nothing listens on it
+    with pytest.raises(ConfigError) as err:
+        open_session(ZenohSettings.loopback_client(port))
+    text = str(err.value)
+    assert text.startswith("zenoh: cannot open a client session")
+    assert f"127.0.0.1:{port}" in text and ".rs:" not in text and "\n" not in text
