@@ -9,6 +9,7 @@ after a fork, never before: a child does not inherit Zenoh's runtime threads.
 from __future__ import annotations
 
 import json
+import re
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +59,8 @@ class ZenohSettings:
             try:
                 conf = zenoh.Config.from_file(str(self.config_file))
             except zenoh.ZError as exc:
-                raise ConfigError(f"zenoh config: {str(self.config_file)!r}: {exc}") from None
+                why = _zenoh_why(exc)
+                raise ConfigError(f"zenoh config: {str(self.config_file)!r}: {why}") from None
         else:
             conf = zenoh.Config()
         # A config file keeps its own mode and endpoints unless flags name them.
@@ -77,11 +79,19 @@ class ZenohSettings:
         return conf
 
 
+_RUST_SOURCE = re.compile(r"\s+at \S+\.rs:\d+\.?\s*$")
+
+
+def _zenoh_why(exc: Exception) -> str:
+    """Zenoh's error text without the Rust source line it ends with (of no use to a user)."""
+    return _RUST_SOURCE.sub("", str(exc)).rstrip()
+
+
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a session; use it as a context manager so that it is always closed."""
     try:
         return zenoh.open(settings.config())
     except zenoh.ZError as exc:
-        # Zenoh's message ends with the Rust source line it came from: of no use here.
-        why = str(exc).split("  at /")[0].strip()
-        raise ConfigError(f"zenoh: cannot open a {settings.mode} session ({why})") from None
+        raise ConfigError(
+            f"zenoh: cannot open a {settings.mode} session ({_zenoh_why(exc)})"
+        ) from None

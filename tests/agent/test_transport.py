@@ -51,3 +51,13 @@ def test_a_client_with_no_router_gets_one_line_naming_the_endpoint():
     text = str(err.value)
     assert text.startswith("zenoh: cannot open a client session")
     assert f"127.0.0.1:{port}" in text and ".rs:" not in text and "\n" not in text
+
+
+def test_a_zenoh_config_file_that_does_not_parse_is_refused_with_where(tmp_path):
+    bad = tmp_path / "zenoh.json5"
+    bad.write_text('{ mode: "peer", connect: [ }')
+    with pytest.raises(ConfigError) as err:
+        ZenohSettings(config_file=bad).config()
+    text = str(err.value)
+    assert text.startswith(f"zenoh config: {str(bad)!r}") and "1:" in text  # line:column
+    assert ".rs:" not in text
