@@ -313,8 +313,8 @@ def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
     # On time, and at worst a period late: the target of a p99 under 20% of the period is
     # the benchmark's (benchmarks/runtime_speed.py). Here, on a shared 2-core host under the
-    # normal scheduler, the host's load pushed it to 10.7 ms in 1 of 8 runs (0.3-5.8 ms in the
-    # others); the worst ticks of later runs (sim_late_worst) lay all through the run.
+    # normal scheduler, it reached 10.7 ms in 1 of 8 runs (0.3-5.8 ms in the others); the
+    # worst ticks of two later runs (sim_late_worst) lay all through the run.
     assert rt["sim_late_ms_p50"] < 5.0 and rt["sim_late_ms_p99"] < 50.0
     assert len(rt["sim_late_worst"]) == 5 and rt["sim_late_worst"][0][1] >= rt["sim_late_ms_p99"]
     assert 0 < rt["peer_age_ms_p50"] < rt["peer_age_ms_p99"] <= 150.0  # ≤ max_peer_age_ticks
