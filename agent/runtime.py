@@ -21,6 +21,7 @@ from agent import messages as msg
 from agent.errors import ConfigError
 from agent.estimation import VelocityEstimator
 from agent.keys import Keys
+from agent.transport import round_qos
 
 if TYPE_CHECKING:
     from agent.core import AgentCore
@@ -214,7 +215,7 @@ class LockstepAgent:
 
             return on_sample
 
-        qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        qos = round_qos()
 
         # indirect=True (zenoh-python's default, named because the loop relies on it): each
         # callback runs on a Python thread of its own, fed by Zenoh's network thread, so the

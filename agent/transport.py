@@ -21,6 +21,14 @@ from agent.errors import ConfigError
 MODES = ("client", "peer", "router")
 
 
+def round_qos() -> dict:
+    """The publishers' QoS of the messages a tick's round waits for (pose, tx, bundle, command,
+    truth): never dropped. Zenoh's default, DROP, loses messages in a burst even on loopback,
+    and a lost one holds a lockstep round to its deadline. Sending them as express messages
+    (never held for a batch) was tried and not kept: README, Benchmarks."""
+    return {"congestion_control": zenoh.CongestionControl.BLOCK}
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port that was free on host a moment ago (for a fresh router per run)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -14,6 +14,7 @@ import zenoh
 from agent import messages as msg
 from agent.keys import Keys
 from agent.runtime import TickInbox, follow_truth
+from agent.transport import round_qos
 from sim.faults import Plan, mocap_noise
 
 
@@ -37,7 +38,7 @@ class Coordinator:
         self.sub = session.declare_subscriber(
             keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
         )
-        qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        qos = round_qos()
         self.pubs = [
             session.declare_publisher(keys.robot("mocap", i), **qos) for i in range(n_robots)
         ]

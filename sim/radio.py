@@ -18,6 +18,7 @@ import zenoh
 from agent import messages as msg
 from agent.keys import Keys
 from agent.runtime import LatestBySender, LiveRobots, TickInbox, follow_truth
+from agent.transport import round_qos
 from sim.faults import Plan, radio_loss
 
 # Realtime: how long after a truth the radio waits for the live agents' tx before it delivers
@@ -56,7 +57,7 @@ class Radio:
                 keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
             ),
         ]
-        qos = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        qos = round_qos()
         self.pubs = [session.declare_publisher(keys.robot("rx", i), **qos) for i in range(n_robots)]
         self.live = LiveRobots(session, keys)
         self.token = session.liveliness().declare_token(keys.service_alive("radio"))

@@ -19,6 +19,7 @@ from agent import messages as msg
 from agent.errors import ConfigError
 from agent.keys import Keys
 from agent.runtime import LatestBySender, LiveRobots, TickInbox
+from agent.transport import round_qos
 from sim.dynamics import point_mass
 from sim.faults import LivePlan
 from sim.spec import RunSpec
@@ -61,9 +62,7 @@ class SimServer:
         realtime = spec.clock == "realtime"
         on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd", signer)
         self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
-        self.pub = session.declare_publisher(
-            self.keys.truth, congestion_control=zenoh.CongestionControl.BLOCK
-        )
+        self.pub = session.declare_publisher(self.keys.truth, **round_qos())
         self.live = LiveRobots(session, self.keys)
         # Live fault injection (`zenswarm fault`): the request is checked and placed at the next
         # tick here, then every process follows `fault/active`.

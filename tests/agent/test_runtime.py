@@ -6,6 +6,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from agent import messages as m
 from agent import policy as policy_mod
@@ -69,6 +70,44 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
     assert at - last_pose <= 3 * dt + 0.1  # within three periods (+ scheduling slack)
     np.testing.assert_allclose(brake.accel, np.clip(-vel / dt, -1, 1))  # decelerates
     assert any(s.state == "braking" and s.counters["watchdog"] == 1 for s in statuses if s)
+
+
+@pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
+def test_the_round_messages_are_never_dropped(loop):
+    """tx and cmd go with congestion control BLOCK on either clock: Zenoh's default, DROP,
+    loses messages in a burst, and a lost one holds a lockstep round to its deadline."""
+    port, keys = free_tcp_port(), Keys("qos")
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    heard: dict[str, list] = {"tx": [], "cmd": []}
+
+    def recorder(kind: str):
+        return lambda s: heard[kind].append(s.congestion_control)
+
+    with (
+        open_session(ZenohSettings.loopback_router(port)),
+        open_session(ZenohSettings.loopback_client(port)) as world,
+        open_session(ZenohSettings.loopback_client(port)) as onboard,
+    ):
+        for kind in heard:
+            world.declare_subscriber(keys.robot(kind, 0), recorder(kind))
+        mocap = world.declare_publisher(keys.robot("mocap", 0))
+        rx = world.declare_publisher(keys.robot("rx", 0))
+        core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
+        agent = loop(core, onboard, keys, LoopSettings(dt_s=0.05, wait_s=2.0, rate_hz=20.0))
+        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
+        runner.start()
+        time.sleep(0.5)  # let the subscriptions reach the router
+        for t in range(3):
+            h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
+            mocap.put(m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), np.zeros(2))))
+            rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
+            assert _wait(lambda t=t: len(heard["cmd"]) > t and len(heard["tx"]) > t)
+        agent.stop.set()
+        runner.join(timeout=5.0)
+        agent.close()
+    assert not runner.is_alive()
+    for kind, qos in heard.items():
+        assert qos and all(cc == zenoh.CongestionControl.BLOCK for cc in qos), kind
 
 
 @pytest.mark.parametrize(
