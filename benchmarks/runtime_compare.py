@@ -7,14 +7,19 @@
 This machine's speed drifts by a third within an hour (other guests of the host), so a figure
 measured now cannot be compared with one measured this morning. This runs `runtime_speed` on
 each version in turn, round after round, so both see the same machine, and keeps the median of
-each figure. The base revision is extracted with `git archive` into a temporary directory and
-runs with this checkout's virtual environment.
+each figure. The two take turns at going first (base first in odd rounds), so that a drift
+within a round favours neither. Each round's two figures also make a pair: the median of the
+pairs' ratios (tree / base), their range and how many rounds the tree won are printed and kept
+(`paired`), which says more than two medians when the rounds spread widely. The base revision
+is extracted with `git archive` into a temporary directory and runs with this checkout's
+virtual environment.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -25,6 +30,15 @@ from benchmarks.runtime_speed import add_rt_priority, summary
 from benchmarks.timing import write_result
 
 REPO = Path(__file__).resolve().parents[1]
+# The figures paired round by round, and whether a higher value is better.
+PAIRED = {
+    "ticks_per_s": True,
+    "cpu_ms_per_tick": False,
+    "mocap_to_cmd_ms_p50": False,
+    "mocap_to_cmd_ms_p99": False,
+    "peer_age_ms_p99": False,
+    "missed_commands": False,
+}
 
 
 def extract(rev: str, into: Path) -> str:
@@ -54,6 +68,51 @@ def run(tree: Path, args, out: Path) -> list[dict]:
     return json.loads(out.read_text())["runs"]
 
 
+def paired(by_round: dict[str, list[list[dict]]]) -> list[dict]:
+    """Per run of the list, each figure's ratio tree / base in every round: the median, the
+    range and the rounds in which the tree did better (by_round: [version][round][run], as
+    `summary` gives each round)."""
+    rows = []
+    for runs in zip(*by_round["base"], strict=True):
+        rows.append({k: runs[0][k] for k in ("robots", "rate_hz", "rt_priority")})
+    for base_round, tree_round in zip(by_round["base"], by_round["tree"], strict=True):
+        for row, base, tree in zip(rows, base_round, tree_round, strict=True):
+            for key in PAIRED:
+                if key == "ticks_per_s" and row["rate_hz"]:
+                    continue  # a realtime run's rate is fixed
+                if base.get(key) and tree.get(key) is not None:
+                    row.setdefault(key, []).append((tree[key] / base[key], tree[key], base[key]))
+    for row in rows:
+        for key, higher_is_better in PAIRED.items():
+            if key not in row:
+                continue
+            ratios = [r for r, _, _ in row[key]]
+            better = sum((t > b) if higher_is_better else (t < b) for _, t, b in row[key])
+            row[key] = {
+                "ratio_median": round(statistics.median(ratios), 3),
+                "ratio_range": [round(min(ratios), 3), round(max(ratios), 3)],
+                "tree_better_rounds": f"{better} of {len(ratios)}",
+            }
+    return rows
+
+
+def paired_table(rows: list[dict]) -> str:
+    """The pairs as lines of text, one per run and figure."""
+    lines = ["run | figure | tree / base: median (range) | rounds the tree did better"]
+    for row in rows:
+        run = f"N = {row['robots']}" + (f" @ {row['rate_hz']:g} Hz" if row["rate_hz"] else "")
+        run += f", rt {row['rt_priority']}"
+        for key in PAIRED:
+            if key in row:
+                p = row[key]
+                low, high = p["ratio_range"]
+                lines.append(
+                    f"{run} | {key} | {p['ratio_median']} ({low}-{high})"
+                    f" | {p['tree_better_rounds']}"
+                )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", required=True, help="git revision to compare the working tree with")
@@ -69,7 +128,8 @@ def main() -> None:
         commit = extract(args.base, Path(tmp))
         trees = {"base": Path(tmp) / "tree", "tree": REPO}
         for r in range(args.rounds):
-            for name, tree in trees.items():
+            order = list(trees.items())
+            for name, tree in order if r % 2 == 0 else order[::-1]:
                 samples[name].append(run(tree, args, Path(tmp) / f"{name}.json"))
             print(f"round {r + 1}/{args.rounds} done", flush=True)
     result = {
@@ -83,8 +143,10 @@ def main() -> None:
             name: [summary([runs]) for runs in rounds] for name, rounds in samples.items()
         },
     }
+    result["paired"] = paired(result["by_round"])
     write_result(args.out, "runtime_compare", result)
     print(json.dumps(result["medians"], indent=1))
+    print(paired_table(result["paired"]))
 
 
 if __name__ == "__main__":
