@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,13 +30,40 @@ def interleaved_medians(
 
 
 PROBE_STEPS = 10_000_000
+_ECHO = "import os\nwhile b := os.read(0, 1):\n    os.write(1, b)"
+
+
+def pipe_round_trip_us(trips: int = 2000) -> float:
+    """Microseconds for one byte to go to a child process through a pipe and back: two
+    wake-ups of a sleeping process, what a swarm's every message costs beyond its work. On
+    these hosts it has varied more than the Python loop's speed (README, Benchmarks)."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", _ECHO], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+    )
+    try:
+        out, back = child.stdin.fileno(), child.stdout.fileno()
+        for n in range(100 + trips):
+            if n == 100:  # the first trips warm up the child
+                t0 = time.perf_counter()
+            os.write(out, b"x")
+            if os.read(back, 1) != b"x":
+                raise RuntimeError("the echo child did not answer")
+        return (time.perf_counter() - t0) / trips * 1e6
+    finally:
+        child.stdin.close()
+        try:
+            child.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait(timeout=5)
+        child.stdout.close()
 
 
 def host_probe(steps: int = PROBE_STEPS) -> dict:
     """How fast this host is right now, beside a benchmark's figures: the seconds a pure
     Python loop of `steps` steps takes (it has varied several-fold between the shared hosts
-    this machine ran on, so figures of different sessions compare only as ratios), the load
-    average and the CPU idle driver."""
+    this machine ran on, so figures of different sessions compare only as ratios), a pipe's
+    round trip to another process, the load average and the CPU idle driver."""
     t0 = time.perf_counter()
     i = 0
     while i < steps:
@@ -48,6 +77,7 @@ def host_probe(steps: int = PROBE_STEPS) -> dict:
     return {
         "python_loop_steps": steps,
         "python_loop_s": round(loop_s, 3),
+        "pipe_round_trip_us": round(pipe_round_trip_us(), 1),
         "load_average": load and [round(x, 2) for x in load],
         "cpuidle_driver": driver,
     }

@@ -14,6 +14,7 @@ def test_a_results_file_carries_the_hosts_speed_beside_its_figures(tmp_path):
     host = saved["host"]
     assert host["python_loop_steps"] == 100_000
     assert 0 < host["python_loop_s"] < 10
+    assert 0 < host["pipe_round_trip_us"] < 100_000
     assert len(host["load_average"]) == 3
     assert "cpuidle_driver" in host  # None where the kernel has no cpuidle
 
