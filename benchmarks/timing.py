@@ -35,8 +35,7 @@ _ECHO = "import os\nwhile b := os.read(0, 1):\n    os.write(1, b)"
 
 def pipe_round_trip_us(trips: int = 2000) -> float:
     """Microseconds for one byte to go to a child process through a pipe and back: two
-    wake-ups of a sleeping process, what a swarm's every message costs beyond its work. On
-    these hosts it has varied more than the Python loop's speed (README, Benchmarks)."""
+    wake-ups of a sleeping process, which a swarm's every message costs beyond its work."""
     child = subprocess.Popen(
         [sys.executable, "-c", _ECHO], stdin=subprocess.PIPE, stdout=subprocess.PIPE
     )
