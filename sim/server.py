@@ -28,7 +28,7 @@ from sim.spec import RunSpec
 # start-up of a realtime run (every robot may miss the first tick or two before its first
 # command is in) and some more.
 MISSES_LISTED = 100
-LATEST_LISTED = 5  # of the realtime clock's ticks, the latest ones in runtime.json
+WORST_LISTED = 5  # the realtime ticks the sim server stepped latest at, listed in runtime.json
 
 
 def wait_for_tokens(
@@ -247,11 +247,11 @@ class SimServer:
             "rate_hz": spec.rate_hz,
             "sim_late_ms_p50": float(np.percentile(late_ms, 50)),
             "sim_late_ms_p99": float(np.percentile(late_ms, 99)),
-            # The LATEST_LISTED latest ticks, [tick, ms], latest first: start-up, a stall of the
-            # host, or a burst of the run's own work.
+            # The WORST_LISTED ticks it was latest at, [tick, ms], worst first: start-up, a
+            # stall of the host, or a burst of the run's own work.
             "sim_late_worst": [
                 [int(t), round(float(late_ms[t]), 3)]
-                for t in np.argsort(-late_ms, kind="stable")[:LATEST_LISTED]
+                for t in np.argsort(-late_ms, kind="stable")[:WORST_LISTED]
             ],
         }
 
