@@ -72,27 +72,28 @@ def paired(by_round: dict[str, list[list[dict]]]) -> list[dict]:
     """Per run of the list, each figure's ratio tree / base in every round: the median, the
     range and the rounds in which the tree did better (by_round: [version][round][run], as
     `summary` gives each round)."""
+    rounds = list(zip(by_round["base"], by_round["tree"], strict=True))
     rows = []
-    for runs in zip(*by_round["base"], strict=True):
-        rows.append({k: runs[0][k] for k in ("robots", "rate_hz", "rt_priority")})
-    for base_round, tree_round in zip(by_round["base"], by_round["tree"], strict=True):
-        for row, base, tree in zip(rows, base_round, tree_round, strict=True):
-            for key in PAIRED:
-                if key == "ticks_per_s" and row["rate_hz"]:
-                    continue  # a realtime run's rate is fixed
-                if base.get(key) and tree.get(key) is not None:
-                    row.setdefault(key, []).append((tree[key] / base[key], tree[key], base[key]))
-    for row in rows:
+    for i, first in enumerate(by_round["base"][0]):
+        row = {k: first[k] for k in ("robots", "rate_hz", "rt_priority")}
         for key, higher_is_better in PAIRED.items():
-            if key not in row:
+            if key == "ticks_per_s" and row["rate_hz"]:
+                continue  # a realtime run's rate is fixed
+            pairs = [
+                (tree[i][key], base[i][key])
+                for base, tree in rounds
+                if base[i].get(key) and tree[i].get(key) is not None
+            ]
+            if not pairs:
                 continue
-            ratios = [r for r, _, _ in row[key]]
-            better = sum((t > b) if higher_is_better else (t < b) for _, t, b in row[key])
+            ratios = [t / b for t, b in pairs]
+            better = sum((t > b) if higher_is_better else (t < b) for t, b in pairs)
             row[key] = {
                 "ratio_median": round(statistics.median(ratios), 3),
                 "ratio_range": [round(min(ratios), 3), round(max(ratios), 3)],
                 "tree_better_rounds": f"{better} of {len(ratios)}",
             }
+        rows.append(row)
     return rows
 
 
