@@ -1,5 +1,6 @@
 """The onboard loop over real Zenoh on loopback: an agent whose mocap stops brakes in time."""
 
+import contextlib
 import threading
 import time
 
@@ -18,10 +19,45 @@ from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 from agent.transport import ZenohSettings, free_tcp_port, open_session
 
 
+@contextlib.contextmanager
+def _agent_on_loopback(loop, keys: Keys, listen: dict, max_ticks: int, dt_s: float = 0.05):
+    """Robot 0's agent on a loopback router, its loop running on a thread, beside a world
+    session that hears `listen` ({topic: callback}, robot 0's topics). Yields `send(t, vel)`
+    (robot 0's pose of tick t and an empty bundle) and the loop's thread; on the way out the
+    loop is stopped, joined and closed."""
+    port = free_tcp_port()
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    with (
+        open_session(ZenohSettings.loopback_router(port)),
+        open_session(ZenohSettings.loopback_client(port)) as world,
+        open_session(ZenohSettings.loopback_client(port)) as onboard,
+    ):
+        for topic, callback in listen.items():
+            world.declare_subscriber(keys.robot(topic, 0), callback)
+        mocap = world.declare_publisher(keys.robot("mocap", 0))
+        rx = world.declare_publisher(keys.robot("rx", 0))
+        core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
+        agent = loop(core, onboard, keys, LoopSettings(dt_s=dt_s, wait_s=2.0, rate_hz=1 / dt_s))
+        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": max_ticks}, daemon=True)
+        runner.start()
+        time.sleep(0.5)  # let the subscriptions reach the router
+
+        def send(t: int, vel: np.ndarray) -> None:
+            h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
+            mocap.put(m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), vel)))
+            rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
+
+        try:
+            yield send, runner
+        finally:
+            agent.stop.set()
+            runner.join(timeout=5.0)
+            agent.close()
+
+
 @pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
 def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
-    port, keys, dt = free_tcp_port(), Keys("wd"), 0.05
-    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    keys, dt = Keys("wd"), 0.05
     cmds: list[tuple[float, m.Cmd]] = []
     statuses: list[m.Status] = []
 
@@ -33,35 +69,14 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
         status, _ = m.decode(bytes(sample.payload.to_bytes()), "status", sender=0)
         statuses.append(status)
 
-    with (
-        open_session(ZenohSettings.loopback_router(port)),
-        open_session(ZenohSettings.loopback_client(port)) as world,
-        open_session(ZenohSettings.loopback_client(port)) as onboard,
-    ):
-        world.declare_subscriber(keys.robot("cmd", 0), on_cmd)
-        world.declare_subscriber(keys.robot("status", 0), on_status)
-        mocap = world.declare_publisher(keys.robot("mocap", 0))
-        rx = world.declare_publisher(keys.robot("rx", 0))
-        core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
-        agent = loop(core, onboard, keys, LoopSettings(dt_s=dt, wait_s=2.0, rate_hz=1 / dt))
-        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 50}, daemon=True)
-        runner.start()
-        time.sleep(0.5)  # let the subscriptions reach the router
+    listen = {"cmd": on_cmd, "status": on_status}
+    with _agent_on_loopback(loop, keys, listen, max_ticks=50, dt_s=dt) as (send, runner):
         vel = np.array([0.4, -0.2])
         for t in range(5):  # five good ticks, then the mocap stops
-            h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
-            mocap.put(m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), vel)))
-            rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
-            deadline = time.monotonic() + 2.0
-            while len(cmds) <= t and time.monotonic() < deadline:
-                time.sleep(0.005)
+            send(t, vel)
+            _wait(lambda t=t: len(cmds) > t, timeout_s=2.0)
         last_pose = time.monotonic()
-        deadline = last_pose + 2.0
-        while time.monotonic() < deadline and not any(s and s.state == "braking" for s in statuses):
-            time.sleep(0.005)
-        agent.stop.set()
-        runner.join(timeout=5.0)
-        agent.close()
+        _wait(lambda: any(s and s.state == "braking" for s in statuses), timeout_s=2.0)
     assert not runner.is_alive()
     assert [c.header.tick for _, c in cmds[:5]] == [0, 1, 2, 3, 4]
     brakes = [(at, c) for at, c in cmds[5:] if c is not None and c.header.tick == 5]
@@ -76,35 +91,16 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
 def test_the_round_messages_are_never_dropped(loop):
     """tx and cmd go with congestion control BLOCK on either clock: Zenoh's default, DROP,
     loses messages in a burst, and a lost one holds a lockstep round to its deadline."""
-    port, keys = free_tcp_port(), Keys("qos")
-    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
     heard: dict[str, list] = {"tx": [], "cmd": []}
 
     def recorder(kind: str):
         return lambda s: heard[kind].append(s.congestion_control)
 
-    with (
-        open_session(ZenohSettings.loopback_router(port)),
-        open_session(ZenohSettings.loopback_client(port)) as world,
-        open_session(ZenohSettings.loopback_client(port)) as onboard,
-    ):
-        for kind in heard:
-            world.declare_subscriber(keys.robot(kind, 0), recorder(kind))
-        mocap = world.declare_publisher(keys.robot("mocap", 0))
-        rx = world.declare_publisher(keys.robot("rx", 0))
-        core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
-        agent = loop(core, onboard, keys, LoopSettings(dt_s=0.05, wait_s=2.0, rate_hz=20.0))
-        runner = threading.Thread(target=agent.run, kwargs={"max_ticks": 3}, daemon=True)
-        runner.start()
-        time.sleep(0.5)  # let the subscriptions reach the router
+    listen = {kind: recorder(kind) for kind in heard}
+    with _agent_on_loopback(loop, Keys("qos"), listen, max_ticks=3) as (send, runner):
         for t in range(3):
-            h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
-            mocap.put(m.encode(m.Mocap(h, np.array([0.1 * t, 0.0]), np.zeros(2))))
-            rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
+            send(t, np.zeros(2))
             assert _wait(lambda t=t: len(heard["cmd"]) > t and len(heard["tx"]) > t)
-        agent.stop.set()
-        runner.join(timeout=5.0)
-        agent.close()
     assert not runner.is_alive()
     for kind, qos in heard.items():
         assert qos and all(cc == zenoh.CongestionControl.BLOCK for cc in qos), kind
