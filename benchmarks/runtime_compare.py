@@ -10,9 +10,10 @@ each version in turn, round after round, so both see the same machine, and keeps
 each figure. The two take turns at going first (base first in odd rounds), so that a drift
 within a round favours neither. Each round's two figures also make a pair: the median of the
 pairs' ratios (tree / base), their range and how many rounds the tree won are printed and kept
-(`paired`), which says more than two medians when the rounds spread widely. The base revision
-is extracted with `git archive` into a temporary directory and runs with this checkout's
-virtual environment.
+(`paired`), which says more than two medians when the rounds spread widely; the host's speed
+after each run is kept beside them (`host_by_round`, benchmarks.timing.host_probe). The base
+revision is extracted with `git archive` into a temporary directory and runs with this
+checkout's virtual environment.
 """
 
 from __future__ import annotations
@@ -59,13 +60,13 @@ def extract(rev: str, into: Path) -> str:
     return commit.stdout.strip()
 
 
-def run(tree: Path, args, out: Path) -> list[dict]:
+def run(tree: Path, args, out: Path) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.runtime_speed", "--ticks", str(args.ticks)]
     cmd += ["--robots", *map(str, args.robots), "--realtime", *args.realtime, "--out", str(out)]
     if args.rt_priority != [0]:  # a base older than the option runs the normal scheduler only
         cmd += ["--rt-priority", *map(str, args.rt_priority)]
     subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=1800)
-    return json.loads(out.read_text())["runs"]
+    return json.loads(out.read_text())  # its runs, and the host after them (newer revisions)
 
 
 def paired(by_round: dict[str, list[list[dict]]]) -> list[dict]:
@@ -125,13 +126,16 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_compare.json"))
     args = ap.parse_args()
     samples: dict[str, list[list[dict]]] = {"base": [], "tree": []}
+    hosts: dict[str, list[dict | None]] = {"base": [], "tree": []}  # host_probe after each
     with tempfile.TemporaryDirectory(prefix="zenswarm-compare-") as tmp:
         commit = extract(args.base, Path(tmp))
         trees = {"base": Path(tmp) / "tree", "tree": REPO}
         for r in range(args.rounds):
             order = list(trees.items())
             for name, tree in order if r % 2 == 0 else order[::-1]:
-                samples[name].append(run(tree, args, Path(tmp) / f"{name}.json"))
+                doc = run(tree, args, Path(tmp) / f"{name}.json")
+                samples[name].append(doc["runs"])
+                hosts[name].append(doc.get("host"))
             print(f"round {r + 1}/{args.rounds} done", flush=True)
     result = {
         "base": commit,
@@ -145,6 +149,7 @@ def main() -> None:
         },
     }
     result["paired"] = paired(result["by_round"])
+    result["host_by_round"] = hosts
     write_result(args.out, "runtime_compare", result)
     print(json.dumps(result["medians"], indent=1))
     print(paired_table(result["paired"]))
