@@ -793,6 +793,7 @@ class TickInbox:
     def __init__(self, keep_ticks: int = 8) -> None:
         self.cond = threading.Condition()
         self.by_tick: dict[int, dict[int, bytes]] = {}
+        self.newest_by_sender: dict[int, int] = {}  # the newest tick each sender was heard at
         self.keep_ticks = keep_ticks
         self.dropped = 0
         self._waiting = (-1, 0)  # (tick, senders expected) of the loop's current wait
@@ -818,6 +819,8 @@ class TickInbox:
                 # The first payload per sender and tick stands: a duplicate never replaces it.
                 got = self.by_tick.setdefault(tick, {})
                 got.setdefault(sender, payload)
+                if tick > self.newest_by_sender.get(sender, -1):
+                    self.newest_by_sender[sender] = tick
                 for old in [t for t in self.by_tick if t < tick - self.keep_ticks]:
                     del self.by_tick[old]
                 self._maybe_wake(tick, len(got))
@@ -874,12 +877,18 @@ class TickInbox:
         a stop).
 
         senders: a set, or a callable giving the current set (e.g. the robots not seen dead):
-        it is asked again every 20 ms, so a robot that dies mid-round is not waited for."""
+        it is asked again every 20 ms, so a robot that dies mid-round is not waited for.
+        Of those, a sender that said nothing for the whole of the last round (frozen, without
+        its pose, restarting) is not waited for either, until it is heard again (late or not):
+        it costs the run one deadline, not one per round, and a host stall during its silence
+        does not take the deadline's margin from the senders that do speak. One never heard
+        yet is waited for (a run's first rounds)."""
         expected = senders if callable(senders) else (lambda: senders)
         deadline = time.monotonic() + timeout_s
+        newest = self.newest_by_sender
         with self.cond:
             while True:
-                want = expected()
+                want = {s for s in expected() if newest.get(s, tick) >= tick - 1}
                 if want <= self.by_tick.get(tick, {}).keys():
                     break
                 left = deadline - time.monotonic()

@@ -92,6 +92,7 @@ class SimServer:
         traj = [state.pos[0].copy()]
         bar = tqdm(total=spec.ticks, desc="lockstep", unit="tick", disable=not progress)
         first_round_at = time.monotonic()
+        rounds_at_deadline = 0  # rounds that waited out their deadline for a missing command
         for t in range(spec.ticks):
             if self.stop.is_set():
                 break
@@ -116,6 +117,7 @@ class SimServer:
             state = point_mass.step(state, u[None], params, sc.dt_s)
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
+            rounds_at_deadline += self.round_s[-1] >= spec.wait_s
             bar.update(1)
         bar.close()
         rounds = np.array(self.round_s) if self.round_s else np.zeros(1)
@@ -124,6 +126,7 @@ class SimServer:
             "final_vel": state.vel[0],
             **self._stats(),
             "ticks": len(self.round_s),
+            "rounds_at_deadline": rounds_at_deadline,
             "first_round_at": first_round_at,
             "ticks_per_s": float(len(rounds) / max(rounds.sum(), 1e-9)),
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),

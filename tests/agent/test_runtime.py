@@ -310,3 +310,43 @@ def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it(loop):
         runner.join(timeout=2.0)
         assert not runner.is_alive(), "the loop hung after a callback failed"
     assert [str(e) for e in errors] == ["step: a broken policy"]
+
+
+class _Sample:
+    """What a TickInbox callback reads of a Zenoh sample: its key and its payload."""
+
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr, self.payload = key, zenoh.ZBytes(payload)
+
+
+def _command(keys: Keys, robot: int, tick: int) -> _Sample:
+    header = m.Header(robot, tick, 0.0, tick + 1)
+    return _Sample(keys.robot("cmd", robot), m.encode(m.Cmd(header, np.zeros(2))))
+
+
+def _round(inbox, keys, tick, speakers, timeout_s):
+    """The commands of `speakers` for `tick` come in; then robots 0-2 are waited for."""
+    on_sample = inbox.callback(keys, "cmd")
+    for robot in speakers:
+        on_sample(_command(keys, robot, tick))
+    started = time.monotonic()
+    got = inbox.wait_all(tick, {0, 1, 2}, timeout_s)
+    return set(got), time.monotonic() - started
+
+
+def test_a_sender_silent_for_a_whole_round_is_not_waited_for_until_it_speaks_again():
+    """Lockstep's sim server, radio and direct-mode agents wait for the robots not seen dead.
+    A frozen or pose-less robot costs one deadline, not one per round; one never heard yet
+    (a run's start) and one whose late command came in are waited for."""
+    keys = Keys("t")
+    inbox = runtime.TickInbox()
+    assert _round(inbox, keys, 0, [0, 1], 0.3)[1] >= 0.3  # robot 2 never heard: waited for
+    assert _round(inbox, keys, 1, [0, 1, 2], 5.0)[0] == {0, 1, 2}
+    got, waited = _round(inbox, keys, 2, [0, 1], 0.3)  # robot 2 falls silent
+    assert got == {0, 1} and waited >= 0.3
+    got, waited = _round(inbox, keys, 3, [0, 1], 5.0)  # silent all of round 2: not waited for
+    assert got == {0, 1} and waited < 2.0
+    inbox.callback(keys, "cmd")(_command(keys, 2, 3))  # its command of round 3 comes, late
+    got, waited = _round(inbox, keys, 4, [0, 1], 0.3)  # heard again: waited for
+    assert got == {0, 1} and waited >= 0.3
+    assert _round(inbox, keys, 5, [0, 1, 2], 5.0)[0] == {0, 1, 2}

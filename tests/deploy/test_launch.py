@@ -336,10 +336,10 @@ def test_realtime_needs_the_matching_integration_step():
 
 
 def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_path):
-    """Restart (the agent rejoins with empty blocks), freeze (alive but silent: the rounds
-    wait out their deadline and go on), partition that heals, mocap dropout (the robot brakes
-    and resumes), a clock stall: the swarm still segregates, and result.json says what
-    happened."""
+    """Restart (the agent rejoins with empty blocks), freeze (alive but silent: its first
+    silent round waits out the deadline, the next ones do not wait for it), partition that
+    heals, mocap dropout (the robot brakes and resumes), a clock stall: the swarm still
+    segregates, and result.json says what happened."""
     faults = (
         {"kind": "restart", "at_tick": 100, "until_tick": 130, "robots": [4]},
         {"kind": "freeze", "at_tick": 150, "until_tick": 170, "robots": [5]},
@@ -359,6 +359,9 @@ def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_pat
     assert 28 <= missed[4] <= 32  # down from 100 to 130, then back
     assert 18 <= missed[5] <= 21 and 18 <= missed[2] <= 21  # frozen; pose-less (brakes)
     assert sum(missed) - missed[2] - missed[4] - missed[5] <= 3  # the others kept going
+    # A silent robot costs one deadline, not one a round: 3 rounds waited theirs out (38 when
+    # every round waited for the frozen and the pose-less robot, 29 s of wall time against 20).
+    assert rt["rounds_at_deadline"] <= 6
     assert all(t == 499 for t in rt["last_command_tick"])  # everyone commands at the end
     assert rt["radio"]["lost"] > 0  # the partition cut links
     traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
