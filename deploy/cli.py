@@ -439,6 +439,11 @@ def run_launch(args: argparse.Namespace) -> int:
             f" | robots lost: {lost or 'none'}"
             f" | deliveries dropped by the radio: {rt.get('radio', {}).get('lost', 0)}"
             f" | replayed commands refused: {rt.get('replayed_commands', 0)}"
+            + (
+                f" | rounds that waited out their deadline: {rt['rounds_at_deadline']}"
+                if "rounds_at_deadline" in rt  # lockstep
+                else ""
+            )
         )
     for role, code in rt.get("failed_processes", {}).items():
         print(f"warning: {role} exited with {code}; see {out}/logs/{role}.log", file=sys.stderr)

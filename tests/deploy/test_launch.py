@@ -502,4 +502,6 @@ def test_the_launch_summary_names_the_faults_and_the_robots_lost(tmp_path):
     done = subprocess.run(cli, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "faults: 1 planned, 0 live (kill) | robots lost: [3]" in done.stdout
+    waited = done.stdout.split("rounds that waited out their deadline: ")[1].split()[0]
+    assert int(waited) <= 1  # liveliness tells of the kill within a round of 2 s
     assert processes_mentioning(str(out / "spec.json")) == []
