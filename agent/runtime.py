@@ -932,9 +932,9 @@ class LatestBySender:
                 if self._count >= self._want:
                     self.cond.notify_all()
 
-    def wait_count_since(self, since: float, count: int, timeout_s: float) -> None:
+    def wait_count_since(self, since: float, count: int, timeout_s: float) -> bool:
         """Wait (at most timeout_s) until `count` senders have sent since the monotonic time
-        `since`; the callback wakes the loop when they have."""
+        `since`; the callback wakes the loop when they have. False: the time ran out."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             self._since, self._want = since, count
@@ -945,6 +945,17 @@ class LatestBySender:
                     break
                 self.cond.wait(left)
             self._want = 0
+            return self._count >= count
+
+    def not_silent(self, senders: set[int], silent_s: float) -> set[int]:
+        """The senders of `senders` heard within the last silent_s seconds, or never heard
+        yet (a run's start): the ones worth waiting for. As in lockstep (TickInbox.wait_all),
+        one that has been silent that long (frozen, without its pose, restarting) is not
+        waited for until it is heard again."""
+        quiet_since = time.monotonic() - silent_s
+        with self.lock:
+            latest = self.latest
+            return {s for s in senders if s not in latest or latest[s][0] >= quiet_since}
 
     def fresh(self, max_age_s: float) -> dict[int, bytes]:
         """The payloads that arrived within the last max_age_s seconds."""

@@ -130,7 +130,12 @@ def run_radio(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
 
     radios = []
     code = _run_node(spec, zenoh, lambda s, k: radios.append(make(s, k)) or radios[-1])
-    stats = {"delivered": radios[0].delivered, "lost": radios[0].lost} if radios else {}
+    radio = radios[0] if radios else None
+    stats = (
+        {"delivered": radio.delivered, "lost": radio.lost, "waited_out": radio.waited_out}
+        if radio
+        else {}
+    )
     (out / "radio.json").write_text(json.dumps(stats))
     return code
 

@@ -26,6 +26,10 @@ from sim.faults import Plan, radio_loss
 # period after the pose's stamp (LoopSettings.tx_phase); a window of half a period still cut off
 # the robots that stepped last, and 1–3% of peer messages arrived a period old at 50 Hz.
 REALTIME_WINDOW = 0.7
+# Realtime: an agent whose last tx is older than this many periods (it broadcasts once a period)
+# is not waited for until it is heard again, so a frozen robot does not hold every bundle back to
+# the window's end.
+REALTIME_SILENT_PERIODS = 1.5
 
 
 class Radio:
@@ -65,6 +69,7 @@ class Radio:
         self.seq = msg.first_seq()
         self.delivered = 0
         self.lost = 0
+        self.waited_out = 0  # rounds delivered at the end of the wait, some awaited tx missing
 
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
         """Lockstep: for each truth the sim server publishes, the tx of that tick (waited for
@@ -74,9 +79,11 @@ class Radio:
         history: dict[int, dict[int, bytes]] = {}  # tick -> sender -> tx payload
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+            waiting_since = time.monotonic()
             history[t] = self.tx.wait_all(
                 t, lambda: self.live.expected(everyone), wait_s / 2, self.stop
             )
+            self.waited_out += time.monotonic() - waiting_since >= wait_s / 2
             delay = self.plan.delay_ticks(t, self.delay_ticks)
             sent = history.get(t - delay, {})
             for old in [k for k in history if k < t - 16]:  # the longest delay a plan may ask
@@ -93,8 +100,12 @@ class Radio:
             arrived = time.monotonic()
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is not None:
-                live = len(self.live.expected(set(range(self.n))))
-                self.latest.wait_count_since(arrived, live, REALTIME_WINDOW * period)
+                live = self.live.expected(set(range(self.n)))
+                speaking = self.latest.not_silent(live, REALTIME_SILENT_PERIODS * period)
+                if not self.latest.wait_count_since(
+                    arrived, len(speaking), REALTIME_WINDOW * period
+                ):
+                    self.waited_out += 1
                 self._deliver(t, truth, self.latest.fresh(max_age_s))
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:

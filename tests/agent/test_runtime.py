@@ -350,3 +350,19 @@ def test_a_sender_silent_for_a_whole_round_is_not_waited_for_until_it_speaks_aga
     got, waited = _round(inbox, keys, 4, [0, 1], 0.3)  # heard again: waited for
     assert got == {0, 1} and waited >= 0.3
     assert _round(inbox, keys, 5, [0, 1, 2], 5.0)[0] == {0, 1, 2}
+
+
+def test_realtime_waits_only_for_the_senders_heard_lately():
+    """The realtime radio waits for the live agents' tx of each pose; one silent for longer
+    than silent_s (frozen) is not waited for, one never heard (a run's start) is."""
+    keys = Keys("t")
+    latest = runtime.LatestBySender(keys, "tx")
+    for robot in (0, 1, 2):
+        latest.on_sample(_Sample(keys.robot("tx", robot), b"x"))
+    time.sleep(0.3)
+    since = time.monotonic()
+    for robot in (0, 1):
+        latest.on_sample(_Sample(keys.robot("tx", robot), b"x"))
+    assert latest.not_silent({0, 1, 2, 3}, 0.2) == {0, 1, 3}  # 2 silent, 3 never heard
+    assert latest.wait_count_since(since, 2, 5.0) is True  # at once: 0 and 1 have sent
+    assert latest.wait_count_since(since, 3, 0.1) is False  # the time ran out

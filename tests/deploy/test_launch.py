@@ -361,7 +361,7 @@ def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_pat
     assert sum(missed) - missed[2] - missed[4] - missed[5] <= 3  # the others kept going
     # A silent robot costs one deadline, not one a round: 3 rounds waited theirs out (38 when
     # every round waited for the frozen and the pose-less robot, 29 s of wall time against 20).
-    assert rt["rounds_at_deadline"] <= 6
+    assert rt["rounds_at_deadline"] <= 6 and rt["radio"]["waited_out"] <= 6  # 2-3 and 2
     assert all(t == 499 for t in rt["last_command_tick"])  # everyone commands at the end
     assert rt["radio"]["lost"] > 0  # the partition cut links
     traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
@@ -464,7 +464,8 @@ def test_kill_and_restart_injected_live(tmp_path, rt_priority):
 
 def test_realtime_agents_freeze_and_restart_too(tmp_path):
     """The realtime loop honours freeze (silent, its watchdog quiet) and restart (a new
-    process rejoins at the fault's end); the sim server counts each robot's missing commands."""
+    process rejoins at the fault's end); the sim server counts each robot's missing commands,
+    and the radio does not hold the others' bundles back for the frozen robot."""
     from dataclasses import replace
 
     faults = (
@@ -484,6 +485,10 @@ def test_realtime_agents_freeze_and_restart_too(tmp_path):
     assert len(listed) == sum(missed)  # all of them
     assert sum(1 for t, r in listed if r not in (1, 2) and t > 3) <= 4  # the others went on
     assert res["runtime"]["last_command_tick"][2] >= 235  # back after its restart
+    # The radio stops waiting for the frozen robot's tx once it has been silent 1.5 periods:
+    # 6 bundle rounds of 240 waited out the window (the first ones, and the freeze's first),
+    # against 42 when every round of the 40-tick freeze waited for it.
+    assert res["runtime"]["radio"]["waited_out"] <= 20
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
 
