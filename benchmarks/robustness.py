@@ -38,6 +38,9 @@ SCENARIOS: dict[str, dict] = {
     "radio loss 50%": {"radio_loss": 0.5},
     "radio delay 1 tick": {"radio_delay_ticks": 1},
     "radio delay 2 ticks": {"radio_delay_ticks": 2},
+    "freeze 20% for 200 ticks": {
+        "faults": ({"kind": "freeze", "at_tick": 200, "until_tick": 400, "robots": KILLED},)
+    },
     "partition for 200 ticks, then healed": {
         "faults": (
             {
@@ -81,10 +84,22 @@ def run(name: str, options: dict, seed: int, ticks: int, workdir: Path) -> dict:
         "success": survivors_succeed(final, sc, lost) if lost else bool(trial["success"]),
         "steps_to_success": trial.get("steps_to_success"),
         "missed_commands": rt["missed_commands"],
+        "rounds_at_deadline": rt["rounds_at_deadline"],
         "radio": rt.get("radio", {}),
         "final_components": summary["final"]["components"],
         "wall_s": round(res["wall_s"], 1),
     }
+
+
+def previous_doc(path: Path) -> dict:
+    """A results file's fields, without the ones write_result sets ({} if it cannot be read)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(doc, dict) or not isinstance(doc.get("scenarios"), dict):
+        return {}
+    return {k: v for k, v in doc.items() if k not in ("benchmark", "when", "host")}
 
 
 def main() -> None:
@@ -96,7 +111,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/robustness.json"))
     args = ap.parse_args()
     names = args.only or list(SCENARIOS)
-    rows = {}
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        ap.error(f"--only: no scenario {unknown[0]!r}; the scenarios: {', '.join(SCENARIOS)}")
+    # --only adds to the results file: the scenarios not run keep their rows (and the file
+    # its other fields, such as a note on how its trials were run).
+    previous = previous_doc(args.out) if args.only else {}
+    rows = dict(previous.get("scenarios", {}))
     with tempfile.TemporaryDirectory(prefix="zenswarm-robust-") as tmp:
         for name in names:
             trials = []
@@ -112,6 +133,7 @@ def main() -> None:
             print(name, json.dumps(rows[name]["success_rate"]), flush=True)
             # Written after every scenario: a long run keeps what it has measured.
             doc = {
+                **previous,
                 "setting": "2D segregation, 30 robots, 3 groups, lockstep, deadline 1 s",
                 "ticks": args.ticks,
                 "trials_per_scenario": args.trials,
