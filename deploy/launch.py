@@ -29,8 +29,10 @@ from agent.transport import free_tcp_port
 from deploy import priority
 from deploy.processes import ProcessGroup, wait_until
 from sim.metrics import evaluate
+from sim.progress import PROGRESS_FILE, read_progress
 from sim.report import animate, plot_metrics, plot_snapshots, write_result
 from sim.rollout import Rollout
+from sim.scenario import Task
 from sim.spec import RunSpec
 
 ROLES = ("coordinator", "radio", "agents", "sim-server")
@@ -131,6 +133,48 @@ def _child_env(role: str = "") -> dict:
     return env
 
 
+class LiveView:
+    """The launcher's progress bar while a run goes: the sim server's tick, how many robots
+    commanded in its last round, the commands missed so far and the task's metrics (components
+    and hull overlap, or the average distances), from the progress file the sim server writes
+    twice a second (sim/progress.py). The metrics are computed here, off the run's path."""
+
+    def __init__(self, spec: RunSpec, path: Path) -> None:
+        self.spec, self.path, self.seen = spec, path, None
+        self.bar = None  # from the first progress on, so that its rate leaves out the start-up
+
+    def poll(self) -> None:
+        try:
+            stamp = self.path.stat().st_mtime_ns
+        except OSError:  # no progress yet
+            return
+        doc = read_progress(self.path) if stamp != self.seen else None
+        if doc is None:
+            return
+        self.seen = stamp
+        sc = self.spec.scenario
+        m = {k: v[0] for k, v in evaluate(doc["pos"][None], sc).items()}
+        post = {"commanding": f"{doc['commanding']}/{sc.n_robots}", "missed": doc["missed"]}
+        if sc.task is Task.SEGREGATION:
+            post |= {"components": f"{m['components']:.0f}/{sc.n_groups}"}
+            post |= {"overlap": f"{m['intersection']:.2g}"}
+        else:
+            post |= {"r_same": f"{m['r_avg_same']:.2f}", "r_diff": f"{m['r_avg_diff']:.2f}"}
+        post["success"] = "yes" if m["success"] else "no"
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.spec.ticks, desc=self.spec.clock, unit="tick")
+        self.bar.n = doc["tick"] + 1
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.poll()
+        if self.bar is not None:
+            self.bar.close()
+
+
 def launch(
     spec: RunSpec,
     out: Path,
@@ -160,6 +204,8 @@ def launch(
             f" --connect {faults_at}",
             flush=True,
         )
+    (out / PROGRESS_FILE).unlink(missing_ok=True)  # an earlier run's
+    view = LiveView(spec, out / PROGRESS_FILE) if progress else None
     cli = [sys.executable, "-m", "deploy.cli"]
     started = time.monotonic()
     budget_s = 90.0 + spec.ticks * spec.wait_s
@@ -181,9 +227,15 @@ def launch(
         def finished() -> bool:
             if on_poll is not None:
                 on_poll(group)
+            if view is not None:
+                view.poll()
             return server.poll() is not None or len(group.alive()) < len(group.procs)
 
-        ok = wait_until(finished, budget_s, poll_s=0.1)
+        try:
+            ok = wait_until(finished, budget_s, poll_s=0.1)
+        finally:
+            if view is not None:
+                view.close()
         wait_until(lambda: server.poll() is not None, 5.0)
         crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
         code = server.poll()
@@ -204,6 +256,7 @@ def launch(
             f" see {logs}"
         )
     failed = {name: c for name, c in exits.items() if c != 0}
+    (out / PROGRESS_FILE).unlink(missing_ok=True)  # kept when the run fails: where it stood
     return _report(spec, out, every, wall_s, started, plots, failed)
 
 

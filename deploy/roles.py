@@ -141,6 +141,7 @@ def run_radio(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
 
 
 def run_sim_server(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
+    from sim.progress import PROGRESS_FILE
     from sim.server import SimServer, wait_for_tokens
 
     stop = _stop_event()
@@ -148,7 +149,7 @@ def run_sim_server(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     services = {"coordinator"} | ({"radio"} if spec.radio == "radio" else set())
     names = {str(i) for i in range(spec.scenario.n_robots)} | services
     with open_session(zenoh) as session:
-        server = SimServer(spec, session, _signer(spec))
+        server = SimServer(spec, session, _signer(spec), progress_path=out / PROGRESS_FILE)
         server.stop = stop
         try:
             missing = wait_for_tokens(session, keys, names, timeout_s=60.0, stop=stop)

@@ -13,7 +13,6 @@ import time
 
 import numpy as np
 import zenoh
-from tqdm import tqdm
 
 from agent import messages as msg
 from agent.errors import ConfigError
@@ -22,6 +21,7 @@ from agent.runtime import LatestBySender, LiveRobots, TickInbox
 from agent.transport import round_qos
 from sim.dynamics import point_mass
 from sim.faults import LivePlan
+from sim.progress import ProgressWriter
 from sim.spec import RunSpec
 
 # How many misses the run's stats list by (tick, robot), the first ones: enough for the
@@ -52,8 +52,15 @@ def wait_for_tokens(
 
 
 class SimServer:
-    def __init__(self, spec: RunSpec, session: zenoh.Session, signer: msg.Signer | None = None):
+    def __init__(
+        self,
+        spec: RunSpec,
+        session: zenoh.Session,
+        signer: msg.Signer | None = None,
+        progress_path=None,
+    ):
         self.spec, self.session, self.signer = spec, session, signer
+        self.progress = ProgressWriter(progress_path)  # for the launcher's view (sim/progress.py)
         self.keys = Keys(spec.swarm)
         sc = spec.scenario
         self.ids = set(range(sc.n_robots))
@@ -84,13 +91,12 @@ class SimServer:
         self.last_cmd_tick = {r: -1 for r in range(spec.scenario.n_robots)}
         self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
 
-    def run(self, progress: bool = False) -> dict:
+    def run(self) -> dict:
         sc, spec = self.spec.scenario, self.spec
         pos = spec.initial_positions()
         state = point_mass.State(pos[None].copy(), np.zeros((1, *pos.shape)))
         params = point_mass.Params(sc.a_max)
         traj = [state.pos[0].copy()]
-        bar = tqdm(total=spec.ticks, desc="lockstep", unit="tick", disable=not progress)
         first_round_at = time.monotonic()
         rounds_at_deadline = 0  # rounds that waited out their deadline for a missing command
         for t in range(spec.ticks):
@@ -118,8 +124,7 @@ class SimServer:
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
             rounds_at_deadline += self.round_s[-1] >= spec.wait_s
-            bar.update(1)
-        bar.close()
+            self.progress.maybe(t, spec.ticks, state.pos[0], len(got), self.misses)
         rounds = np.array(self.round_s) if self.round_s else np.zeros(1)
         return {
             "trajectory": np.stack(traj),  # (T + 1, N, D)
@@ -203,7 +208,7 @@ class SimServer:
             return None
         return cmd.accel
 
-    def run_realtime(self, progress: bool = False) -> dict:
+    def run_realtime(self) -> dict:
         """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
         (one older than 3 periods counts as missing: the robot brakes), publish truth."""
         sc, spec = self.spec.scenario, self.spec
@@ -213,7 +218,6 @@ class SimServer:
         )
         params = point_mass.Params(sc.a_max)
         traj, late = [state.pos[0].copy()], []
-        bar = tqdm(total=spec.ticks, desc="realtime", unit="tick", disable=not progress)
         start = first_round_at = time.monotonic()
         for t in range(spec.ticks):
             stall = self.plan.stall_s(t)
@@ -236,8 +240,8 @@ class SimServer:
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
             self._publish_truth(t, time.monotonic(), state)
-            bar.update(1)
-        bar.close()
+            commanding = len(fresh) if t > 0 else 0
+            self.progress.maybe(t, spec.ticks, state.pos[0], commanding, self.misses)
         late_ms = np.array(late or [0.0]) * 1e3
         wall = max(time.monotonic() - start, 1e-9)
         return {
