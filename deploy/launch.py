@@ -135,7 +135,8 @@ def _child_env(role: str = "") -> dict:
 
 class LiveView:
     """The launcher's progress bar while a run goes: the sim server's tick, how many robots
-    commanded in its last round, the commands missed so far and the task's metrics (components
+    are alive (not seen to die) and how many commanded in its last round (a frozen robot is
+    alive and silent), the commands missed so far and the task's metrics (components
     and hull overlap, or the average distances), from the progress file the sim server writes
     twice a second (sim/progress.py). The metrics are computed here, off the run's path."""
 
@@ -154,7 +155,9 @@ class LiveView:
         self.seen = stamp
         sc = self.spec.scenario
         m = {k: v[0] for k, v in evaluate(doc["pos"][None], sc).items()}
-        post = {"commanding": f"{doc['commanding']}/{sc.n_robots}", "missed": doc["missed"]}
+        n = sc.n_robots
+        post = {"alive": f"{doc['alive']}/{n}", "commanding": f"{doc['commanding']}/{n}"}
+        post["missed"] = doc["missed"]
         if sc.task is Task.SEGREGATION:
             post |= {"components": f"{m['components']:.0f}/{sc.n_groups}"}
             post |= {"overlap": f"{m['intersection']:.2g}"}

@@ -22,14 +22,15 @@ class ProgressWriter:
         self.path, self.every_s = path, every_s
         self.due = 0.0
 
-    def maybe(self, tick: int, ticks: int, pos: np.ndarray, commanding: int, missed: int):
+    def maybe(self, tick: int, ticks: int, pos: np.ndarray, alive, commanding: int, missed: int):
         """Write the progress if half a second has passed since the last write (or `tick` is
-        the run's last)."""
+        the run's last). alive: a callable giving the robots not seen dead (asked only then)."""
         now = time.monotonic()
         if self.path is None or (now < self.due and tick < ticks - 1):
             return
         self.due = now + self.every_s
-        doc = {"tick": tick, "ticks": ticks, "commanding": commanding, "missed": missed}
+        doc = {"tick": tick, "ticks": ticks, "alive": alive(), "commanding": commanding}
+        doc["missed"] = missed
         doc["pos"] = np.asarray(pos, dtype=float).round(4).tolist()
         part = self.path.with_name(self.path.name + ".part")
         part.write_text(json.dumps(doc))

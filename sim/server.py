@@ -124,7 +124,7 @@ class SimServer:
             traj.append(state.pos[0].copy())
             self.round_s.append(time.monotonic() - started)
             rounds_at_deadline += self.round_s[-1] >= spec.wait_s
-            self.progress.maybe(t, spec.ticks, state.pos[0], len(got), self.misses)
+            self.progress.maybe(t, spec.ticks, state.pos[0], self._alive, len(got), self.misses)
         rounds = np.array(self.round_s) if self.round_s else np.zeros(1)
         return {
             "trajectory": np.stack(traj),  # (T + 1, N, D)
@@ -137,6 +137,10 @@ class SimServer:
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
+
+    def _alive(self) -> int:
+        """How many robots have not been seen to die."""
+        return len(self.live.expected(self.ids))
 
     def _publish_truth(self, t: int, stamp_s: float, state: point_mass.State) -> None:
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
@@ -241,7 +245,7 @@ class SimServer:
                 traj.append(state.pos[0].copy())
             self._publish_truth(t, time.monotonic(), state)
             commanding = len(fresh) if t > 0 else 0
-            self.progress.maybe(t, spec.ticks, state.pos[0], commanding, self.misses)
+            self.progress.maybe(t, spec.ticks, state.pos[0], self._alive, commanding, self.misses)
         late_ms = np.array(late or [0.0]) * 1e3
         wall = max(time.monotonic() - start, 1e-9)
         return {

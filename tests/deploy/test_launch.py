@@ -512,6 +512,6 @@ def test_the_launch_summary_names_the_faults_and_the_robots_lost(tmp_path):
     # The progress bar: the tick, the robots commanding (robot 3 killed), the task's metrics.
     last = done.stderr.replace("\r", "\n").strip().splitlines()[-1]
     assert "lockstep: 100%" in last and "80/80" in last, done.stderr
-    assert "commanding=5/6" in last and "components=" in last and "success=" in last
+    assert "alive=5/6, commanding=5/6" in last and "components=" in last and "success=" in last
     assert not (out / "progress.json").exists()  # the run's own, gone once it ended well
     assert processes_mentioning(str(out / "spec.json")) == []

@@ -9,12 +9,15 @@ def test_progress_is_written_at_most_twice_a_second_and_always_at_the_last_tick(
     path = tmp_path / "progress.json"
     writer = ProgressWriter(path, every_s=60.0)
     pos = np.array([[0.0, 1.0], [2.0, 3.0]])
-    writer.maybe(0, 10, pos, commanding=2, missed=0)
-    writer.maybe(5, 10, pos + 1, commanding=1, missed=1)  # within the minute: not written
+    writer.maybe(0, 10, pos, lambda: 2, commanding=2, missed=0)
+    writer.maybe(
+        5, 10, pos + 1, lambda: 2, commanding=1, missed=1
+    )  # within the minute: not written
     assert read_progress(path)["tick"] == 0
-    writer.maybe(9, 10, pos + 2, commanding=2, missed=1)  # the last tick: written
+    writer.maybe(9, 10, pos + 2, lambda: 1, commanding=1, missed=1)  # the last tick: written
     doc = read_progress(path)
-    assert (doc["tick"], doc["ticks"], doc["commanding"], doc["missed"]) == (9, 10, 2, 1)
+    assert (doc["tick"], doc["ticks"], doc["alive"], doc["commanding"]) == (9, 10, 1, 1)
+    assert doc["missed"] == 1
     np.testing.assert_allclose(doc["pos"], pos + 2)
     assert [p.name for p in tmp_path.iterdir()] == ["progress.json"]  # no partial file left
 
@@ -23,5 +26,5 @@ def test_no_progress_or_an_unreadable_one_reads_as_none(tmp_path):
     assert read_progress(tmp_path / "progress.json") is None
     (tmp_path / "progress.json").write_text('{"tick": 3')
     assert read_progress(tmp_path / "progress.json") is None
-    ProgressWriter(None).maybe(0, 1, np.zeros((1, 2)), 1, 0)  # no path: nothing written
+    ProgressWriter(None).maybe(0, 1, np.zeros((1, 2)), lambda: 1, 1, 0)  # no path: nothing written
     assert not list(tmp_path.glob("*.part"))
