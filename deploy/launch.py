@@ -154,16 +154,12 @@ class LiveView:
             return
         self.seen = stamp
         sc = self.spec.scenario
-        m = {k: v[0] for k, v in evaluate(doc["pos"][None], sc).items()}
         n = sc.n_robots
         post = {"alive": f"{doc['alive']}/{n}", "commanding": f"{doc['commanding']}/{n}"}
         post["missed"] = doc["missed"]
-        if sc.task is Task.SEGREGATION:
-            post |= {"components": f"{m['components']:.0f}/{sc.n_groups}"}
-            post |= {"overlap": f"{m['intersection']:.2g}"}
-        else:
-            post |= {"r_same": f"{m['r_avg_same']:.2f}", "r_diff": f"{m['r_avg_diff']:.2f}"}
-        post["success"] = "yes" if m["success"] else "no"
+        # A display never ends a run: on an error the bar goes on without its metrics.
+        with contextlib.suppress(Exception):
+            post |= self._metrics(doc["pos"])
         if self.bar is None:
             from tqdm import tqdm
 
@@ -171,6 +167,16 @@ class LiveView:
         self.bar.n = doc["tick"] + 1
         self.bar.set_postfix(post, refresh=False)
         self.bar.refresh()
+
+    def _metrics(self, pos) -> dict:
+        sc = self.spec.scenario
+        m = {k: v[0] for k, v in evaluate(pos[None], sc).items()}
+        if sc.task is Task.SEGREGATION:
+            shown = {"components": f"{m['components']:.0f}/{sc.n_groups}"}
+            shown["overlap"] = f"{m['intersection']:.2g}"
+        else:
+            shown = {"r_same": f"{m['r_avg_same']:.2f}", "r_diff": f"{m['r_avg_diff']:.2f}"}
+        return shown | {"success": "yes" if m["success"] else "no"}
 
     def close(self) -> None:
         self.poll()

@@ -41,7 +41,7 @@ def read_progress(path: Path) -> dict | None:
     """The last progress written, or None (none yet, or not readable)."""
     try:
         doc = json.loads(path.read_text())
-        doc["pos"] = np.asarray(doc["pos"], dtype=float)
-        return doc
+        counts = {k: int(doc[k]) for k in ("tick", "ticks", "alive", "commanding", "missed")}
+        return counts | {"pos": np.asarray(doc["pos"], dtype=float)}
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -57,7 +58,7 @@ class SimServer:
         spec: RunSpec,
         session: zenoh.Session,
         signer: msg.Signer | None = None,
-        progress_path=None,
+        progress_path: Path | None = None,
     ):
         self.spec, self.session, self.signer = spec, session, signer
         self.progress = ProgressWriter(progress_path)  # for the launcher's view (sim/progress.py)

@@ -28,3 +28,23 @@ def test_no_progress_or_an_unreadable_one_reads_as_none(tmp_path):
     assert read_progress(tmp_path / "progress.json") is None
     ProgressWriter(None).maybe(0, 1, np.zeros((1, 2)), lambda: 1, 1, 0)  # no path: nothing written
     assert not list(tmp_path.glob("*.part"))
+
+
+def test_the_launchers_bar_shows_the_metrics_and_survives_positions_it_cannot_judge(tmp_path):
+    from deploy.launch import LiveView
+    from sim.scenario import Scenario
+    from sim.spec import RunSpec
+
+    path = tmp_path / "progress.json"
+    view = LiveView(RunSpec(Scenario(4, 2), 10, "p.pt"), path)
+    view.poll()  # no progress yet: no bar
+    assert view.bar is None
+    apart = np.array([[0.0, 0.0], [0.5, 0.0], [20.0, 0.0], [20.5, 0.0]])  # two pairs, far apart
+    ProgressWriter(path).maybe(4, 10, apart, lambda: 4, 3, 2)
+    view.poll()
+    shown = view.bar.postfix
+    assert view.bar.n == 5 and "alive=4/4" in shown and "commanding=3/4" in shown
+    assert "missed=2" in shown and "components=" in shown and "success=" in shown
+    ProgressWriter(path).maybe(9, 10, np.zeros((3, 2)), lambda: 4, 4, 2)  # 3 robots of 4
+    view.close()  # the metrics fail on it: the bar still moves, without them
+    assert view.bar.n == 10 and "components=" not in view.bar.postfix
