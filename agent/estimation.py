@@ -14,6 +14,9 @@ import numpy as np
 from agent.errors import ConfigError
 
 ESTIMATORS = ("measured", "kalman")
+# A gap of more frames than this (5 s at 20 Hz) restarts the filter at the next position: a
+# constant velocity coasted that long says nothing about the robot any more.
+MAX_COAST_FRAMES = 100
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,19 @@ class VelocityEstimator:
         if pos is not None:
             self.kf.update(pos)
         return self.kf.x[: self.dim].copy(), self.kf.x[self.dim :].copy()
+
+    def coast(self, frames: int) -> None:
+        """The frames that never came (a mocap dropout, a stalled link) between the last
+        position and the next: a predict alone for each, so that the next position is judged
+        against where the robot should be by then and not read as one period's motion. A gap
+        longer than MAX_COAST_FRAMES restarts the filter instead."""
+        if not self.started or frames <= 0:
+            return
+        if frames > MAX_COAST_FRAMES:
+            self.started = False
+            return
+        for _ in range(frames):
+            self.kf.predict()
 
     @property
     def velocity_sigma(self) -> np.ndarray:

@@ -401,9 +401,12 @@ class LockstepAgent:
 
     def _estimate(self, pose: msg.Mocap) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity from a pose: as measured, or from the Kalman filter (velocity
-        and a smoothed position from positions); a pose without velocity keeps the last one."""
+        and a smoothed position from positions; the ticks without a pose since the last one are
+        predicts alone); a pose without velocity keeps the last one."""
         pos, vel = pose.pos, pose.vel
         if self.kalman is not None:
+            if self.last_pose_tick >= 0:  # the frames missed since the last pose: coast them
+                self.kalman.coast(pose.header.tick - self.last_pose_tick - 1)
             pos, vel = self.kalman.step(pose.pos)
         elif vel is None:
             vel = self.vel_est

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agent.errors import ConfigError
-from agent.estimation import KalmanParams, VelocityEstimator
+from agent.estimation import MAX_COAST_FRAMES, KalmanParams, VelocityEstimator
 
 
 def test_estimates_a_constant_velocity_from_noisy_positions():
@@ -35,3 +35,25 @@ def test_nothing_before_the_first_frame_and_bad_settings_are_refused():
         KalmanParams(pos_noise_m=0.0)
     with pytest.raises(ConfigError, match="dt_s"):
         VelocityEstimator(2, 0.0)
+
+
+def test_a_gap_of_missing_frames_is_coasted_not_read_as_one_periods_motion():
+    """2 m/s along x, 10 frames, then 5 frames lost: coasted, the next position agrees with
+    the estimate; read as one period's motion it would give 7.8 m/s."""
+    coasted, naive = VelocityEstimator(2, 0.05), VelocityEstimator(2, 0.05)
+    for t in range(10):
+        for est in (coasted, naive):
+            est.step(np.array([0.1 * t, 0.0]))
+    coasted.coast(5)
+    assert coasted.step(np.array([1.5, 0.0]))[1][0] == pytest.approx(2.0, abs=0.05)
+    assert naive.step(np.array([1.5, 0.0]))[1][0] > 5.0
+
+
+def test_a_gap_too_long_to_coast_restarts_the_filter():
+    est = VelocityEstimator(2, 0.05)
+    for t in range(10):
+        est.step(np.array([0.1 * t, 0.0]))
+    est.coast(MAX_COAST_FRAMES + 1)
+    pos, vel = est.step(np.array([50.0, 1.0]))  # started again where the robot is now
+    np.testing.assert_allclose(pos, [50.0, 1.0])
+    np.testing.assert_allclose(vel, [0.0, 0.0])

@@ -20,11 +20,13 @@ from agent.transport import ZenohSettings, free_tcp_port, open_session
 
 
 @contextlib.contextmanager
-def _agent_on_loopback(loop, keys: Keys, listen: dict, max_ticks: int, dt_s: float = 0.05):
+def _agent_on_loopback(
+    loop, keys: Keys, listen: dict, max_ticks: int, dt_s: float = 0.05, **settings
+):
     """Robot 0's agent on a loopback router, its loop running on a thread, beside a world
     session that hears `listen` ({topic: callback}, robot 0's topics). Yields `send(t, vel)`
-    (robot 0's pose of tick t and an empty bundle) and the loop's thread; on the way out the
-    loop is stopped, joined and closed."""
+    (robot 0's pose of tick t, at x = 0.1 t, and an empty bundle) and the loop's thread; on the
+    way out the loop is stopped, joined and closed. settings: more LoopSettings."""
     port = free_tcp_port()
     pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
     with (
@@ -37,7 +39,9 @@ def _agent_on_loopback(loop, keys: Keys, listen: dict, max_ticks: int, dt_s: flo
         mocap = world.declare_publisher(keys.robot("mocap", 0))
         rx = world.declare_publisher(keys.robot("rx", 0))
         core = AgentCore(0, 0, 5, pol, 5.0, 10.0, 12.0)
-        agent = loop(core, onboard, keys, LoopSettings(dt_s=dt_s, wait_s=2.0, rate_hz=1 / dt_s))
+        agent = loop(
+            core, onboard, keys, LoopSettings(dt_s=dt_s, wait_s=2.0, rate_hz=1 / dt_s, **settings)
+        )
         runner = threading.Thread(target=agent.run, kwargs={"max_ticks": max_ticks}, daemon=True)
         runner.start()
         time.sleep(0.5)  # let the subscriptions reach the router
@@ -104,6 +108,28 @@ def test_the_round_messages_are_never_dropped(loop):
     assert not runner.is_alive()
     for kind, qos in heard.items():
         assert qos and all(cc == zenoh.CongestionControl.BLOCK for cc in qos), kind
+
+
+@pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
+def test_the_kalman_filter_coasts_over_the_ticks_a_mocap_dropout_lost(loop):
+    """Positions only, 2 m/s along x; ticks 10-14 never come. The broadcast velocity at tick
+    15 stays 2 m/s: the filter predicted over the lost ticks (read as one period's motion,
+    the jump gives 7.8 m/s)."""
+    told: dict[int, np.ndarray] = {}
+
+    def on_tx(sample):
+        tx, _ = m.decode(bytes(sample.payload.to_bytes()), "tx", sender=0, dim=2)
+        told[tx.header.tick] = tx.vel
+
+    listen = {"tx": on_tx}
+    with _agent_on_loopback(loop, Keys("kf"), listen, 20, estimator="kalman") as (send, _):
+        for t in [*range(10), 15, 16]:
+            send(t, None)
+            assert _wait(lambda t=t: t in told)
+    assert told[9][0] == pytest.approx(2.0, abs=0.05)
+    assert told[15][0] == pytest.approx(2.0, abs=0.05) and told[16][0] == pytest.approx(
+        2.0, abs=0.05
+    )
 
 
 @pytest.mark.parametrize(
