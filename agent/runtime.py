@@ -8,6 +8,7 @@ than `watchdog_ticks` control periods makes it command braking and report it on 
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from dataclasses import dataclass
@@ -908,11 +909,16 @@ class LatestBySender:
     server: commands; radio: tx). The callback only stores (and wakes a waiting loop once its
     count is reached)."""
 
-    def __init__(self, keys: Keys, topic: str, signer=None, strip: bool = True) -> None:
+    def __init__(
+        self, keys: Keys, topic: str, signer=None, strip: bool = True, history: int = 0
+    ) -> None:
         self.keys, self.topic, self.signer, self.strip = keys, topic, signer, strip
         self.lock = threading.Lock()
         self.cond = threading.Condition(self.lock)
         self.latest: dict[int, tuple[float, bytes]] = {}
+        # history > 0: each sender's last `history` payloads too, for a delay (fresh's hold_s)
+        self.history = history
+        self.recent: dict[int, collections.deque] = {}
         self.dropped = 0
         self._since, self._want, self._count = 0.0, 0, 0  # of the loop's current wait
 
@@ -929,7 +935,9 @@ class LatestBySender:
         now = time.monotonic()
         with self.cond:
             before = self.latest.get(sender)
-            self.latest[sender] = (now, body if self.strip else raw)
+            self.latest[sender] = item = (now, body if self.strip else raw)
+            if self.history:
+                self.recent.setdefault(sender, collections.deque(maxlen=self.history)).append(item)
             if self._want and (before is None or before[0] < self._since):
                 self._count += 1  # a sender heard for the first time since the wait began
                 if self._count >= self._want:
@@ -950,6 +958,11 @@ class LatestBySender:
             self._want = 0
             return self._count >= count
 
+    def newest_since(self, since: float) -> float:
+        """When the newest payload that came after `since` arrived (`since` if none did)."""
+        with self.lock:
+            return max((at for at, _ in self.latest.values() if at >= since), default=since)
+
     def not_silent(self, senders: set[int], silent_s: float) -> set[int]:
         """The senders of `senders` heard within the last silent_s seconds, or never heard
         yet (a run's start): the ones worth waiting for. As in lockstep (TickInbox.wait_all),
@@ -960,9 +973,21 @@ class LatestBySender:
             latest = self.latest
             return {s for s in senders if s not in latest or latest[s][0] >= quiet_since}
 
-    def fresh(self, max_age_s: float) -> dict[int, bytes]:
-        """The payloads that arrived within the last max_age_s seconds."""
-        return {k: p for k, (_, p) in self.fresh_items(max_age_s).items()}
+    def fresh(self, max_age_s: float, hold_s: float = 0.0) -> dict[int, bytes]:
+        """The payloads that arrived within the last max_age_s seconds. hold_s > 0 (a delay;
+        needs `history`): each sender's newest payload that arrived at least hold_s ago."""
+        if hold_s <= 0:
+            return {k: p for k, (_, p) in self.fresh_items(max_age_s).items()}
+        now = time.monotonic()
+        held = {}
+        with self.lock:
+            for sender, items in self.recent.items():
+                for at, payload in reversed(items):
+                    if at <= now - hold_s:
+                        if now - at <= max_age_s:
+                            held[sender] = payload
+                        break
+        return held
 
     def fresh_items(self, max_age_s: float) -> dict[int, tuple[float, bytes]]:
         """(arrival time, payload) of each sender heard within the last max_age_s seconds."""

@@ -144,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
         " overrides the swarm file's network.mode",
     )
     la.add_argument("--radio-delay", type=int, default=0, help="radio delay [ticks]")
+    la.add_argument(
+        "--radio-delay-ms",
+        type=float,
+        default=0.0,
+        help="radio delay [ms]: realtime, each tx held that long; lockstep, rounded up to ticks",
+    )
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
     la.add_argument("--estimator", choices=["measured", "kalman"], default="measured")
     la.add_argument("--mocap-noise", type=float, default=0.0, help="mocap noise, 1 sigma [m]")
@@ -355,7 +361,8 @@ def run_eval(args: argparse.Namespace) -> int:
 # Flags of `launch` that a swarm file replaces; they cannot be given with --config.
 RUN_FLAGS = [
     *("task", "dim", "robots", "groups", "radius", "d_same", "d_diff", "seed", "inits"),
-    *("ticks", "policy", "wait", "radio", "radio_delay", "radio_loss", "estimator"),
+    *("ticks", "policy", "wait", "radio", "radio_delay", "radio_delay_ms", "radio_loss"),
+    "estimator",
     *("mocap_noise", "clock", "rate", "key_file"),
 ]
 
@@ -402,6 +409,7 @@ def run_launch(args: argparse.Namespace) -> int:
             wait_s=args.wait,
             radio=args.radio,
             radio_delay_ticks=args.radio_delay,
+            radio_delay_ms=args.radio_delay_ms,
             radio_loss=args.radio_loss,
             estimator=args.estimator,
             mocap_noise_m=args.mocap_noise,

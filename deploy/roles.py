@@ -120,12 +120,13 @@ def run_radio(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
             keys,
             sc.n_robots,
             sc.radius_m,
-            spec.radio_delay_ticks,
+            spec.delay_in_ticks if spec.clock == "lockstep" else 0,
             spec.radio_loss,
             spec.radio_seed,
             realtime=spec.clock == "realtime",
             signer=_signer(spec),
             plan=_live_plan(spec, session, keys),
+            delay_s=spec.radio_delay_ms / 1e3 if spec.clock == "realtime" else 0.0,
         )
 
     radios = []

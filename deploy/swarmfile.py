@@ -7,7 +7,7 @@ mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
     [policy]  file                      (default: the shipped policy of the dimension)
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
               rt_priority (SCHED_FIFO for every process of the run, 1..98; 0: off)
-    [radio]   mode ("radio" | "direct"), delay_ticks, loss, seed, max_peer_age_ticks
+    [radio]   mode ("radio" | "direct"), delay_ticks or delay_ms, loss, seed, max_peer_age_ticks
     [mocap]   noise_m, estimator ("measured" | "kalman")
     [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
               the radio, router in direct mode)
@@ -52,6 +52,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
     "radio": {
         "mode": (str,),
         "delay_ticks": (int,),
+        "delay_ms": _NUMBER,
         "loss": _NUMBER,
         "seed": (int,),
         "max_peer_age_ticks": (int,),
@@ -154,6 +155,7 @@ def load_spec(path: Path):
         faults=tuple(faults),
         radio=radio.get("mode", "radio"),
         radio_delay_ticks=radio.get("delay_ticks", 0),
+        radio_delay_ms=float(radio.get("delay_ms", 0.0)),
         radio_loss=float(radio.get("loss", 0.0)),
         radio_seed=radio.get("seed", 0),
         max_peer_age_ticks=radio.get("max_peer_age_ticks", 3),

@@ -5,6 +5,9 @@ agent i one bundle `rx/<i>` with the raw tx payloads of the peers j with ‖r_i 
 With a delay of d ticks the bundle of tick t carries the tx of tick t − d (range still judged
 at t, when the message arrives); with a loss rate p each delivery j -> i is dropped with
 probability p, independently (seeded).
+
+Realtime: on each truth, a bundle per agent of its in-range peers' newest tx; with a delay of
+d ms, each peer's newest tx that arrived at least d ms before.
 """
 
 from __future__ import annotations
@@ -30,6 +33,12 @@ REALTIME_WINDOW = 0.7
 # is not waited for until it is heard again, so a frozen robot does not hold every bundle back to
 # the window's end.
 REALTIME_SILENT_PERIODS = 1.5
+# Realtime with a delay: the tx kept per sender to find the newest one old enough (a delay is
+# below max_peer_age_ticks periods, and an agent broadcasts once a period).
+REALTIME_HISTORY = 32
+# With a delay, the bundles of a pose go out when its tx are delay_s old, but no later than
+# this much of a period after the pose: a tx older by then waits for the next pose's bundles.
+REALTIME_DELAY_WINDOW = 0.95
 
 
 class Radio:
@@ -45,14 +54,18 @@ class Radio:
         realtime: bool = False,
         signer: msg.Signer | None = None,
         plan: Plan | None = None,
+        delay_s: float = 0.0,
     ):
         self.signer, self.plan = signer, plan or Plan()
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
         self.delay_ticks, self.loss = delay_ticks, loss
+        self.delay_s = delay_s  # realtime: each tx held this long before a bundle carries it
         self.rng = np.random.default_rng(seed)
         self.tx = TickInbox()  # lockstep: tx by tick
-        # realtime: the newest tx of each sender. Both keep each tx as its sender signed it.
-        self.latest = LatestBySender(keys, "tx", signer, strip=False)
+        # realtime: the newest tx of each sender (with a delay, its last REALTIME_HISTORY).
+        # Both keep each tx as its sender signed it.
+        history = REALTIME_HISTORY if delay_s > 0 else 0
+        self.latest = LatestBySender(keys, "tx", signer, strip=False, history=history)
         on_tx = self.latest.on_sample if realtime else self.tx.callback(keys, "tx", signer, False)
         self.truth = TickInbox()
         self.subs = [
@@ -94,19 +107,26 @@ class Radio:
     def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
         """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
         max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
-        arrived or REALTIME_WINDOW of a period has passed. No added delay: the network's own is
-        the delay."""
+        arrived or REALTIME_WINDOW of a period has passed. With delay_s, each peer's newest tx
+        that arrived at least delay_s before, sent once this pose's tx are that old (or at
+        REALTIME_DELAY_WINDOW of a period); without, the network's own is the delay."""
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=60.0):
             arrived = time.monotonic()
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is not None:
+                # This pose's tx are those since it was sent (the sim server's stamp: the same
+                # machine's monotonic clock), also those that came before this loop took it.
+                sent = min(arrived, truth.header.stamp_s)
                 live = self.live.expected(set(range(self.n)))
                 speaking = self.latest.not_silent(live, REALTIME_SILENT_PERIODS * period)
-                if not self.latest.wait_count_since(
-                    arrived, len(speaking), REALTIME_WINDOW * period
-                ):
+                if not self.latest.wait_count_since(sent, len(speaking), REALTIME_WINDOW * period):
                     self.waited_out += 1
-                self._deliver(t, truth, self.latest.fresh(max_age_s))
+                if self.delay_s > 0:  # hand on this pose's tx once they are delay_s old
+                    due = self.latest.newest_since(sent) + self.delay_s
+                    due = min(due, sent + REALTIME_DELAY_WINDOW * period)
+                    if self.stop.wait(max(0.0, due - time.monotonic())):
+                        return
+                self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=self.delay_s))
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
         """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,6 +41,9 @@ class RunSpec:
     # (no radio: agents subscribe to every tx and keep the peers within R themselves).
     radio: str = "radio"
     radio_delay_ticks: int = 0  # a tx of tick t reaches its receivers at tick t + delay
+    # Or the delay in ms: realtime, each tx is held that long before a bundle may carry it;
+    # lockstep, it is rounded up to whole ticks (a message can only arrive at a tick).
+    radio_delay_ms: float = 0.0
     radio_loss: float = 0.0  # each delivery (sender -> receiver, per tick) lost with this rate
     radio_seed: int = 0
     max_peer_age_ticks: int = 3  # an agent drops peer messages older than this
@@ -73,19 +77,35 @@ class RunSpec:
                     f" the scenario has {self.scenario.dt_s:g}"
                 )
             if self.radio_delay_ticks:
-                raise ConfigError("radio: delay_ticks is lockstep only (realtime has its own)")
+                raise ConfigError("radio: delay_ticks is lockstep only; in realtime give delay_ms")
         if self.radio not in RADIO_MODES:
             raise ConfigError(f"radio: mode {self.radio!r} (choose from {', '.join(RADIO_MODES)})")
         if not isinstance(self.radio_delay_ticks, int) or self.radio_delay_ticks < 0:
             raise ConfigError(f"radio: delay_ticks {self.radio_delay_ticks!r} must be ≥ 0")
+        ms = self.radio_delay_ms
+        if isinstance(ms, bool) or not isinstance(ms, int | float) or not 0.0 <= ms < math.inf:
+            raise ConfigError(f"radio: delay_ms {ms!r} must be a number ≥ 0")
+        if ms and self.radio_delay_ticks:
+            raise ConfigError("radio: give delay_ticks or delay_ms, not both")
         if not 0.0 <= self.radio_loss < 1.0:
             raise ConfigError(f"radio: loss {self.radio_loss!r} must lie in [0, 1)")
-        if self.radio == "direct" and (self.radio_delay_ticks or self.radio_loss):
+        if self.radio == "direct" and (self.radio_delay_ticks or ms or self.radio_loss):
             raise ConfigError("radio: delay and loss need the radio process (mode 'radio')")
-        if self.radio_delay_ticks > self.max_peer_age_ticks:
+        if self.clock == "lockstep" and self.delay_in_ticks > self.max_peer_age_ticks:
+            given = (
+                f"delay_ms {ms:g} ({self.delay_in_ticks} ticks)"
+                if ms
+                else f"delay_ticks {self.radio_delay_ticks}"
+            )
             raise ConfigError(
-                f"radio: delay_ticks {self.radio_delay_ticks} exceeds max_peer_age_ticks"
-                f" {self.max_peer_age_ticks}: every message would be dropped as too old"
+                f"radio: {given} exceeds max_peer_age_ticks {self.max_peer_age_ticks}: every"
+                " message would be dropped as too old"
+            )
+        if self.clock == "realtime" and ms >= 1e3 * self.max_peer_age_ticks / self.rate_hz:
+            raise ConfigError(
+                f"radio: delay_ms {ms:g} is not below max_peer_age_ticks"
+                f" {self.max_peer_age_ticks} periods at {self.rate_hz:g} Hz: every message would"
+                " be dropped as too old"
             )
         if self.estimator not in ESTIMATORS:
             raise ConfigError(
@@ -107,6 +127,13 @@ class RunSpec:
                 " each other, which takes the router (network mode 'router')"
             )
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
+
+    @property
+    def delay_in_ticks(self) -> int:
+        """Lockstep: the radio's delay in ticks, delay_ms rounded up to whole ticks."""
+        if not self.radio_delay_ms:
+            return self.radio_delay_ticks
+        return math.ceil(self.radio_delay_ms / (1e3 * self.scenario.dt_s) - 1e-9)
 
     def initial_positions(self) -> np.ndarray:
         """(N, D) initial positions of this run."""

@@ -392,3 +392,15 @@ def test_realtime_waits_only_for_the_senders_heard_lately():
     assert latest.not_silent({0, 1, 2, 3}, 0.2) == {0, 1, 3}  # 2 silent, 3 never heard
     assert latest.wait_count_since(since, 2, 5.0) is True  # at once: 0 and 1 have sent
     assert latest.wait_count_since(since, 3, 0.1) is False  # the time ran out
+
+
+def test_a_realtime_delay_hands_on_each_senders_newest_tx_old_enough():
+    keys = Keys("t")
+    latest = runtime.LatestBySender(keys, "tx", history=8)
+    latest.on_sample(_Sample(keys.robot("tx", 0), b"first"))
+    time.sleep(0.3)
+    latest.on_sample(_Sample(keys.robot("tx", 0), b"second"))
+    latest.on_sample(_Sample(keys.robot("tx", 1), b"new"))
+    assert latest.fresh(5.0) == {0: b"second", 1: b"new"}  # no delay: the newest
+    assert latest.fresh(5.0, hold_s=0.2) == {0: b"first"}  # 1's only tx is too new yet
+    assert latest.fresh(0.1, hold_s=0.2) == {}  # and 0's first is too old to count

@@ -74,6 +74,23 @@ robots = [3, 7]
         ("schema = 1\n[swarm]\nrobots = 5\n[radios]\nloss = 0.1", "unknown section [radios]"),
         ("schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay = 1", "unknown key radio.delay"),
         ("schema = 1\n[swarm]\nrobots = 5\n[radio]\nloss = 1.5", "loss 1.5 must lie in"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay_ms = -5", "delay_ms -5.0 must be"),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay_ms = 30\ndelay_ticks = 1",
+            "give delay_ticks or delay_ms, not both",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay_ms = 200",
+            "delay_ms 200 (4 ticks) exceeds max_peer_age_ticks 3",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[radio]\ndelay_ms = 150",
+            "delay_ms 150 is not below max_peer_age_ticks 3 periods at 20 Hz",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[radio]\ndelay_ticks = 1",
+            "delay_ticks is lockstep only; in realtime give delay_ms",
+        ),
         ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'fast'", "clock.mode = 'fast'"),
         ("schema = 1\n[swarm]\nrobots = 5\n[mocap]\nestimator = 'ekf'", "estimator: 'ekf'"),
         ("schema = 1\n[swarm]\nrobots = 5\n[clock]\nrt_priority = 100", "rt_priority 100"),
@@ -101,3 +118,10 @@ def test_a_bad_swarm_file_is_refused_naming_the_field(tmp_path, text, message):
 def test_a_missing_swarm_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         load_spec(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(("delay_ms", "ticks"), [(0, 0), (30, 1), (50, 1), (50.1, 2), (100, 2)])
+def test_a_delay_in_ms_is_rounded_up_to_whole_ticks_in_lockstep(tmp_path, delay_ms, ticks):
+    text = f"schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay_ms = {delay_ms}"
+    spec = load_spec(write(tmp_path, text))  # a tick of 50 ms
+    assert spec.scenario.dt_s == 0.05 and spec.delay_in_ticks == ticks
