@@ -7,7 +7,8 @@ at t, when the message arrives); with a loss rate p each delivery j -> i is drop
 probability p, independently (seeded).
 
 Realtime: on each truth, a bundle per agent of its in-range peers' newest tx; with a delay of
-d ms, each peer's newest tx that arrived at least d ms before.
+d ms (or a radio_delay fault of k ticks: k periods), each peer's newest tx that arrived at
+least that long before.
 """
 
 from __future__ import annotations
@@ -62,9 +63,9 @@ class Radio:
         self.delay_s = delay_s  # realtime: each tx held this long before a bundle carries it
         self.rng = np.random.default_rng(seed)
         self.tx = TickInbox()  # lockstep: tx by tick
-        # realtime: the newest tx of each sender (with a delay, its last REALTIME_HISTORY).
-        # Both keep each tx as its sender signed it.
-        history = REALTIME_HISTORY if delay_s > 0 else 0
+        # realtime: the newest tx of each sender, and its last REALTIME_HISTORY for a delay
+        # (delay_s, or a radio_delay fault). Both keep each tx as its sender signed it.
+        history = REALTIME_HISTORY if realtime else 0
         self.latest = LatestBySender(keys, "tx", signer, strip=False, history=history)
         on_tx = self.latest.on_sample if realtime else self.tx.callback(keys, "tx", signer, False)
         self.truth = TickInbox()
@@ -121,12 +122,14 @@ class Radio:
                 speaking = self.latest.not_silent(live, REALTIME_SILENT_PERIODS * period)
                 if not self.latest.wait_count_since(sent, len(speaking), REALTIME_WINDOW * period):
                     self.waited_out += 1
-                if self.delay_s > 0:  # hand on this pose's tx once they are delay_s old
-                    due = self.latest.newest_since(sent) + self.delay_s
+                # The delay: delay_s, or a radio_delay fault's ticks as periods.
+                hold_s = max(self.delay_s, self.plan.delay_ticks(t, 0) * period)
+                if hold_s > 0:  # hand on this pose's tx once they are hold_s old
+                    due = self.latest.newest_since(sent) + hold_s
                     due = min(due, sent + REALTIME_DELAY_WINDOW * period)
                     if self.stop.wait(max(0.0, due - time.monotonic())):
                         return
-                self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=self.delay_s))
+                self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=hold_s))
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
         """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)."""

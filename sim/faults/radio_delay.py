@@ -1,7 +1,8 @@
 """radio_delay: every delivery arrives `ticks` ticks late: the bundle of tick t carries the tx
 of tick t − ticks (range still judged at t, when it arrives). A radio with a long queue.
 
-Applied by the radio (lockstep; in realtime the network's own delay is the delay).
+Applied by the radio, in both clocks: in realtime, `ticks` periods (each tx is held that long
+before a bundle carries it, as with the run's delay_ms).
 """
 
 from __future__ import annotations

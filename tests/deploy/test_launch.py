@@ -328,20 +328,27 @@ def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
 
-def test_a_realtime_radio_delay_in_ms_ages_the_peer_messages(tmp_path):
-    """A 60 ms delay at 20 Hz: each tx reaches the peers after their next pose, so it is used
-    a period later than without (peer age p50 about 100 ms against 49 measured without; 30 ms
-    changed nothing, the tx still came before the next pose), and the swarm still segregates."""
+@pytest.mark.parametrize(
+    "delay",
+    [
+        {"radio_delay_ms": 60.0},
+        {"faults": ({"kind": "radio_delay", "at_tick": 0, "until_tick": 300, "ticks": 1},)},
+    ],
+    ids=["delay_ms", "fault"],
+)
+def test_a_realtime_radio_delay_ages_the_peer_messages(tmp_path, delay):
+    """A 60 ms delay at 20 Hz (or a radio_delay fault of 1 tick: 50 ms): each tx reaches the
+    peers after their next pose, so it is used a period later than without (peer age p50
+    about 100 ms against 49 measured without; 30 ms changed nothing, the tx still came before
+    the next pose), and the swarm still segregates."""
     from dataclasses import replace
 
     sc = replace(Scenario(8, 2), dt_s=1 / 20)
-    spec = RunSpec(
-        sc, 300, str(policy_mod.shipped_path(2)), seed=4, clock="realtime", radio_delay_ms=60.0
-    )
+    spec = RunSpec(sc, 300, str(policy_mod.shipped_path(2)), seed=4, clock="realtime", **delay)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert 80.0 <= rt["peer_age_ms_p50"] <= 130.0 and rt["peer_age_ms_p99"] <= 150.0
-    assert res["result"]["config"]["radio"]["delay_ms"] == 60.0
+    assert res["result"]["config"]["radio"]["delay_ms"] == delay.get("radio_delay_ms", 0.0)
     assert res["result"]["summary"]["success_rate"] == 1.0
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
