@@ -958,10 +958,19 @@ class LatestBySender:
             self._want = 0
             return self._count >= count
 
-    def newest_since(self, since: float) -> float:
-        """When the newest payload that came after `since` arrived (`since` if none did)."""
+    def last_ripe(self, hold_s: float, until: float) -> float:
+        """With a delay of hold_s (needs `history`): the last moment up to `until` at which a
+        sender's newest deliverable payload changes, i.e. when a bundle sent by `until` is as
+        fresh as it can be (now, if none changes any more)."""
+        now = time.monotonic()
+        ripe = now
         with self.lock:
-            return max((at for at, _ in self.latest.values() if at >= since), default=since)
+            for items in self.recent.values():
+                for at, _ in reversed(items):
+                    if at + hold_s <= until:
+                        ripe = max(ripe, at + hold_s)
+                        break
+        return ripe
 
     def not_silent(self, senders: set[int], silent_s: float) -> set[int]:
         """The senders of `senders` heard within the last silent_s seconds, or never heard

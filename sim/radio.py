@@ -37,8 +37,9 @@ REALTIME_SILENT_PERIODS = 1.5
 # Realtime with a delay: the tx kept per sender to find the newest one old enough (a delay is
 # below max_peer_age_ticks periods, and an agent broadcasts once a period).
 REALTIME_HISTORY = 32
-# With a delay, the bundles of a pose go out when its tx are delay_s old, but no later than
-# this much of a period after the pose: a tx older by then waits for the next pose's bundles.
+# With a delay, a pose's bundles go out once the freshest tx they can carry have been held
+# long enough, but no later than this much of a period after the pose: a tx that ripens later
+# waits for the next pose's bundles.
 REALTIME_DELAY_WINDOW = 0.95
 
 
@@ -109,7 +110,7 @@ class Radio:
         """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
         max_age_s old) of the peers in range, sent once the live agents' tx of that pose have
         arrived or REALTIME_WINDOW of a period has passed. With delay_s, each peer's newest tx
-        that arrived at least delay_s before, sent once this pose's tx are that old (or at
+        that arrived at least delay_s before, sent once the freshest of those are ripe (by
         REALTIME_DELAY_WINDOW of a period); without, the network's own is the delay."""
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=60.0):
             arrived = time.monotonic()
@@ -124,9 +125,8 @@ class Radio:
                     self.waited_out += 1
                 # The delay: delay_s, or a radio_delay fault's ticks as periods.
                 hold_s = max(self.delay_s, self.plan.delay_ticks(t, 0) * period)
-                if hold_s > 0:  # hand on this pose's tx once they are hold_s old
-                    due = self.latest.newest_since(sent) + hold_s
-                    due = min(due, sent + REALTIME_DELAY_WINDOW * period)
+                if hold_s > 0:  # wait until the freshest tx this pose's bundles can carry are ripe
+                    due = self.latest.last_ripe(hold_s, sent + REALTIME_DELAY_WINDOW * period)
                     if self.stop.wait(max(0.0, due - time.monotonic())):
                         return
                 self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=hold_s))

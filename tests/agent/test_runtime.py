@@ -404,3 +404,19 @@ def test_a_realtime_delay_hands_on_each_senders_newest_tx_old_enough():
     assert latest.fresh(5.0) == {0: b"second", 1: b"new"}  # no delay: the newest
     assert latest.fresh(5.0, hold_s=0.2) == {0: b"first"}  # 1's only tx is too new yet
     assert latest.fresh(0.1, hold_s=0.2) == {}  # and 0's first is too old to count
+
+
+def test_a_delayed_bundle_waits_for_the_freshest_tx_that_ripen_in_its_window():
+    keys = Keys("t")
+    latest = runtime.LatestBySender(keys, "tx", history=8)
+    first = time.monotonic()
+    latest.on_sample(_Sample(keys.robot("tx", 0), b"a"))
+    time.sleep(0.2)
+    second = time.monotonic()
+    latest.on_sample(_Sample(keys.robot("tx", 0), b"b"))
+    # b ripens 0.3 s after it came, within a window to 2 s from now: wait for it
+    assert latest.last_ripe(0.3, time.monotonic() + 2.0) == pytest.approx(second + 0.3, abs=0.05)
+    # a window that closes before b ripens: a's ripening is the last worth waiting for
+    assert latest.last_ripe(0.3, first + 0.45) == pytest.approx(first + 0.3, abs=0.05)
+    # nothing ripens in the window any more: now
+    assert latest.last_ripe(0.0, first) == pytest.approx(time.monotonic(), abs=0.05)
