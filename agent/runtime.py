@@ -962,15 +962,20 @@ class LatestBySender:
         """With a delay of hold_s (needs `history`): the last moment up to `until` at which a
         sender's newest deliverable payload changes, i.e. when a bundle sent by `until` is as
         fresh as it can be (now, if none changes any more)."""
-        now = time.monotonic()
-        ripe = now
+        ripe = [at + hold_s for at, _ in self._newest_by(until - hold_s).values()]
+        return max([time.monotonic(), *ripe])
+
+    def _newest_by(self, arrived_by: float) -> dict[int, tuple[float, bytes]]:
+        """(arrival time, payload) of each sender's newest payload that arrived by
+        `arrived_by` (needs `history`)."""
+        newest = {}
         with self.lock:
-            for items in self.recent.values():
-                for at, _ in reversed(items):
-                    if at + hold_s <= until:
-                        ripe = max(ripe, at + hold_s)
+            for sender, items in self.recent.items():
+                for item in reversed(items):
+                    if item[0] <= arrived_by:
+                        newest[sender] = item
                         break
-        return ripe
+        return newest
 
     def not_silent(self, senders: set[int], silent_s: float) -> set[int]:
         """The senders of `senders` heard within the last silent_s seconds, or never heard
@@ -988,15 +993,8 @@ class LatestBySender:
         if hold_s <= 0:
             return {k: p for k, (_, p) in self.fresh_items(max_age_s).items()}
         now = time.monotonic()
-        held = {}
-        with self.lock:
-            for sender, items in self.recent.items():
-                for at, payload in reversed(items):
-                    if at <= now - hold_s:
-                        if now - at <= max_age_s:
-                            held[sender] = payload
-                        break
-        return held
+        held = self._newest_by(now - hold_s).items()
+        return {sender: p for sender, (at, p) in held if now - at <= max_age_s}
 
     def fresh_items(self, max_age_s: float) -> dict[int, tuple[float, bytes]]:
         """(arrival time, payload) of each sender heard within the last max_age_s seconds."""
