@@ -338,13 +338,6 @@ def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it(loop):
     assert [str(e) for e in errors] == ["step: a broken policy"]
 
 
-class _Sample:
-    """What a TickInbox callback reads of a Zenoh sample: its key and its payload."""
-
-    def __init__(self, key: str, payload: bytes):
-        self.key_expr, self.payload = key, zenoh.ZBytes(payload)
-
-
 def _command(keys: Keys, robot: int, tick: int) -> _Sample:
     header = m.Header(robot, tick, 0.0, tick + 1)
     return _Sample(keys.robot("cmd", robot), m.encode(m.Cmd(header, np.zeros(2))))
