@@ -39,6 +39,15 @@ def spec12(ticks: int, **options) -> RunSpec:
     return RunSpec(Scenario(12, 3), ticks, str(policy_mod.shipped_path(2)), seed=3, **options)
 
 
+def realtime20(robots: int, groups: int, ticks: int, seed: int, **options) -> RunSpec:
+    """A realtime run at 20 Hz (dt 0.05 s) with the shipped 2D policy."""
+    from dataclasses import replace
+
+    sc = replace(Scenario(robots, groups), dt_s=1 / 20)
+    pol = str(policy_mod.shipped_path(2))
+    return RunSpec(sc, ticks, pol, seed=seed, clock="realtime", **options)
+
+
 class AgentLinks:
     """A launch's on_poll: the TCP sockets of each agent process, every 0.1 s of the run."""
 
@@ -152,15 +161,13 @@ def test_an_agent_that_crashes_is_reported_and_nothing_is_left(tmp_path):
     would). The run goes on without it, and the launch reports the agents' failure."""
     import signal
     import time
-    from dataclasses import replace
 
     import psutil
 
     # Realtime, so that the run lasts a known time: 10 s after its start-up. The start-up takes
     # 2 s on a quiet machine and over 6 s on a slow one, so the kill waits for all six agents to
     # have been up 4 s (a kill before robot 0 had joined made the sim server give up on it).
-    sc = replace(Scenario(6, 2), dt_s=1 / 20)
-    spec = RunSpec(sc, 200, str(policy_mod.shipped_path(2)), seed=5, clock="realtime")
+    spec = realtime20(6, 2, 200, seed=5)
     killed: list[int] = []
     all_up: list[float] = []
 
@@ -301,13 +308,10 @@ def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
 def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     """With the radio process, and in direct mode (each agent hears tx/* itself, as on a real
     network): both step with their peers' messages and segregate."""
-    from dataclasses import replace
 
-    sc = replace(Scenario(8, 2), dt_s=1 / 20)
-    pol = str(policy_mod.shipped_path(2))
     # Seed 4: the in-process rollout segregates by step 121 (seed 3 only by step 422, so a
     # 300-tick realtime run of it segregated or not by the luck of its timing).
-    spec = RunSpec(sc, 300, pol, seed=4, clock="realtime", radio=radio)
+    spec = realtime20(8, 2, 300, seed=4, radio=radio)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
@@ -341,10 +345,8 @@ def test_a_realtime_radio_delay_ages_the_peer_messages(tmp_path, delay):
     peers after their next pose, so it is used a period later than without (peer age p50
     about 100 ms against 49 measured without; 30 ms changed nothing, the tx still came before
     the next pose), and the swarm still segregates."""
-    from dataclasses import replace
 
-    sc = replace(Scenario(8, 2), dt_s=1 / 20)
-    spec = RunSpec(sc, 300, str(policy_mod.shipped_path(2)), seed=4, clock="realtime", **delay)
+    spec = realtime20(8, 2, 300, seed=4, **delay)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert 80.0 <= rt["peer_age_ms_p50"] <= 130.0 and rt["peer_age_ms_p99"] <= 150.0
@@ -429,15 +431,11 @@ def test_a_kill_asked_for_while_the_run_starts_is_honoured(tmp_path, clock):
     robot not seen dead has commanded (round 0 in lockstep). Without that, robot 7 kept
     commanding to the end of the run (measured in lockstep: its last command at tick 399 of
     400)."""
-    from dataclasses import replace
 
     answers: list = []
     inject = inject_live(answers, [["kill", "--robots", "7"]], delay_s=1.0)
-    if clock == "lockstep":
-        spec = spec12(400, wait_s=0.5)
-    else:  # 12 s at 20 Hz
-        sc = replace(Scenario(12, 3), dt_s=1 / 20)
-        spec = RunSpec(sc, 240, str(policy_mod.shipped_path(2)), seed=3, clock="realtime")
+    # Realtime: 12 s at 20 Hz.
+    spec = spec12(400, wait_s=0.5) if clock == "lockstep" else realtime20(12, 3, 240, seed=3)
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=inject)
     assert answers[1].returncode == 0, answers[1].stderr
     (kill,) = res["result"]["config"]["faults"]
@@ -496,16 +494,12 @@ def test_realtime_agents_freeze_and_restart_too(tmp_path):
     """The realtime loop honours freeze (silent, its watchdog quiet) and restart (a new
     process rejoins at the fault's end); the sim server counts each robot's missing commands,
     and the radio does not hold the others' bundles back for the frozen robot."""
-    from dataclasses import replace
 
     faults = (
         {"kind": "freeze", "at_tick": 60, "until_tick": 100, "robots": [1]},
         {"kind": "restart", "at_tick": 120, "until_tick": 150, "robots": [2]},
     )
-    sc = replace(Scenario(8, 2), dt_s=1 / 20)
-    spec = RunSpec(
-        sc, 240, str(policy_mod.shipped_path(2)), seed=3, clock="realtime", faults=faults
-    )
+    spec = realtime20(8, 2, 240, seed=3, faults=faults)
     res = launch(spec, tmp_path, progress=False, plots=False)
     missed = res["runtime"]["missed_by_robot"]
     # A command counts as missing once it is 3 periods old, and every robot may miss the first
