@@ -70,6 +70,39 @@ class LoopSettings:
 ANY_TICK = 2**62
 
 
+def warm_up(core: AgentCore) -> float:
+    """One made-up tick through an agent's code paths, with no I/O: a pose decoded, a tx
+    encoded, a bundle of it decoded, the step taken (with one peer and with none), a command
+    encoded; then the core is reset. Returns the seconds it took.
+
+    The first call of each costs milliseconds where the steady state costs microseconds (the
+    compiled step: 4 ms against 0.1 in a forked agent). A fork server that warms up once before
+    it forks gives its children warm code (their first step 0.5 ms); on a robot the agent warms
+    up before it announces itself. Without it, in realtime at 12-20 robots on 2 cores, 4-32
+    robots' first commands came after the next tick (a first step of 25-65 ms each, 12 alone);
+    with it none did (tests/deploy/test_launch.py)."""
+    started = time.monotonic()
+    dim, zero = core.dim, np.zeros(core.dim)
+    mocap = msg.Mocap(msg.Header(msg.COORDINATOR, 0, 0.0, 1), zero, np.full(dim, 0.1))
+    pose, _ = msg.decode(msg.encode(mocap), "mocap", sender=msg.COORDINATOR, dim=dim)
+    blocks, group_blocks = core.outgoing()
+    near = np.full(dim, 0.5 * core.d_same_m)  # a peer in range
+    peer = msg.Tx(
+        msg.Header(core.robot_id + 1, 0, 0.0, 1), core.group, near, zero, blocks, group_blocks
+    )
+    bundle = msg.Rx(msg.Header(msg.RADIO, 0, 0.0, 1), (msg.encode(peer),))
+    _, peers, drops = msg.decode_rx_batch(msg.encode(bundle), 0, *core.tx_shape)
+    if pose is None or peers is None or len(peers) != 1:  # the messages changed, not this
+        raise RuntimeError(f"warm-up: its made-up messages no longer decode ({drops})")
+    u = core.step(pose.pos, pose.vel, peers)
+    core.step(pose.pos, pose.vel, core.no_peers())
+    mine = msg.Tx(msg.Header(core.robot_id, 0, 0.0, 1), core.group, zero, zero, *core.outgoing())
+    msg.encode(mine)
+    msg.encode(msg.Cmd(msg.Header(core.robot_id, 0, 0.0, 2), u))
+    core.reset()
+    return time.monotonic() - started
+
+
 class _Latest:
     """Latest payload per tick, filled by a Zenoh callback, read by the callbacks that drive
     the loop (or, direct lockstep, waited for by the loop: wait_for)."""

@@ -173,6 +173,22 @@ def run_sim_server(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     return 0
 
 
+def _core(spec: RunSpec, robot: int, group: int, pol):
+    from agent.core import AgentCore
+
+    sc = spec.scenario
+    return AgentCore(robot, group, sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m)
+
+
+def _warm_up(spec: RunSpec, pol, robot: int = 0, group: int | None = None) -> None:
+    """An agent's code paths run once on made-up messages (agent.runtime.warm_up), so that its
+    first real tick costs what the others do."""
+    from agent.runtime import warm_up
+
+    group = int(spec.scenario.groups[robot]) if group is None else group
+    warm_up(_core(spec, robot, group, pol))
+
+
 def _agent_loop(
     spec: RunSpec,
     robot: int,
@@ -185,11 +201,10 @@ def _agent_loop(
     """The lockstep or realtime loop of one robot's agent, as the spec says. It follows the
     fault plan: silent while frozen, and its loop ends (halted_at) where a kill or restart
     fault takes it down; the loop's `plan` says which."""
-    from agent.core import AgentCore
     from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 
     sc = spec.scenario
-    core = AgentCore(robot, group, sc.n_groups, pol, sc.d_same_m, sc.d_diff_m, sc.radius_m)
+    core = _core(spec, robot, group, pol)
     realtime = spec.clock == "realtime"
     loop = RealtimeAgent if realtime else LockstepAgent
     settings = LoopSettings(
@@ -229,6 +244,7 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
 
     stop = _stop_event()
     pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
+    _warm_up(spec, pol, robot, group)  # before it announces itself
     priority.use_fifo(spec.rt_priority)  # before the session: Zenoh's threads inherit it
     with open_session(zenoh) as session:
         agent = _agent_loop(spec, robot, group, pol, session)
@@ -266,6 +282,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
 
     sc = spec.scenario
     pol = policy_mod.load(spec.policy, dim=sc.dim)
+    _warm_up(spec, pol)  # once, for every child
 
     def spawn(robot: int, start: int, live: list[dict]) -> tuple[int, int]:
         read_fd, write_fd = os.pipe()

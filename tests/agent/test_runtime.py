@@ -12,7 +12,7 @@ import zenoh
 from agent import messages as m
 from agent import policy as policy_mod
 from agent import runtime
-from agent.core import AgentCore
+from agent.core import AgentCore, Peer
 from agent.errors import ConfigError
 from agent.keys import Keys
 from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
@@ -413,3 +413,20 @@ def test_a_delayed_bundle_waits_for_the_freshest_tx_that_ripen_in_its_window():
     assert latest.last_ripe(0.3, first + 0.45) == pytest.approx(first + 0.3, abs=0.05)
     # nothing ripens in the window any more: now
     assert latest.last_ripe(0.0, first) == pytest.approx(time.monotonic(), abs=0.05)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_warm_up_leaves_the_agent_as_it_found_it(dim):
+    """An agent warmed up on made-up messages (as the fork server and a standalone agent do
+    before their first pose) then steps exactly as one that was not."""
+    pol = policy_mod.load(policy_mod.shipped_path(dim), dim=dim)
+    warmed, cold = (AgentCore(0, 1, 3, pol, 5.0, 10.0, 12.0) for _ in range(2))
+    assert runtime.warm_up(warmed) > 0.0
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        for a, b in zip(warmed.outgoing(), cold.outgoing(), strict=True):  # its broadcast
+            np.testing.assert_array_equal(a, b)
+        pos, vel = rng.normal(size=dim), rng.normal(size=dim)
+        peer = cold.outgoing()  # the peer echoes robot 0's blocks, the same on both sides
+        peers = [Peer(1, 2, pos + rng.normal(size=dim), np.zeros(dim), *peer)]
+        np.testing.assert_array_equal(warmed.step(pos, vel, peers), cold.step(pos, vel, peers))
