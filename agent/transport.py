@@ -1,9 +1,10 @@
 """Zenoh sessions for zenswarm processes: explicit endpoints, multicast scouting off.
 
-Tests and the local launcher run one router on `tcp/127.0.0.1:<free port>` and every process as
-a client of it (measured: one TCP link per process, 43 µs one-way). On a robot network the same
-code takes a Zenoh config file or explicit --connect / --listen endpoints. Open a session only
-after a fork, never before: a child does not inherit Zenoh's runtime threads.
+Tests and the local launcher link the processes of a run over `tcp/127.0.0.1:<free port>`
+endpoints only (deploy.launch: the sim server, coordinator and radio listen as hubs and each agent
+links to them, or every process is a client of one router). On a robot network the same code
+takes a Zenoh config file or explicit --connect / --listen endpoints. Open a session only after a
+fork, never before: a child does not inherit Zenoh's runtime threads.
 """
 
 from __future__ import annotations

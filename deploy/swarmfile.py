@@ -28,6 +28,8 @@ from agent.errors import ConfigError
 
 SWARM_SCHEMA = 1
 _NUMBER = (int, float)
+# What a field's types are called in the error (in TOML's words).
+_TOML_TYPES = {(int,): "an integer", _NUMBER: "a number", (str,): "a string"}
 # section -> key -> accepted types
 FIELDS: dict[str, dict[str, tuple]] = {
     "swarm": {
@@ -77,8 +79,8 @@ def _check(doc: dict, where: str) -> None:
             if types is None:
                 raise ConfigError(f"{where}: unknown key {section}.{key}")
             if isinstance(value, bool) or not isinstance(value, types):
-                names = " or ".join(t.__name__ for t in types)
-                raise ConfigError(f"{where}: {section}.{key} = {value!r} must be a {names}")
+                what = _TOML_TYPES[types]
+                raise ConfigError(f"{where}: {section}.{key} = {value!r} must be {what}")
 
 
 def load_spec(path: Path):

@@ -70,7 +70,9 @@ robots = [3, 7]
         ("[swarm]\nrobots = 5", "schema = None, expected 1"),
         ("schema = 2\n[swarm]\nrobots = 5", "schema = 2"),
         ("schema = 1\n[swarm]\ngroups = 2", "swarm.robots is missing"),
-        ("schema = 1\n[swarm]\nrobots = '5'", "swarm.robots = '5' must be a int"),
+        ("schema = 1\n[swarm]\nrobots = '5'", "swarm.robots = '5' must be an integer"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[params]\nd_same_m = 'x'", "= 'x' must be a number"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[policy]\nfile = 3", "file = 3 must be a string"),
         ("schema = 1\n[swarm]\nrobots = 5\n[radios]\nloss = 0.1", "unknown section [radios]"),
         ("schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay = 1", "unknown key radio.delay"),
         ("schema = 1\n[swarm]\nrobots = 5\n[radio]\nloss = 1.5", "loss 1.5 must lie in"),
@@ -125,3 +127,11 @@ def test_a_delay_in_ms_is_rounded_up_to_whole_ticks_in_lockstep(tmp_path, delay_
     text = f"schema = 1\n[swarm]\nrobots = 5\n[radio]\ndelay_ms = {delay_ms}"
     spec = load_spec(write(tmp_path, text))  # a tick of 50 ms
     assert spec.scenario.dt_s == 0.05 and spec.delay_in_ticks == ticks
+
+
+def test_every_field_type_has_a_name_for_its_error():
+    """A wrong type is refused naming what the field takes, for every field of the schema."""
+    from deploy import swarmfile
+
+    kinds = {types for section in swarmfile.FIELDS.values() for types in section.values()}
+    assert kinds <= set(swarmfile._TOML_TYPES)
