@@ -46,15 +46,26 @@ def _positive_int(text: str) -> int:
 
 
 def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", choices=["segregation", "aggregation"], default="segregation")
-    p.add_argument("--dim", type=int, choices=[2, 3], default=2)
+    p.add_argument(
+        "--task",
+        choices=["segregation", "aggregation"],
+        default="segregation",
+        help="sort into one cluster per type, or mix the types evenly (default: segregation)",
+    )
+    p.add_argument("--dim", type=int, choices=[2, 3], default=2, help="2D or 3D (default: 2)")
     p.add_argument("--robots", type=_positive_int, help="N (default: from --inits, else 20)")
-    p.add_argument("--groups", type=_positive_int, default=5, help="W, number of robot types")
-    p.add_argument("--radius", type=float, default=12.0, help="communication radius R [m]")
+    p.add_argument(
+        "--groups", type=_positive_int, default=5, help="W, number of robot types (default: 5)"
+    )
+    p.add_argument(
+        "--radius", type=float, default=12.0, help="communication radius R [m] (default: 12)"
+    )
     p.add_argument("--d-same", type=float, help="d_AA [m] (segregation 5, aggregation 10)")
     p.add_argument("--d-diff", type=float, help="d_AB [m] (segregation 10, aggregation 5)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--seed", type=int, default=0, help="seed of the initial conditions")
+    src.add_argument(
+        "--seed", type=int, default=0, help="seed of the initial conditions (default: 0)"
+    )
     src.add_argument("--inits", type=Path, help="paper-format .npy of shape (S, D, N)")
 
 
@@ -122,11 +133,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=Path, help="a swarm file (TOML); the run flags below then stay unset"
     )
     _add_scenario_flags(la)
-    la.add_argument("--ticks", type=_positive_int, default=600)
+    la.add_argument(
+        "--ticks", type=_positive_int, default=600, help="control steps to run (default: 600)"
+    )
     la.add_argument("--policy", type=Path, help="default: the shipped policy")
-    la.add_argument("--wait", type=float, default=5.0, help="lockstep deadline per round [s]")
-    la.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    la.add_argument("--rate", type=float, default=20.0, help="realtime rate [Hz]; dt = 1/rate")
+    la.add_argument(
+        "--wait", type=float, default=5.0, help="lockstep deadline per round [s] (default: 5)"
+    )
+    la.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        default="lockstep",
+        help="lockstep: each tick waits for every robot's command (reproducible); realtime:"
+        " every process on the wall clock at --rate (default: lockstep)",
+    )
+    la.add_argument(
+        "--rate", type=float, default=20.0, help="realtime rate [Hz]; dt = 1/rate (default: 20)"
+    )
     la.add_argument(
         "--rt-priority",
         type=int,
@@ -134,7 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="SCHED_FIFO priority 1..98 for every process of the run (needs root or"
         " CAP_SYS_NICE; overrides the swarm file's clock.rt_priority); 0: the normal scheduler",
     )
-    la.add_argument("--radio", choices=["radio", "direct"], default="radio")
+    la.add_argument(
+        "--radio",
+        choices=["radio", "direct"],
+        default="radio",
+        help="radio: a radio process delivers each tx within R; direct: each agent hears every"
+        " tx and keeps the peers within R, as on a real network (default: radio)",
+    )
     la.add_argument(
         "--network",
         choices=["hubs", "router"],
@@ -151,14 +180,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="radio delay [ms]: realtime, each tx held that long; lockstep, rounded up to ticks",
     )
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
-    la.add_argument("--estimator", choices=["measured", "kalman"], default="measured")
+    la.add_argument(
+        "--estimator",
+        choices=["measured", "kalman"],
+        default="measured",
+        help="a robot's velocity: as mocap measures it, or from its positions by a Kalman"
+        " filter (default: measured)",
+    )
     la.add_argument("--mocap-noise", type=float, default=0.0, help="mocap noise, 1 sigma [m]")
     la.add_argument(
         "--key-file", type=Path, help="swarm key file: authenticate every message (HMAC-SHA256)"
     )
-    la.add_argument("--every", type=_positive_int, default=10, help="metrics every K ticks")
+    la.add_argument(
+        "--every", type=_positive_int, default=10, help="metrics every K ticks (default: 10)"
+    )
     la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
-    la.add_argument("--quiet", action="store_true")
+    la.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ag = sub.add_parser("agent", help="one robot's onboard agent (what runs on a robot's computer)")
     ag.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
