@@ -78,9 +78,9 @@ def warm_up(core: AgentCore) -> float:
     The first call of each costs milliseconds where the steady state costs microseconds (the
     compiled step: 4 ms against 0.1 in a forked agent). A fork server that warms up once before
     it forks gives its children warm code (their first step 0.5 ms); on a robot the agent warms
-    up before it announces itself. Without it, in realtime at 12-20 robots on 2 cores, 4-32
-    robots' first commands came after the next tick (a first step of 25-65 ms each, 12 alone);
-    with it none did (tests/deploy/test_launch.py)."""
+    up before it announces itself. Without it, in realtime at 12-20 robots on 2 cores, 4-32 of
+    the first commands came after the next tick (a first step of 25-65 ms each, 12 alone); with
+    it none did (docs/runtime_performance.md, session 13)."""
     started = time.monotonic()
     dim, zero = core.dim, np.zeros(core.dim)
     mocap = msg.Mocap(msg.Header(msg.COORDINATOR, 0, 0.0, 1), zero, np.full(dim, 0.1))

@@ -336,8 +336,9 @@ def test_a_realtime_run_misses_no_command_as_it_starts(tmp_path):
     """Every robot's first command reaches the sim server before the next tick. Each agent's
     first step used to cost tens of milliseconds where the others cost a fraction of one (the
     first call of the compiled step and the message code in a forked process): at 16 robots on
-    2 cores, 10-12 robots missed tick 1 in each of 5 runs. The fork server now warms the
-    agent's code up once before it forks (agent.runtime.warm_up): none missed in 5 runs."""
+    2 cores, 10-12 commands were missed at ticks 1-2 in each of 5 runs. The fork server now
+    warms the agent's code up once before it forks (agent.runtime.warm_up): none missed in 5
+    runs."""
     res = launch(realtime20(16, 4, 40, seed=2), tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     assert rt["ticks"] >= 39 and len(rt["last_command_tick"]) == 16
