@@ -575,9 +575,11 @@ class LockstepAgent:
         self.counters[name] = self.counters.get(name, 0) + n
 
     def close(self) -> None:
-        """Clean shutdown: a stop command first, then close what was declared."""
+        """Clean shutdown: a stop command first (the braking of the watchdog: a command of
+        zero acceleration would leave the robot coasting), then close what was declared."""
         # For the next tick: the command of the last one must stand as it was sent.
-        self._send_cmd(self.last_pose_tick + 1, np.zeros(self.core.dim))
+        s = self.settings
+        self._send_cmd(self.last_pose_tick + 1, np.clip(-self.vel_est / s.dt_s, -s.a_max, s.a_max))
         # Liveliness is not ordered with data: a token withdrawn at once can overtake the last
         # command, and the sim server would stop waiting for it. Give the data a head start.
         time.sleep(self.settings.linger_s)

@@ -71,7 +71,8 @@ def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path, rt_priority):
             time.sleep(0.3)  # its subscriptions reach the router
             for t in range(3):
                 h = m.Header(m.COORDINATOR, t, time.monotonic(), t + 1)
-                mocap.put(m.encode(m.Mocap(h, np.array([1.0, 0.0]), np.zeros(2))))
+                pose = m.Mocap(h, np.array([1.0 + 0.001 * t, 0.0]), np.array([0.02, 0.0]))
+                mocap.put(m.encode(pose))
                 rx.put(m.encode(m.Rx(m.Header(m.RADIO, t, time.monotonic(), t + 1), ())))
                 until = time.monotonic() + 5
                 while len(cmds) <= t and time.monotonic() < until:
@@ -80,7 +81,9 @@ def test_a_standalone_agent_commands_and_stops_cleanly(tmp_path, rt_priority):
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=20) == 0
             stop = cmds[-1]
-            assert stop.header.tick == 3 and not stop.accel.any()  # the stop command first
+            # The stop command first: the braking that stops 0.02 m/s within a tick of 0.05 s.
+            assert stop.header.tick == 3
+            np.testing.assert_allclose(stop.accel, [-0.4, 0.0])
         finally:
             if proc.poll() is None:
                 proc.kill()
