@@ -223,6 +223,7 @@ class LockstepAgent:
         self.mocap, self.rx = _Latest(), _Latest()
         self.last_pose_tick = -1
         self.vel_est = np.zeros(core.dim)
+        self.last_accel = np.zeros(core.dim)  # the last command sent
         # The round, for the callbacks that drive it (event_driven): its tick, what it waits
         # for ("pose", "bundle"; "done" once the loop has ended), the pose it took, when its
         # wait for the bundle ends. `lock` keeps it; `wake` tells `run` that it changed.
@@ -291,12 +292,23 @@ class LockstepAgent:
 
     def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
         self.pub_cmd.put(msg.seal(msg.encode(msg.Cmd(self._header(tick), accel)), self.signer))
+        self.last_accel = accel
 
-    def brake(self, tick: int, vel: np.ndarray) -> None:
-        """Command the deceleration that stops the robot (within the acceleration bound)."""
-        s = self.settings
-        self._send_cmd(tick, np.clip(-vel / s.dt_s, -s.a_max, s.a_max))
+    def brake(self, tick: int) -> None:
+        """Command the deceleration that stops the robot, and say so on `status/<id>`."""
+        self._send_cmd(tick, self._braking())
         self._status(tick, "braking")
+
+    def _braking(self) -> np.ndarray:
+        """The deceleration that stops the robot from its estimated velocity within a period
+        (or as far as a_max allows), the estimate then taken to be what that leaves. Braking
+        blind, with no pose, the robot so comes to a standstill: braked again and again from
+        the last velocity measured, it was pushed on past it, faster and faster (realtime, a
+        60-tick mocap dropout: from 1.5 m/s down to 0.5, then up to 2.7 m/s)."""
+        s = self.settings
+        accel = np.clip(-self.vel_est / s.dt_s, -s.a_max, s.a_max)
+        self.vel_est = self.vel_est + accel * s.dt_s
+        return accel
 
     def _status(self, tick: int, state: str) -> None:
         status = msg.Status(self._header(tick), state, dict(self.counters))
@@ -350,7 +362,7 @@ class LockstepAgent:
                 if r.phase == "pose" and self.last_pose_tick >= 0:
                     if stale >= watchdog_s and not r.braking:
                         self.counters["watchdog"] += 1
-                        self.brake(r.tick, self.vel_est)
+                        self.brake(r.tick)
                         r.braking = True
                     if stale > s.gone_s:  # no pose for so long that the run is gone: leave
                         r.phase = "done"
@@ -480,7 +492,7 @@ class LockstepAgent:
                     and not braking
                 ):
                     self.counters["watchdog"] += 1
-                    self.brake(tick, self.vel_est)
+                    self.brake(tick)
                     braking = True
                 if self.last_pose_tick >= 0 and time.monotonic() - last_pose_at > s.gone_s:
                     return  # no pose for so long that the run is gone: leave (bounded)
@@ -578,8 +590,7 @@ class LockstepAgent:
         """Clean shutdown: a stop command first (the braking of the watchdog: a command of
         zero acceleration would leave the robot coasting), then close what was declared."""
         # For the next tick: the command of the last one must stand as it was sent.
-        s = self.settings
-        self._send_cmd(self.last_pose_tick + 1, np.clip(-self.vel_est / s.dt_s, -s.a_max, s.a_max))
+        self._send_cmd(self.last_pose_tick + 1, self._braking())
         # Liveliness is not ordered with data: a token withdrawn at once can overtake the last
         # command, and the sim server would stop waiting for it. Give the data a head start.
         time.sleep(self.settings.linger_s)
@@ -614,6 +625,7 @@ class _Pace:
 # The broadcast goes out up to this much before its time: the thread that sends it wakes once
 # a period at about that time, and it is not woken again for a difference this small.
 TX_SLACK_S = 0.001
+STANDSTILL_M_S = 1e-6  # realtime braking blind: an estimated speed below this is a standstill
 
 
 class RealtimeAgent(LockstepAgent):
@@ -726,7 +738,15 @@ class RealtimeAgent(LockstepAgent):
                     if not r.braking:
                         self.counters["watchdog"] += 1
                         r.braking = True
-                    self.brake(self.last_pose_tick + 1, self.vel_est)  # in its stead
+                        # The last command has stood since the last pose: where it has taken
+                        # the robot is where the braking starts from.
+                        stood = round((now - r.last_pose_at) / period)
+                        self.vel_est = self.vel_est + self.last_accel * stood * s.dt_s
+                    if np.abs(self.vel_est).max() > STANDSTILL_M_S:
+                        self.brake(self.last_pose_tick + 1)  # in its stead
+                    # Once the estimate is at a standstill the agent says no more: its last
+                    # brake runs out and the robot stops by itself (the sim server brakes a
+                    # robot with no fresh command, as a vehicle does whose setpoints stop).
                     r.brake_at = now + period
                 leave_at = r.last_pose_at + (s.first_wait_s if r.k == 0 else s.gone_s)
                 if now >= leave_at:

@@ -91,6 +91,40 @@ def test_an_agent_whose_mocap_stops_brakes_within_three_periods(loop):
     assert any(s.state == "braking" and s.counters["watchdog"] == 1 for s in statuses if s)
 
 
+def test_a_realtime_agent_braking_blind_brings_its_robot_to_a_standstill():
+    """With no pose, the realtime watchdog brakes from where the robot has got to (its last
+    velocity, moved on by the last command for the periods it stood) until it reckons the
+    robot stopped, then sends nothing more. It used to brake from the last velocity measured
+    every period without end, pushing the robot on past the standstill faster and faster."""
+    keys, dt = Keys("blind"), 0.05
+    cmds: list[m.Cmd] = []
+
+    def on_cmd(sample):
+        cmds.append(m.decode(bytes(sample.payload.to_bytes()), "cmd", sender=0, dim=2)[0])
+
+    with _agent_on_loopback(RealtimeAgent, keys, {"cmd": on_cmd}, max_ticks=50, dt_s=dt) as (
+        send,
+        _,
+    ):
+        vel = np.array([0.4, -0.2])
+        for t in range(5):  # five good ticks, then the mocap stops
+            send(t, vel)
+            _wait(lambda t=t: len(cmds) > t, timeout_s=2.0)
+            time.sleep(dt)
+        time.sleep(30 * dt)  # 0.4 m/s takes 8 periods to stop at 1 m/s²
+        heard = len(cmds)
+        time.sleep(10 * dt)
+        assert len(cmds) == heard  # at a standstill: nothing more
+    last = cmds[4].accel
+    brakes = [c.accel for c in cmds[5:]]
+    assert all(c.header.tick == 5 for c in cmds[5:]) and 5 <= len(brakes) <= 13
+    assert np.abs(np.array(brakes)).max() <= 1.0  # within a_max
+    # What the brakes take off is the velocity the robot had when they began: stopped.
+    # (The watchdog fires 3 periods after the last pose, or a little later on a busy host.)
+    left = [vel + stood * last * dt + np.sum(brakes, axis=0) * dt for stood in (3, 4, 5)]
+    assert min(np.abs(v).max() for v in left) < 1e-9
+
+
 @pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
 def test_the_round_messages_are_never_dropped(loop):
     """tx and cmd go with congestion control BLOCK on either clock: Zenoh's default, DROP,

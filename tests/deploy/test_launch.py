@@ -346,6 +346,24 @@ def test_a_realtime_run_misses_no_command_as_it_starts(tmp_path):
     assert len(at_start) <= 1, at_start  # one, for a host that stalls just then
 
 
+def test_a_realtime_robot_without_mocap_comes_to_a_standstill(tmp_path):
+    """Robot 2's poses stop for 60 ticks while it moves at about 1.5 m/s: its agent brakes
+    blind, the robot stands still until its poses come back, and then it moves on. The
+    watchdog used to brake from the last velocity measured every period: the robot slowed to
+    0.5 m/s and then sped up again, to 2.7 m/s by the dropout's end."""
+    faults = ({"kind": "mocap_dropout", "at_tick": 30, "until_tick": 90, "robots": [2]},)
+    res = launch(realtime20(8, 2, 120, seed=4, faults=faults), tmp_path, progress=False)
+    dt = 1 / 20
+    traj = np.load(tmp_path / "trajectory.npz")["trajectory"][:, 2]
+    speed = np.linalg.norm(np.diff(traj, axis=0), axis=1) / dt
+    assert speed[25:30].min() > 0.3  # moving when its poses stop
+    # Stopped: from 1.5 m/s at 1 m/s² that is 30 periods, plus the watchdog's 3 (in 4 runs it
+    # stood from tick 60-67 on).
+    assert speed[72:88].max() < 0.01
+    assert speed[100:].max() > 0.1  # and back under control
+    assert res["runtime"]["missed_by_robot"][2] >= 20  # its agent said nothing once it stood
+
+
 @pytest.mark.parametrize(
     "delay",
     [
