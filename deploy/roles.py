@@ -182,11 +182,18 @@ def _core(spec: RunSpec, robot: int, group: int, pol):
 
 def _warm_up(spec: RunSpec, pol, robot: int = 0, group: int | None = None) -> None:
     """An agent's code paths run once on made-up messages (agent.runtime.warm_up), so that its
-    first real tick costs what the others do."""
+    first real tick costs what the others do; with the Kalman estimator, filterpy (and scipy)
+    is loaded here too, where each child would otherwise load its own copy (2 s of CPU each)."""
     from agent.runtime import warm_up
 
     group = int(spec.scenario.groups[robot]) if group is None else group
     warm_up(_core(spec, robot, group, pol))
+    if spec.estimator == "kalman":
+        from agent.estimation import VelocityEstimator
+
+        estimator = VelocityEstimator(spec.scenario.dim, spec.scenario.dt_s)
+        for _ in range(2):
+            estimator.step(np.zeros(spec.scenario.dim))
 
 
 def _agent_loop(

@@ -3,6 +3,8 @@
 import ast
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -44,3 +46,26 @@ def test_the_run_processes_do_not_load_the_heavy_libraries():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("estimator", ["measured", "kalman"])
+def test_the_fork_server_loads_the_kalman_filter_once_for_its_agents(estimator):
+    """With velocity from a Kalman filter, the fork server loads filterpy (and scipy) as it
+    warms up, before it forks: each of 12 agents loading its own copy cost 2 s of CPU apiece
+    and, in realtime, 0-25 missed commands a run (none since; docs/runtime_performance.md)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from agent import policy; from deploy import roles;"
+        "from sim.scenario import Scenario; from sim.spec import RunSpec;"
+        "pol = policy.load(policy.shipped_path(2), dim=2);"
+        f"spec = RunSpec(Scenario(4, 2), 10, str(policy.shipped_path(2)), estimator='{estimator}');"
+        "roles._warm_up(spec, pol);"
+        "print('filterpy' in {m.split('.')[0] for m in sys.modules})"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(estimator == "kalman")
