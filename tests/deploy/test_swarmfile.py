@@ -19,7 +19,7 @@ def write(tmp_path, text):
 def test_the_demo_swarm_file_describes_the_demo():
     spec = load_spec(DEMO)
     sc = spec.scenario
-    assert (sc.n_robots, sc.n_groups, sc.dim, spec.ticks, spec.seed) == (20, 4, 2, 1000, 1)
+    assert (sc.n_robots, sc.n_groups, sc.dim, spec.ticks, spec.seed) == (20, 4, 2, 600, 1)
     assert spec.radio == "radio" and spec.swarm == "demo" and spec.policy.endswith("_2d.pt")
 
 
