@@ -321,7 +321,7 @@ def _report(
         "rate_hz": spec.rate_hz if spec.clock == "realtime" else None,
         "radio": {
             "mode": spec.radio,
-            "delay_ticks": spec.delay_in_ticks if spec.clock == "lockstep" else 0,
+            "delay_ticks": spec.delay_in_ticks,
             "delay_ms": spec.radio_delay_ms,
             "loss": spec.radio_loss,
             "seed": spec.radio_seed,

@@ -120,7 +120,7 @@ def run_radio(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
             keys,
             sc.n_robots,
             sc.radius_m,
-            spec.delay_in_ticks if spec.clock == "lockstep" else 0,
+            spec.delay_in_ticks,
             spec.radio_loss,
             spec.radio_seed,
             realtime=spec.clock == "realtime",

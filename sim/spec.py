@@ -91,7 +91,7 @@ class RunSpec:
             raise ConfigError(f"radio: loss {self.radio_loss!r} must lie in [0, 1)")
         if self.radio == "direct" and (self.radio_delay_ticks or ms or self.radio_loss):
             raise ConfigError("radio: delay and loss need the radio process (mode 'radio')")
-        if self.clock == "lockstep" and self.delay_in_ticks > self.max_peer_age_ticks:
+        if self.delay_in_ticks > self.max_peer_age_ticks:  # lockstep (0 in realtime)
             given = (
                 f"delay_ms {ms:g} ({self.delay_in_ticks} ticks)"
                 if ms
@@ -130,7 +130,10 @@ class RunSpec:
 
     @property
     def delay_in_ticks(self) -> int:
-        """Lockstep: the radio's delay in ticks, delay_ms rounded up to whole ticks."""
+        """The lockstep radio's delay in ticks, delay_ms rounded up to whole ticks; 0 in
+        realtime (where the radio holds each tx delay_ms instead)."""
+        if self.clock != "lockstep":
+            return 0
         if not self.radio_delay_ms:
             return self.radio_delay_ticks
         return math.ceil(self.radio_delay_ms / (1e3 * self.scenario.dt_s) - 1e-9)

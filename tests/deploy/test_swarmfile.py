@@ -135,3 +135,10 @@ def test_every_field_type_has_a_name_for_its_error():
 
     kinds = {types for section in swarmfile.FIELDS.values() for types in section.values()}
     assert kinds <= set(swarmfile._TOML_TYPES)
+
+
+def test_a_realtime_delay_in_ms_is_no_delay_in_ticks(tmp_path):
+    """Realtime holds each tx delay_ms; the lockstep radio's tick delay is then 0."""
+    text = "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[radio]\ndelay_ms = 60"
+    spec = load_spec(write(tmp_path, text))
+    assert spec.radio_delay_ms == 60.0 and spec.delay_in_ticks == 0
