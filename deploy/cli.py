@@ -404,9 +404,11 @@ RUN_FLAGS = [
 ]
 
 
-def run_launch(args: argparse.Namespace) -> int:
+def launch_spec(args: argparse.Namespace):
+    """The RunSpec of `zenswarm launch`'s flags, or of its swarm file and the host's flags."""
+    from dataclasses import replace
+
     from agent import policy
-    from deploy.launch import launch
     from sim.spec import RunSpec
 
     if args.config is not None:
@@ -422,40 +424,40 @@ def run_launch(args: argparse.Namespace) -> int:
         # to real-time scheduling, and how this host links the processes.
         host = {"rt_priority": args.rt_priority, "network": args.network}
         host = {name: value for name, value in host.items() if value}
-        if host:
-            from dataclasses import replace
+        return replace(spec, **host) if host else spec
+    scenario, _ = _scenario(args)
+    if args.clock == "realtime":
+        if not 0 < args.rate <= 1000:
+            raise ConfigError(f"rate: {args.rate!r} Hz must lie in (0, 1000]")
+        scenario = replace(scenario, dt_s=1.0 / args.rate)
+    path = args.policy or policy.shipped_path(scenario.dim)
+    policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
+    return RunSpec(
+        scenario,
+        args.ticks,
+        str(path),
+        seed=args.seed,
+        inits=str(args.inits) if args.inits else None,
+        wait_s=args.wait,
+        radio=args.radio,
+        radio_delay_ticks=args.radio_delay,
+        radio_delay_ms=args.radio_delay_ms,
+        radio_loss=args.radio_loss,
+        estimator=args.estimator,
+        mocap_noise_m=args.mocap_noise,
+        clock=args.clock,
+        rate_hz=args.rate,
+        key_file=str(args.key_file) if args.key_file else None,
+        rt_priority=args.rt_priority,
+        network=args.network,
+    )
 
-            spec = replace(spec, **host)
-        scenario = spec.scenario
-    else:
-        from dataclasses import replace
 
-        scenario, _ = _scenario(args)
-        if args.clock == "realtime":
-            if not 0 < args.rate <= 1000:
-                raise ConfigError(f"rate: {args.rate!r} Hz must lie in (0, 1000]")
-            scenario = replace(scenario, dt_s=1.0 / args.rate)
-        path = args.policy or policy.shipped_path(scenario.dim)
-        policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
-        spec = RunSpec(
-            scenario,
-            args.ticks,
-            str(path),
-            seed=args.seed,
-            inits=str(args.inits) if args.inits else None,
-            wait_s=args.wait,
-            radio=args.radio,
-            radio_delay_ticks=args.radio_delay,
-            radio_delay_ms=args.radio_delay_ms,
-            radio_loss=args.radio_loss,
-            estimator=args.estimator,
-            mocap_noise_m=args.mocap_noise,
-            clock=args.clock,
-            rate_hz=args.rate,
-            key_file=str(args.key_file) if args.key_file else None,
-            rt_priority=args.rt_priority,
-            network=args.network,
-        )
+def run_launch(args: argparse.Namespace) -> int:
+    from deploy.launch import SWARM_FILE, launch
+
+    spec = launch_spec(args)
+    scenario = spec.scenario
     out = args.out or Path("runs") / f"launch-{time.strftime('%Y%m%d-%H%M%S')}"
     res = launch(spec, out, every=args.every, progress=not args.quiet)
     s, rt = res["result"]["summary"], res["runtime"]
@@ -493,6 +495,8 @@ def run_launch(args: argparse.Namespace) -> int:
     for role, code in rt.get("failed_processes", {}).items():
         print(f"warning: {role} exited with {code}; see {out}/logs/{role}.log", file=sys.stderr)
     print(f"wrote {out}/: result.json, metrics.png, snapshots.png, swarm.gif, trajectory.npz")
+    if (out / SWARM_FILE).exists():
+        print(f"run it again: zenswarm launch --config {out / SWARM_FILE}")
     return 0
 
 

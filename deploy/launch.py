@@ -7,7 +7,8 @@ server that has loaded torch and the policy), linked over Zenoh on 127.0.0.1 wit
 per endpoint (`network`): the hubs listen and each agent links to them, or (direct mode) every
 process is a client of one router.
 Everything is stopped by PID at the end, on Ctrl-C and on error. The run directory gets
-spec.json, logs/, trajectory.npz, result.json (foundation schema plus runtime stats), plots.
+spec.json, swarm.toml (the run as a swarm file: `zenswarm launch --config` runs it again),
+logs/, trajectory.npz, result.json (foundation schema plus runtime stats), plots.
 """
 
 from __future__ import annotations
@@ -184,6 +185,28 @@ class LiveView:
             self.bar.close()
 
 
+SWARM_FILE = "swarm.toml"
+
+
+def _write_swarm_file(spec: RunSpec, out: Path, progress: bool) -> None:
+    """The run as a swarm file, to run it again; a spec that no swarm file can say (made in
+    Python, e.g. with a scenario's goal) gets none, with a line why."""
+    from deploy.swarmfile import dump_spec
+
+    path = out / SWARM_FILE
+    note = (
+        f"The swarm file of the run in {out.resolve()}, written by zenswarm launch"
+        f" on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
+        f"Run it again: zenswarm launch --config {path.resolve()}"
+    )
+    try:
+        path.write_text(dump_spec(spec, note))
+    except ConfigError as exc:
+        path.unlink(missing_ok=True)  # an earlier run's
+        if progress:
+            print(f"no {SWARM_FILE}: {exc}", flush=True)
+
+
 def launch(
     spec: RunSpec,
     out: Path,
@@ -200,6 +223,7 @@ def launch(
     priority.check_allowed(spec.rt_priority)  # the same for real-time scheduling
     out.mkdir(parents=True, exist_ok=True)
     spec_path = spec.save(out / "spec.json")
+    _write_swarm_file(spec, out, progress)
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples
         stale.unlink()
     net = network_args(spec)

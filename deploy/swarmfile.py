@@ -1,5 +1,7 @@
 """Swarm files: a TOML description of one run (robots, groups, task, parameters, clock, radio,
-mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one.
+mocap, faults), with a schema version. `zenswarm launch --config FILE` runs one, and every run
+directory holds the swarm file of its own run (`swarm.toml`, written by `dump_spec`), so a run
+launched from flags can be run again, or changed and shared, as a file.
 
     schema = 1
     [swarm]   name, robots, groups, dim, task, seed, inits, trial
@@ -21,12 +23,14 @@ of the wrong type or a missing file is refused with one line naming it.
 from __future__ import annotations
 
 import tomllib
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 from agent.errors import ConfigError
 
 SWARM_SCHEMA = 1
+LOCKSTEP_DT_S = 0.05  # the lockstep control period; realtime's is 1 / rate_hz
 _NUMBER = (int, float)
 # What a field's types are called in the error (in TOML's words).
 _TOML_TYPES = {(int,): "an integer", _NUMBER: "a number", (str,): "a string"}
@@ -85,10 +89,6 @@ def _check(doc: dict, where: str) -> None:
 
 def load_spec(path: Path):
     """The RunSpec a swarm file describes."""
-    from agent import policy as policy_mod
-    from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task, infer_shape_from_file
-    from sim.spec import RunSpec
-
     path = Path(path)
     where = f"swarm file {str(path)!r}"
     try:
@@ -99,6 +99,15 @@ def load_spec(path: Path):
         raise ConfigError(f"{where}: cannot read it ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: not TOML ({exc})") from None
+    return spec_from_doc(doc, where, path.parent)
+
+
+def spec_from_doc(doc: dict[str, Any], where: str, base: Path):
+    """The RunSpec of a parsed swarm file; relative paths in it are taken from `base`."""
+    from agent import policy as policy_mod
+    from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task, infer_shape_from_file
+    from sim.spec import RunSpec
+
     if doc.get("schema") != SWARM_SCHEMA:
         raise ConfigError(f"{where}: schema = {doc.get('schema')!r}, expected {SWARM_SCHEMA}")
     _check(doc, where)
@@ -111,12 +120,10 @@ def load_spec(path: Path):
     except ValueError:
         raise ConfigError(f"{where}: swarm.task = {swarm['task']!r} is not a task") from None
     dim = swarm.get("dim", 2)
-    inits = swarm.get("inits")
+    inits = _relative(swarm.get("inits"), base)
     n_robots = swarm.get("robots")
     if inits is not None:
-        inits_path = Path(inits) if Path(inits).is_absolute() else path.parent / inits
-        inits = str(inits_path)
-        _, _, file_n = infer_shape_from_file(inits_path)
+        _, _, file_n = infer_shape_from_file(Path(inits))
         if n_robots is not None and n_robots != file_n:
             raise ConfigError(f"{where}: swarm.robots = {n_robots} but {inits!r} holds {file_n}")
         n_robots = file_n
@@ -129,7 +136,7 @@ def load_spec(path: Path):
         raise ConfigError(f"{where}: clock.rate_hz = {rate_hz!r} must lie in (0, 1000]")
     scenario = Scenario(
         n_robots=n_robots,
-        dt_s=1.0 / rate_hz if realtime else 0.05,
+        dt_s=1.0 / rate_hz if realtime else LOCKSTEP_DT_S,
         n_groups=swarm.get("groups", 5),
         dim=dim,
         task=task,
@@ -137,9 +144,7 @@ def load_spec(path: Path):
         d_diff_m=float(params.get("d_diff_m", d_diff)),
         radius_m=float(params.get("radius_m", 12.0)),
     )
-    policy_file = doc.get("policy", {}).get("file")
-    if policy_file is not None and not Path(policy_file).is_absolute():
-        policy_file = str(path.parent / policy_file)
+    policy_file = _relative(doc.get("policy", {}).get("file"), base)
     policy_file = policy_file or str(policy_mod.shipped_path(dim))
     policy_mod.load(policy_file, dim=dim)  # refuse a bad policy before anything starts
     faults = doc.get("faults", [])
@@ -165,14 +170,91 @@ def load_spec(path: Path):
         mocap_noise_m=float(mocap.get("noise_m", 0.0)),
         clock=clock.get("mode", "lockstep"),
         rate_hz=rate_hz,
-        key_file=_relative(doc.get("security", {}).get("key_file"), path),
+        key_file=_relative(doc.get("security", {}).get("key_file"), base),
         rt_priority=clock.get("rt_priority", 0),
         network=doc.get("network", {}).get("mode"),
     )
 
 
-def _relative(name: str | None, swarm_file: Path) -> str | None:
-    """A path named in a swarm file, taken relative to the file."""
+def dump_spec(spec, note: str = "") -> str:
+    """The swarm file of a run spec, every field written out: `load_spec` of it gives the
+    same spec. Paths are written absolute, and the key file by its path, never the key.
+    Refused (ConfigError, naming the field) if the spec holds what a swarm file cannot say,
+    e.g. a scenario's alpha or goal, or a lockstep step other than 0.05 s."""
+    import tomli_w
+
+    sc = spec.scenario
+    doc: dict[str, Any] = {
+        "schema": SWARM_SCHEMA,
+        "swarm": {
+            "name": spec.swarm,
+            "robots": sc.n_robots,
+            "groups": sc.n_groups,
+            "dim": sc.dim,
+            "task": sc.task.value,
+            "seed": spec.seed,
+            **({"inits": _absolute(spec.inits)} if spec.inits else {}),
+            "trial": spec.trial,
+        },
+        "params": {"d_same_m": sc.d_same_m, "d_diff_m": sc.d_diff_m, "radius_m": sc.radius_m},
+        "policy": {"file": _absolute(spec.policy)},
+        "clock": {
+            "mode": spec.clock,
+            "ticks": spec.ticks,
+            "wait_s": spec.wait_s,
+            "rate_hz": spec.rate_hz,
+            "rt_priority": spec.rt_priority,
+        },
+        "radio": {
+            "mode": spec.radio,
+            **(
+                {"delay_ms": spec.radio_delay_ms}
+                if spec.radio_delay_ms
+                else {"delay_ticks": spec.radio_delay_ticks}
+            ),
+            "loss": spec.radio_loss,
+            "seed": spec.radio_seed,
+            "max_peer_age_ticks": spec.max_peer_age_ticks,
+        },
+        "mocap": {"noise_m": spec.mocap_noise_m, "estimator": spec.estimator},
+        "network": {"mode": spec.network},
+        **({"security": {"key_file": _absolute(spec.key_file)}} if spec.key_file else {}),
+    }
+    if spec.faults:  # TOML has no null: a field left out is the same as one given as None
+        doc["faults"] = [{k: v for k, v in f.items() if v is not None} for f in spec.faults]
+    where = f"swarm file of run spec {spec.swarm!r}"
+    try:
+        text = tomli_w.dumps(doc)
+        again = spec_from_doc(tomllib.loads(text), where, Path("/"))
+    except TypeError as exc:  # a value TOML cannot hold, e.g. in a fault plan
+        raise ConfigError(f"{where}: {exc}") from None
+    paths = {name: _absolute(getattr(spec, name)) for name in _PATHS if getattr(spec, name)}
+    given = replace(spec, **paths)
+    for section, a, b in (("scenario", sc, again.scenario), ("", given, again)):
+        for f in fields(a):
+            if f.name in ("scenario", "faults"):  # the scenario above, the faults by their plan
+                continue
+            if getattr(a, f.name) != getattr(b, f.name):
+                name = f"{section}.{f.name}" if section else f.name
+                raise ConfigError(
+                    f"{where}: {name} = {getattr(a, f.name)!r} cannot be said in a swarm file"
+                    f" (it would read back as {getattr(b, f.name)!r})"
+                )
+    if spec.plan != again.plan:
+        raise ConfigError(f"{where}: faults {spec.faults!r} would read back as {again.faults!r}")
+    head = "".join(f"# {line}\n" for line in note.splitlines())
+    return head + text
+
+
+_PATHS = ("policy", "inits", "key_file")  # the run spec's paths, written absolute
+
+
+def _absolute(name: str) -> str:
+    return str(Path(name).resolve())
+
+
+def _relative(name: str | None, base: Path) -> str | None:
+    """A path named in a swarm file, taken relative to the file's folder."""
     if name is None or Path(name).is_absolute():
         return name
-    return str(swarm_file.parent / name)
+    return str(base / name)

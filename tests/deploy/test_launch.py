@@ -93,8 +93,11 @@ def test_distributed_run_reproduces_the_in_process_rollout(run12):
 def test_the_run_directory_has_the_foundation_outputs(run12):
     spec, out, res, _ = run12
     outputs = ("result.json", "metrics.png", "snapshots.png", "swarm.gif", "trajectory.npz")
-    for name in (*outputs, "spec.json"):
+    for name in (*outputs, "spec.json", "swarm.toml"):
         assert (out / name).is_file()
+    from deploy.swarmfile import load_spec
+
+    assert load_spec(out / "swarm.toml") == spec  # the same run again, as a swarm file
     assert res["result"]["schema"] == 1 and res["result"]["config"]["clock"] == "lockstep"
     assert res["result"]["config"]["network"] == spec.network
 

@@ -1,5 +1,6 @@
 """Swarm files: a TOML run description with a schema version; bad files are refused in one line."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -142,3 +143,114 @@ def test_a_realtime_delay_in_ms_is_no_delay_in_ticks(tmp_path):
     text = "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[radio]\ndelay_ms = 60"
     spec = load_spec(write(tmp_path, text))
     assert spec.radio_delay_ms == 60.0 and spec.delay_in_ticks == 0
+
+
+def specs_of_every_kind(tmp_path):
+    """Run specs touching every field a swarm file holds: the demo's, one realtime with delay,
+    loss, the Kalman filter, a key file and faults, one from a paper inits file in 3D, direct."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from agent import policy as policy_mod
+    from sim.scenario import Scenario, Task
+    from sim.spec import RunSpec
+
+    key = tmp_path / "swarm.key"
+    key.write_text("0" * 64)
+    inits = tmp_path / "inits.npy"
+    np.save(inits, np.random.default_rng(0).uniform(-5, 5, (3, 3, 10)))
+    faults = (
+        {"kind": "kill", "at_tick": 20, "robots": [3, 7]},
+        {"kind": "mocap_noise", "at_tick": 5, "until_tick": 40, "robots": [1], "noise_m": 0.05},
+        {"kind": "radio_loss", "at_tick": 10, "rate": 0.5},
+    )
+    realtime = RunSpec(
+        replace(Scenario(12, 3, task=Task.AGGREGATION, radius_m=8.5), dt_s=1 / 50),
+        77,
+        str(policy_mod.shipped_path(2)),
+        swarm="bench",
+        seed=4,
+        wait_s=1.5,
+        faults=faults,
+        radio_delay_ms=12.5,
+        radio_loss=0.25,
+        radio_seed=8,
+        max_peer_age_ticks=4,
+        estimator="kalman",
+        mocap_noise_m=0.02,
+        clock="realtime",
+        rate_hz=50.0,
+        key_file=str(key),
+        rt_priority=10,
+        network="router",
+    )
+    from_inits = RunSpec(
+        Scenario(10, 2, dim=3, d_same_m=3.0, d_diff_m=6.0),
+        30,
+        str(policy_mod.shipped_path(3)),
+        inits=str(inits),
+        trial=2,
+        radio="direct",
+        radio_delay_ticks=0,
+    )
+    return [load_spec(DEMO), realtime, from_inits]
+
+
+def test_a_run_spec_reads_back_from_its_own_swarm_file(tmp_path):
+    """What every run directory's swarm.toml promises: the same run, field by field."""
+    from deploy.swarmfile import dump_spec
+
+    for i, spec in enumerate(specs_of_every_kind(tmp_path)):
+        text = dump_spec(spec, note=f"spec {i}\nsecond line")
+        assert text.startswith(f"# spec {i}\n# second line\nschema = 1\n")
+        again = load_spec(write(tmp_path, text))
+        assert again == spec and again.plan == spec.plan
+        assert "0" * 64 not in text  # the key file by its path, never the key
+
+
+def test_paths_in_a_run_s_swarm_file_are_absolute(tmp_path, monkeypatch):
+    """A run launched with a relative --policy still finds it from its run directory."""
+    import shutil
+    from dataclasses import replace
+
+    from agent import policy as policy_mod
+    from deploy.swarmfile import dump_spec
+
+    shutil.copy(policy_mod.shipped_path(2), tmp_path / "mine.pt")
+    monkeypatch.chdir(tmp_path)
+    spec = replace(load_spec(DEMO), policy="mine.pt")
+    run = tmp_path / "runs" / "a"
+    run.mkdir(parents=True)
+    (run / "swarm.toml").write_text(dump_spec(spec))
+    assert load_spec(run / "swarm.toml").policy == str(tmp_path / "mine.pt")
+
+
+def test_a_spec_no_swarm_file_can_say_gets_none_naming_the_field():
+    from dataclasses import replace
+
+    from deploy.swarmfile import dump_spec
+
+    demo = load_spec(DEMO)
+    for scenario, field in [
+        (replace(demo.scenario, goal=(1.0, 2.0)), "scenario.goal = (1.0, 2.0)"),
+        (replace(demo.scenario, alpha=2.0), "scenario.alpha = 2.0"),
+        (replace(demo.scenario, dt_s=0.1), "scenario.dt_s = 0.1"),
+    ]:
+        with pytest.raises(ConfigError, match=re.escape(field)):
+            dump_spec(replace(demo, scenario=scenario))
+
+
+def test_launch_flags_read_back_from_the_run_s_swarm_file(tmp_path):
+    """`zenswarm launch FLAGS` writes a swarm file that `--config` turns into the same run."""
+    from deploy.cli import build_parser, launch_spec
+    from deploy.swarmfile import dump_spec
+
+    flags = ["launch", "--robots", "9", "--groups", "3", "--ticks", "40", "--seed", "6"]
+    flags += ["--clock", "realtime", "--rate", "25", "--radio-delay-ms", "10"]
+    flags += ["--radio-loss", "0.1", "--estimator", "kalman", "--mocap-noise", "0.01"]
+    spec = launch_spec(build_parser().parse_args(flags))
+    path = write(tmp_path, dump_spec(spec))
+    again = launch_spec(build_parser().parse_args(["launch", "--config", str(path)]))
+    assert again == spec
+    assert (again.scenario.dt_s, again.radio_delay_ms, again.estimator) == (0.04, 10.0, "kalman")
