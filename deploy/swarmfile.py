@@ -17,7 +17,8 @@ launched from flags can be run again, or changed and shared, as a file.
     [[faults]] kind, at_tick, robots
 
 Every key is optional except swarm.robots (or swarm.inits). An unknown section or key, a value
-of the wrong type or a missing file is refused with one line naming it.
+of the wrong type or a missing file is refused with one line naming it. The reference, with
+defaults and units, is docs/swarm_file.md (a test keeps it naming every key of FIELDS).
 """
 
 from __future__ import annotations

@@ -254,3 +254,33 @@ def test_launch_flags_read_back_from_the_run_s_swarm_file(tmp_path):
     again = launch_spec(build_parser().parse_args(["launch", "--config", str(path)]))
     assert again == spec
     assert (again.scenario.dt_s, again.radio_delay_ms, again.estimator) == (0.04, 10.0, "kalman")
+
+
+SHIPPED = sorted(DEMO.parent.glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_swarm_file_loads(path):
+    spec = load_spec(path)
+    assert spec.swarm == path.stem and spec.scenario.n_robots == 20
+
+
+def test_the_shipped_fault_plan_has_one_fault_of_every_kind():
+    from sim.faults import FaultKind
+
+    kinds = [f.kind for f in load_spec(DEMO.parent / "faults.toml").plan.faults]
+    assert sorted(kinds) == sorted(FaultKind)
+
+
+def test_the_swarm_file_reference_names_every_field_and_fault_kind():
+    """docs/swarm_file.md documents every key the schema takes and every fault kind with its
+    parameter, so the reference cannot fall behind the code."""
+    from deploy.swarmfile import FIELDS
+    from sim.faults import RULES
+
+    doc = (DEMO.parents[2] / "docs" / "swarm_file.md").read_text()
+    rows = {line.split("|")[1].strip() for line in doc.splitlines() if line.startswith("| `")}
+    assert {f"`{s}.{k}`" for s, keys in FIELDS.items() for k in keys} <= rows
+    for kind, rule in RULES.items():
+        row = next(line for line in doc.splitlines() if line.startswith(f"| `{kind.value}` |"))
+        assert (rule.param is None) or f"`{rule.param.name}`" in row
