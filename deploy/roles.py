@@ -81,9 +81,10 @@ def _run_node(spec: RunSpec, zenoh: ZenohSettings, make_node) -> int:
         try:
             if spec.clock == "realtime" and hasattr(node, "run_realtime"):
                 period = 1.0 / spec.rate_hz
-                node.run_realtime(spec.ticks, spec.wait_s, spec.max_peer_age_ticks * period, period)
+                max_age_s = spec.max_peer_age_ticks * period
+                node.run_realtime(spec.truth_ticks, spec.wait_s, max_age_s, period)
             else:  # lockstep, and the coordinator in either clock (it follows the truth)
-                node.run(spec.ticks, spec.wait_s)
+                node.run(spec.truth_ticks, spec.wait_s)
         finally:
             node.close()
     return 0
@@ -256,7 +257,7 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     with open_session(zenoh) as session:
         agent = _agent_loop(spec, robot, group, pol, session)
         agent.stop = stop
-        fault_exit = _run_agent(agent, robot, spec.ticks)
+        fault_exit = _run_agent(agent, robot, spec.truth_ticks)
     return fault_exit or 0
 
 
@@ -304,7 +305,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
             with open_session(zenoh) as session:
                 agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
                 agent.stop = stop
-                fault_exit = _run_agent(agent, robot, spec.ticks, start)
+                fault_exit = _run_agent(agent, robot, spec.truth_ticks, start)
                 if fault_exit == restart.EXIT_CODE:  # tell the server when to fork it anew
                     rejoin = agent.plan.rejoin_tick(robot, agent.halted_at)
                     note = {"rejoin": rejoin, "live": agent.plan.live}
@@ -343,7 +344,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
         code = os.waitstatus_to_exitcode(status)
         note = _read_note(fd)
         if code == restart.EXIT_CODE and note and note.get("rejoin") is not None:
-            if note["rejoin"] < spec.ticks:
+            if note["rejoin"] < spec.truth_ticks:
                 new_pid, new_fd = spawn(robot, int(note["rejoin"]), note.get("live") or [])
                 children[new_pid] = (robot, new_fd)
         elif code != kill.EXIT_CODE:

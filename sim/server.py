@@ -215,7 +215,8 @@ class SimServer:
 
     def run_realtime(self) -> dict:
         """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
-        (one older than 3 periods counts as missing: the robot brakes), publish truth."""
+        (one older than 3 periods counts as missing: the robot brakes), publish truth. `ticks`
+        steps, and truth_ticks poses published (the last one after the last step)."""
         sc, spec = self.spec.scenario, self.spec
         period = 1.0 / spec.rate_hz
         state = point_mass.State(
@@ -224,7 +225,7 @@ class SimServer:
         params = point_mass.Params(sc.a_max)
         traj, late = [state.pos[0].copy()], []
         start = first_round_at = time.monotonic()
-        for t in range(spec.ticks):
+        for t in range(spec.truth_ticks):
             stall = self.plan.stall_s(t)
             if stall > 0:  # a clock stall: the schedule slips by it
                 start += stall
@@ -233,29 +234,30 @@ class SimServer:
                 break
             late.append(time.monotonic() - scheduled)
             self.tick = t
-            if t > 0:
+            if t > 0:  # the step from pose t − 1, which the commands answer, to pose t
                 u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
                 fresh = self.latest.fresh(3 * period)
                 for robot, payload in fresh.items():
                     accel = self._command(robot, payload)
                     if accel is not None:
                         u[robot] = accel
-                self._count_misses(t, fresh.keys())
+                self._count_misses(t - 1, fresh.keys())  # by the pose's tick, as in lockstep
                 self._say_faults_once_linked(fresh.keys())
                 state = point_mass.step(state, u[None], params, sc.dt_s)
                 traj.append(state.pos[0].copy())
             self._publish_truth(t, time.monotonic(), state)
-            commanding = len(fresh) if t > 0 else 0
-            self.progress.maybe(t, spec.ticks, state.pos[0], self._alive, commanding, self.misses)
+            if t > 0:
+                steps = t - 1, spec.ticks, state.pos[0], self._alive, len(fresh), self.misses
+                self.progress.maybe(*steps)
         late_ms = np.array(late or [0.0]) * 1e3
-        wall = max(time.monotonic() - start, 1e-9)
+        wall = max(time.monotonic() - start, 1e-9)  # the steps' periods
         return {
             "trajectory": np.stack(traj),
             "final_vel": state.vel[0],
             **self._stats(),
             "ticks": len(traj) - 1,
             "first_round_at": first_round_at,
-            "ticks_per_s": float(len(late) / wall),
+            "ticks_per_s": float((len(traj) - 1) / wall),
             "rate_hz": spec.rate_hz,
             "sim_late_ms_p50": float(np.percentile(late_ms, 50)),
             "sim_late_ms_p99": float(np.percentile(late_ms, 99)),

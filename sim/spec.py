@@ -129,6 +129,16 @@ class RunSpec:
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     @property
+    def truth_ticks(self) -> int:
+        """How many poses the sim server publishes (ticks 0 .. truth_ticks − 1), and so how many
+        the coordinator forwards and each agent steps on: `ticks` in lockstep, where the pose
+        after the last step is only recorded; `ticks + 1` in realtime, where the sim server
+        takes each robot's newest command, so the pose after the last step goes out too. Each
+        robot's last command then answers a pose no step takes, and the stop command it sends
+        as it shuts down comes after the run's last step instead of standing in for it."""
+        return self.ticks + (self.clock == "realtime")
+
+    @property
     def delay_in_ticks(self) -> int:
         """The lockstep radio's delay in ticks, delay_ms rounded up to whole ticks; 0 in
         realtime (where the radio holds each tx delay_ms instead)."""

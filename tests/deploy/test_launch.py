@@ -188,7 +188,7 @@ def test_an_agent_that_crashes_is_reported_and_nothing_is_left(tmp_path):
     res = launch(spec, tmp_path, progress=False, plots=False, on_poll=crash_one)
     assert killed, "the run ended before an agent could be killed"
     rt = res["runtime"]
-    assert rt["ticks"] == 199 and rt["missed_commands"] > 0
+    assert rt["ticks"] == 200 and rt["missed_commands"] > 0
     assert rt["failed_processes"] == {"agents": 1}
     assert processes_mentioning(str(tmp_path / "spec.json")) == []
 
@@ -317,7 +317,11 @@ def test_a_realtime_run_holds_its_rate_and_measures_staleness(tmp_path, radio):
     spec = realtime20(8, 2, 300, seed=4, radio=radio)
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
-    assert rt["ticks"] == 299 and abs(rt["ticks_per_s"] - 20.0) < 1.0
+    assert rt["ticks"] == 300 and abs(rt["ticks_per_s"] - 20.0) < 1.0
+    # 300 steps, as in lockstep: the pose after the last one is published too, so each robot's
+    # last command (for tick 299) is taken, not the stop command it sends as it shuts down.
+    assert np.load(tmp_path / "trajectory.npz")["trajectory"].shape == (301, 8, 2)
+    assert rt["last_command_tick"] == [299] * 8
     # On time, and at worst a period late: the target of a p99 under 20% of the period is
     # the benchmark's (benchmarks/runtime_speed.py). Here, on a shared 2-core host under the
     # normal scheduler, it reached 10.7 ms in 1 of 8 runs (0.3-5.8 ms in the others); the
@@ -344,7 +348,7 @@ def test_a_realtime_run_misses_no_command_as_it_starts(tmp_path):
     runs."""
     res = launch(realtime20(16, 4, 40, seed=2), tmp_path, progress=False, plots=False)
     rt = res["runtime"]
-    assert rt["ticks"] >= 39 and len(rt["last_command_tick"]) == 16
+    assert rt["ticks"] == 40 and len(rt["last_command_tick"]) == 16
     at_start = [(tick, robot) for tick, robot in rt["missed_first"] if tick <= 2]
     assert len(at_start) <= 1, at_start  # one, for a host that stalls just then
 
