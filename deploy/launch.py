@@ -363,7 +363,7 @@ def _report(
     if not plots:
         return {"result": doc, "runtime": stats, "wall_s": wall_s}
     title = f"gnn over {spec.scenario.n_robots} agent processes, {spec.scenario.label}"
-    plot_metrics(run, title, out / "metrics.png")
+    plot_metrics(run, title, out / "metrics.png", faults=config["faults"])
     plot_snapshots(run, title, out / "snapshots.png")
     # At most ~120 frames whatever the run's length.
     pick = np.unique(np.linspace(0, len(traj) - 1, min(len(traj), 120)).astype(int))

@@ -115,10 +115,60 @@ def _band(ax, steps, series, label, color) -> None:
     ax.fill_between(steps, lo, hi, color=color, alpha=0.25, linewidth=0)
 
 
-def plot_metrics(run: Rollout, title: str, path: Path) -> Path:
-    """The paper's plots: mean intersection and cluster count (or r_avg) vs step, 95% band."""
+# A colour a fault kind, none of them the curves' (C0 blue, C1 orange).
+FAULT_COLORS = {
+    "kill": "black",
+    "restart": "tab:red",
+    "freeze": "tab:purple",
+    "radio_loss": "tab:pink",
+    "radio_delay": "tab:olive",
+    "radio_partition": "tab:brown",
+    "mocap_dropout": "tab:gray",
+    "mocap_noise": "tab:cyan",
+    "clock_stall": "tab:green",
+}
+
+
+def mark_faults(axes, faults: list[dict], horizon: int) -> list:
+    """Each fault of a run (its JSON record, as in result.json) on every axis: its window
+    [at_tick, until_tick) shaded, an event (kill, clock stall) a dashed line. Returns one legend
+    handle a kind, in the order the kinds first occur."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from sim.faults import RULES, FaultKind
+
+    handles: dict[str, object] = {}
+    for f in faults:
+        kind = FaultKind(f["kind"])
+        color = FAULT_COLORS[kind.value]
+        at, until = f["at_tick"], f.get("until_tick")
+        event = RULES[kind].event and until is None
+        for ax in axes:
+            if event:
+                ax.axvline(at, color=color, linestyle="--", linewidth=1.2)
+            else:
+                end = (
+                    until
+                    if until is not None
+                    else (at + 1 if kind is FaultKind.RESTART else horizon)
+                )
+                ax.axvspan(at, end, color=color, alpha=0.18, linewidth=0)
+        label = kind.value.replace("_", " ")
+        if label not in handles:
+            handles[label] = (
+                Line2D([], [], color=color, linestyle="--", label=label)
+                if event
+                else Patch(color=color, alpha=0.35, label=label)
+            )
+    return list(handles.values())
+
+
+def plot_metrics(run: Rollout, title: str, path: Path, faults: list[dict] = ()) -> Path:
+    """The paper's plots: mean intersection and cluster count (or r_avg) vs step, 95% band;
+    the faults of a run (their records, as in result.json) shaded where they acted."""
     sc = run.scenario
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8 if faults else 4))
     steps = run.steps
     if sc.task is Task.SEGREGATION:
         unit = "m²" if sc.dim == 2 else "m³"
@@ -143,7 +193,13 @@ def plot_metrics(run: Rollout, title: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
         ax.legend()
     fig.suptitle(f"{title} — mean over {run.n_trials} trials, 95% band")
-    fig.tight_layout()
+    if faults:
+        handles = mark_faults(axes, list(faults), run.horizon)
+        rows = -(-len(handles) // 5)
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), title="faults")
+        fig.tight_layout(rect=(0, 0.06 + 0.055 * rows, 1, 1))
+    else:
+        fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
