@@ -1,7 +1,7 @@
 """The runtime benchmark of two versions side by side: a git revision against the working tree.
 
     python -m benchmarks.runtime_compare --base REV [--rounds 3] [--robots 20 100]
-        [--realtime 20@20 20@50] [--rt-priority 0 10] [--ticks 300]
+        [--realtime 20@20 20@50] [--rt-priority 0 10] [--estimator measured kalman] [--ticks 300]
         [--out benchmarks/results/runtime_compare.json]
 
 This machine's speed drifts by a third within an hour (other guests of the host), so a figure
@@ -27,7 +27,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
-from benchmarks.runtime_speed import add_rt_priority, summary
+from benchmarks.runtime_speed import add_estimator, add_rt_priority, summary
 from benchmarks.timing import write_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,6 +65,8 @@ def run(tree: Path, args, out: Path) -> dict:
     cmd += ["--robots", *map(str, args.robots), "--realtime", *args.realtime, "--out", str(out)]
     if args.rt_priority != [0]:  # a base older than the option runs the normal scheduler only
         cmd += ["--rt-priority", *map(str, args.rt_priority)]
+    if args.estimator != ["measured"]:  # nor is a base older than this one asked for another
+        cmd += ["--estimator", *args.estimator]
     subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=1800)
     return json.loads(out.read_text())  # its runs, and the host after them (newer revisions)
 
@@ -77,6 +79,7 @@ def paired(by_round: dict[str, list[list[dict]]]) -> list[dict]:
     rows = []
     for i, first in enumerate(by_round["base"][0]):
         row = {k: first[k] for k in ("robots", "rate_hz", "rt_priority")}
+        row["estimator"] = first.get("estimator", "measured")
         for key, higher_is_better in PAIRED.items():
             if key == "ticks_per_s" and row["rate_hz"]:
                 continue  # a realtime run's rate is fixed
@@ -103,7 +106,9 @@ def paired_table(rows: list[dict]) -> str:
     lines = ["run | figure | tree / base: median (range) | rounds the tree did better"]
     for row in rows:
         run = f"N = {row['robots']}" + (f" @ {row['rate_hz']:g} Hz" if row["rate_hz"] else "")
-        run += f", rt {row['rt_priority']}"
+        run += f", rt {row['rt_priority']}" + (
+            f", {row['estimator']}" if row.get("estimator", "measured") != "measured" else ""
+        )
         for key in PAIRED:
             if key in row:
                 p = row[key]
@@ -122,6 +127,7 @@ def main() -> None:
     ap.add_argument("--robots", type=int, nargs="*", default=[20, 100])
     ap.add_argument("--realtime", nargs="*", default=["20@20", "20@50"], metavar="N@HZ")
     add_rt_priority(ap)
+    add_estimator(ap)
     ap.add_argument("--ticks", type=int, default=300)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_compare.json"))
     args = ap.parse_args()
@@ -142,6 +148,7 @@ def main() -> None:
         "rounds": args.rounds,
         "ticks": args.ticks,
         "rt_priority": args.rt_priority,
+        "estimator": args.estimator,
         "medians": {name: summary(runs) for name, runs in samples.items()},
         # Each round's figures too, to see the spread behind a median: [version][round][run].
         "by_round": {

@@ -1,8 +1,8 @@
 """Runtime benchmark: the distributed swarm, one agent process per robot, lockstep and realtime.
 
     python -m benchmarks.runtime_speed [--robots 10 20 50 100] [--ticks 300]
-        [--realtime 100@20 20@50 20@20] [--rt-priority 0 10] [--rounds 1]
-        [--out benchmarks/results/runtime_speed.json]
+        [--realtime 100@20 20@50 20@20] [--rt-priority 0 10] [--estimator measured kalman]
+        [--rounds 1] [--out benchmarks/results/runtime_speed.json]
 
 Each run is `deploy.launch` (sim server, coordinator, radio, N agents forked from one server, on
 the hubs network) on loopback: 2D segregation with the shipped policy, W = 5 groups (4 at
@@ -16,8 +16,10 @@ N = 100; realtime p99 lateness < 20% of the period and p99
 peer age < 2 periods (N = 100 at 20 Hz, N = 20 at 50 Hz); mocap-to-command p99 ≤ 5 ms at N = 20;
 PSS ≤ 2 GB and start-up ≤ 10 s at N = 100. With several --rt-priority values (0: the normal
 scheduler, P: every process of the run on SCHED_FIFO at P, deploy/priority.py) each run is done
-once per value, one right after the other, so that they see the same machine; with --rounds K
-the whole list K times over, and `medians` holds the median of each figure.
+once per value, one right after the other, so that they see the same machine, and likewise
+with several --estimator values (the velocity measured, or from the agents' Kalman filter on
+positions alone); with --rounds K the whole list K times over, and `medians` holds the median
+of each figure.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from pathlib import Path
 import psutil
 
 from agent import policy as policy_mod
+from agent.estimation import ESTIMATORS
 from benchmarks.timing import write_result
 from deploy.launch import launch
 from sim.scenario import Scenario
@@ -67,12 +70,24 @@ def add_rt_priority(ap: argparse.ArgumentParser) -> None:
     )
 
 
+def add_estimator(ap: argparse.ArgumentParser) -> None:
+    """--estimator E...: each run with each velocity estimator (agent.estimation)."""
+    ap.add_argument(
+        "--estimator",
+        nargs="+",
+        choices=ESTIMATORS,
+        default=["measured"],
+        help="run each configuration with each velocity estimator (default: measured)",
+    )
+
+
 def summary(samples: list[list[dict]]) -> list[dict]:
     """Per run of the list, the median of each figure over the rounds."""
     rows = []
     for runs in zip(*samples, strict=True):
         row = {"robots": runs[0]["robots"], "rate_hz": runs[0]["rate_hz"]}
         row["rt_priority"] = runs[0].get("rt_priority", 0)  # older revisions: always 0
+        row["estimator"] = runs[0].get("estimator", "measured")  # older revisions: measured
         for key in FIGURES:
             values = [r[key] for r in runs if r.get(key) is not None]
             if values:
@@ -158,17 +173,24 @@ class Sampler:
 
 
 def run_one(
-    n: int, ticks: int, workdir: Path, rate_hz: float | None = None, rt_priority: int = 0
+    n: int,
+    ticks: int,
+    workdir: Path,
+    rate_hz: float | None = None,
+    rt_priority: int = 0,
+    estimator: str = "measured",
 ) -> dict:
-    """One lockstep run, or a realtime one at rate_hz."""
+    """One lockstep run, or a realtime one at rate_hz; velocity measured or from the Kalman
+    filter on the positions alone."""
     groups = 4 if n == 20 else 5
     sc = Scenario(n, groups) if rate_hz is None else Scenario(n, groups, dt_s=1.0 / rate_hz)
     clock = {} if rate_hz is None else {"clock": "realtime", "rate_hz": rate_hz}
     pol = str(policy_mod.shipped_path(2))
-    spec = RunSpec(sc, ticks, pol, seed=1, rt_priority=rt_priority, **clock)
+    spec = RunSpec(sc, ticks, pol, seed=1, rt_priority=rt_priority, estimator=estimator, **clock)
     sampler = Sampler()
     started = time.monotonic()
     name = f"n{n}" + ("" if rate_hz is None else f"-{rate_hz:g}hz") + f"-rt{rt_priority}"
+    name += f"-{estimator}"
     res = launch(spec, workdir / name, progress=False, plots=False, on_poll=sampler)
     rt, summary = res["runtime"], res["result"]["summary"]
     # Steady state: from one second after the first round on.
@@ -182,6 +204,7 @@ def run_one(
         "clock": spec.clock,
         "rate_hz": rate_hz,
         "rt_priority": rt_priority,
+        "estimator": estimator,
         "robots": n,
         "groups": groups,
         "ticks": rt["ticks"],
@@ -217,6 +240,7 @@ def main() -> None:
         help="realtime runs after the lockstep ones (default: 100@20 20@50 20@20)",
     )
     add_rt_priority(ap)
+    add_estimator(ap)
     ap.add_argument("--rounds", type=int, default=1, help="the whole list this many times")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/runtime_speed.json"))
     args = ap.parse_args()
@@ -233,8 +257,9 @@ def main() -> None:
             rows: list[dict] = []
             for n, hz in configs:  # lockstep first, then realtime
                 for rt_priority in args.rt_priority:
-                    rows.append(run_one(n, args.ticks, Path(tmp), hz, rt_priority))
-                    print(json.dumps({"round": r + 1, **rows[-1]}), flush=True)
+                    for estimator in args.estimator:
+                        rows.append(run_one(n, args.ticks, Path(tmp), hz, rt_priority, estimator))
+                        print(json.dumps({"round": r + 1, **rows[-1]}), flush=True)
             rounds.append(rows)
     result = {
         "cpus": psutil.cpu_count(),
