@@ -3,6 +3,14 @@
 Real mocap gives positions only; the simulator also gives velocity. With `measured` velocity the
 agent uses what the source sends. With `kalman`, a frame with a position is a predict + update,
 and a missing frame is a predict alone (the estimate coasts and its uncertainty grows).
+
+The filter is filterpy's `KalmanFilter`, set up here (F, H, Q, R, the initial P). Each period
+runs its predict and update equations compiled (`agent.kernel.kalman_step`, on the filter's own
+x and P) rather than through filterpy's methods: those are some fifteen small numpy calls, 60 µs
+hot but 400 µs in an agent process that wakes once a period with cold caches, more than the
+rest of its control step; in a 100-robot swarm on two cores that cost a third more CPU per
+tick. `compiled=False` runs filterpy's own `predict` and `update`, and a test proves that both
+give the same estimates.
 """
 
 from __future__ import annotations
@@ -34,7 +42,9 @@ class KalmanParams:
 class VelocityEstimator:
     """Constant-velocity filter over D axes: state [r, v] ∈ R^{2D}."""
 
-    def __init__(self, dim: int, dt_s: float, params: KalmanParams | None = None):
+    def __init__(
+        self, dim: int, dt_s: float, params: KalmanParams | None = None, compiled: bool = True
+    ):
         if dt_s <= 0:
             raise ConfigError(f"estimator: dt_s {dt_s!r} must be positive")
         p = params or KalmanParams()
@@ -52,6 +62,12 @@ class VelocityEstimator:
         kf.Q = np.kron(q, eye)
         self.kf = kf
         self.started = False
+        self.compiled = compiled
+        if compiled:  # numba: only in a process that estimates (the agents' fork server has it)
+            from agent.kernel import kalman_step
+
+            self._kalman_step = kalman_step
+        self._no_z = np.zeros(dim)
 
     def step(self, pos: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
         """One control period: a measured position [m] or None for a missing frame. Returns the
@@ -59,14 +75,22 @@ class VelocityEstimator:
         if not self.started:
             if pos is None:
                 return None
-            self.kf.x = np.concatenate([pos, np.zeros(self.dim)])
+            self.kf.x = np.concatenate([pos, np.zeros(self.dim)]).astype(np.float64)
             self.kf.P = np.diag([self.kf.R[0, 0]] * self.dim + [1.0] * self.dim)
             self.started = True
             return pos.copy(), np.zeros(self.dim)
-        self.kf.predict()
-        if pos is not None:
-            self.kf.update(pos)
+        self._period(pos)
         return self.kf.x[: self.dim].copy(), self.kf.x[self.dim :].copy()
+
+    def _period(self, pos: np.ndarray | None) -> None:
+        kf = self.kf
+        if self.compiled:
+            z = self._no_z if pos is None else np.ascontiguousarray(pos, dtype=np.float64)
+            self._kalman_step(kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R, z, pos is not None)
+            return
+        kf.predict()
+        if pos is not None:
+            kf.update(pos)
 
     def coast(self, frames: int) -> None:
         """The frames that never came (a mocap dropout, a stalled link) between the last
@@ -79,7 +103,7 @@ class VelocityEstimator:
             self.started = False
             return
         for _ in range(frames):
-            self.kf.predict()
+            self._period(None)
 
     @property
     def velocity_sigma(self) -> np.ndarray:

@@ -229,3 +229,81 @@ def tx_records_ok(words, floats, first_word, shape_word, tick, oldest, ints):
                 return False
         ints[0, r], ints[1, r], ints[2, r] = sender, group, seq
     return True
+
+
+@njit(inline="always")
+def _mm(a, b, transpose_b=False):
+    """a @ b (or a @ bᵀ) in loops: numba's `@` would call BLAS through scipy, which the agent
+    processes do not load."""
+    rows, inner = a.shape
+    cols = b.shape[0] if transpose_b else b.shape[1]
+    out = np.zeros((rows, cols))
+    for i in range(rows):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(inner):
+                acc += a[i, k] * (b[j, k] if transpose_b else b[k, j])
+            out[i, j] = acc
+    return out
+
+
+@njit(inline="always")
+def _mv(a, v):
+    out = np.zeros(a.shape[0])
+    for i in range(a.shape[0]):
+        acc = 0.0
+        for k in range(a.shape[1]):
+            acc += a[i, k] * v[k]
+        out[i] = acc
+    return out
+
+
+@njit(
+    types.void(_out(1), _out(2), _in(2), _in(2), _in(2), _in(2), _in(1), types.boolean),
+    cache=True,
+    nogil=True,
+)
+def kalman_step(x, p, f, q, h, r, z, measured):
+    """One period of a linear Kalman filter, in place on the state x (n,) and covariance p
+    (n, n): filterpy's `KalmanFilter.predict` (x = F x, P = F P Fᵀ + Q), then, if measured,
+    its `update` with the position z (m,) (y = z − H x, S = H P Hᵀ + R, K = P Hᵀ S⁻¹,
+    x += K y, P = (I − K H) P (I − K H)ᵀ + K R Kᵀ, the Joseph form filterpy uses). What
+    agent.estimation runs instead of filterpy's numpy calls, some fifteen small array
+    operations that cost 400 µs in a process waking with cold caches; a test proves both give
+    the same estimates."""
+    n, m = x.shape[0], z.shape[0]
+    fx = _mv(f, x)
+    pp = _mm(_mm(f, p), f, True) + q
+    if not measured:
+        x[:] = fx
+        p[:, :] = pp
+        return
+    y = z - _mv(h, fx)
+    pht = _mm(pp, h, True)
+    s = _mm(h, pht) + r
+    # S⁻¹ by Gauss-Jordan elimination with partial pivoting: S is m × m, m ≤ 3.
+    si = np.eye(m)
+    for c in range(m):
+        piv = c
+        for k in range(c + 1, m):
+            if abs(s[k, c]) > abs(s[piv, c]):
+                piv = k
+        for j in range(m):
+            s[c, j], s[piv, j] = s[piv, j], s[c, j]
+            si[c, j], si[piv, j] = si[piv, j], si[c, j]
+        d = s[c, c]
+        for j in range(m):
+            s[c, j] /= d
+            si[c, j] /= d
+        for k in range(m):
+            if k != c:
+                g = s[k, c]
+                for j in range(m):
+                    s[k, j] -= g * s[c, j]
+                    si[k, j] -= g * si[c, j]
+    gain = _mm(pht, si)
+    ky = _mv(gain, y)
+    for i in range(n):
+        x[i] = fx[i] + ky[i]
+    i_kh = np.eye(n) - _mm(gain, h)
+    p[:, :] = _mm(_mm(i_kh, pp), i_kh, True) + _mm(_mm(gain, r), gain, True)

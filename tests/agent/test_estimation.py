@@ -57,3 +57,27 @@ def test_a_gap_too_long_to_coast_restarts_the_filter():
     pos, vel = est.step(np.array([50.0, 1.0]))  # started again where the robot is now
     np.testing.assert_allclose(pos, [50.0, 1.0])
     np.testing.assert_allclose(vel, [0.0, 0.0])
+
+
+@pytest.mark.parametrize(("dim", "dt_s"), [(2, 0.05), (3, 0.02)])
+def test_the_compiled_filter_gives_filterpy_s_estimates(dim, dt_s):
+    """The compiled predict and update (agent.kernel.kalman_step) against filterpy's own
+    methods, frame by frame: noisy positions of a robot that turns and brakes, a fifth of the
+    frames missing, a gap coasted; the state and covariance agree to 1e-12."""
+    rng = np.random.default_rng(dim)
+    compiled, reference = VelocityEstimator(dim, dt_s), VelocityEstimator(dim, dt_s, compiled=False)
+    pos, vel = np.zeros(dim), np.zeros(dim)
+    for t in range(400):
+        vel += np.clip(rng.normal(0, 1, dim), -1, 1) * dt_s
+        pos += vel * dt_s
+        frame = None if rng.random() < 0.2 else pos + rng.normal(0, 0.002, dim)
+        if t == 200:
+            for est in (compiled, reference):
+                est.coast(7)
+        a, b = compiled.step(frame), reference.step(frame)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(compiled.kf.x, reference.kf.x, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(compiled.kf.P, reference.kf.P, rtol=1e-12, atol=1e-15)
+    assert np.linalg.norm(compiled.kf.x[dim:] - vel) < 0.2  # and it tracked the robot
