@@ -103,8 +103,9 @@ def load_spec(path: Path):
     return spec_from_doc(doc, where, path.parent)
 
 
-def spec_from_doc(doc: dict[str, Any], where: str, base: Path):
-    """The RunSpec of a parsed swarm file; relative paths in it are taken from `base`."""
+def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool = True):
+    """The RunSpec of a parsed swarm file; relative paths in it are taken from `base`. The
+    policy file is loaded to refuse a bad one, unless load_policy is False."""
     from agent import policy as policy_mod
     from sim.scenario import DEFAULT_DISTANCES_M, Scenario, Task, infer_shape_from_file
     from sim.spec import RunSpec
@@ -147,7 +148,8 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path):
     )
     policy_file = _relative(doc.get("policy", {}).get("file"), base)
     policy_file = policy_file or str(policy_mod.shipped_path(dim))
-    policy_mod.load(policy_file, dim=dim)  # refuse a bad policy before anything starts
+    if load_policy:
+        policy_mod.load(policy_file, dim=dim)  # refuse a bad policy before anything starts
     faults = doc.get("faults", [])
     if not isinstance(faults, list):
         raise ConfigError(f"{where}: faults must be an array of tables ([[faults]])")
@@ -184,7 +186,8 @@ def dump_spec(spec, note: str = "") -> str:
     e.g. a scenario's alpha or goal, or a lockstep step other than 0.05 s."""
     import tomli_w
 
-    sc = spec.scenario
+    paths = {name: _absolute(getattr(spec, name)) for name in _PATHS if getattr(spec, name)}
+    spec, sc = replace(spec, **paths), spec.scenario
     doc: dict[str, Any] = {
         "schema": SWARM_SCHEMA,
         "swarm": {
@@ -194,11 +197,11 @@ def dump_spec(spec, note: str = "") -> str:
             "dim": sc.dim,
             "task": sc.task.value,
             "seed": spec.seed,
-            **({"inits": _absolute(spec.inits)} if spec.inits else {}),
+            **({"inits": spec.inits} if spec.inits else {}),
             "trial": spec.trial,
         },
         "params": {"d_same_m": sc.d_same_m, "d_diff_m": sc.d_diff_m, "radius_m": sc.radius_m},
-        "policy": {"file": _absolute(spec.policy)},
+        "policy": {"file": spec.policy},
         "clock": {
             "mode": spec.clock,
             "ticks": spec.ticks,
@@ -219,19 +222,18 @@ def dump_spec(spec, note: str = "") -> str:
         },
         "mocap": {"noise_m": spec.mocap_noise_m, "estimator": spec.estimator},
         "network": {"mode": spec.network},
-        **({"security": {"key_file": _absolute(spec.key_file)}} if spec.key_file else {}),
+        **({"security": {"key_file": spec.key_file}} if spec.key_file else {}),
     }
     if spec.faults:  # TOML has no null: a field left out is the same as one given as None
         doc["faults"] = [{k: v for k, v in f.items() if v is not None} for f in spec.faults]
     where = f"swarm file of run spec {spec.swarm!r}"
     try:
         text = tomli_w.dumps(doc)
-        again = spec_from_doc(tomllib.loads(text), where, Path("/"))
+        # the spec's own policy, loaded already by whoever made the spec
+        again = spec_from_doc(tomllib.loads(text), where, Path("/"), load_policy=False)
     except TypeError as exc:  # a value TOML cannot hold, e.g. in a fault plan
         raise ConfigError(f"{where}: {exc}") from None
-    paths = {name: _absolute(getattr(spec, name)) for name in _PATHS if getattr(spec, name)}
-    given = replace(spec, **paths)
-    for section, a, b in (("scenario", sc, again.scenario), ("", given, again)):
+    for section, a, b in (("scenario", sc, again.scenario), ("", spec, again)):
         for f in fields(a):
             if f.name in ("scenario", "faults"):  # the scenario above, the faults by their plan
                 continue
