@@ -136,7 +136,8 @@ def mark_faults(axes, faults: list[dict], horizon: int) -> list:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    from sim.faults import RULES, FaultKind
+    from sim.faults import RULES, FaultKind, restart
+    from sim.faults.base import Fault
 
     handles: dict[str, object] = {}
     for f in faults:
@@ -144,15 +145,14 @@ def mark_faults(axes, faults: list[dict], horizon: int) -> list:
         color = FAULT_COLORS[kind.value]
         at, until = f["at_tick"], f.get("until_tick")
         event = RULES[kind].event and until is None
+        if kind is FaultKind.RESTART:
+            end = restart.rejoin_at(Fault(kind, at, until))
+        else:
+            end = until if until is not None else horizon
         for ax in axes:
             if event:
                 ax.axvline(at, color=color, linestyle="--", linewidth=1.2)
             else:
-                end = (
-                    until
-                    if until is not None
-                    else (at + 1 if kind is FaultKind.RESTART else horizon)
-                )
                 ax.axvspan(at, end, color=color, alpha=0.18, linewidth=0)
         label = kind.value.replace("_", " ")
         if label not in handles:

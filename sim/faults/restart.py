@@ -16,12 +16,13 @@ RULE = Rule(FaultKind.RESTART, applied_by="agent", needs_robots=True)
 EXIT_CODE = 75  # a process that ended for a restart; a new one follows
 
 
+def rejoin_at(f: Fault) -> int:
+    """The tick a restart's new process rejoins at: until_tick, defaulting to at_tick + 1."""
+    return f.until_tick if f.until_tick is not None else f.at_tick + 1
+
+
 def rejoin_tick(faults: Iterable[Fault], robot: int, tick: int) -> int | None:
     """The tick a restarted agent rejoins at, if a restart of this robot is due at tick: its
-    window [at_tick, until_tick) holds tick, until_tick defaulting to at_tick + 1."""
-    due = [
-        f.until_tick if f.until_tick is not None else f.at_tick + 1
-        for f in faults
-        if f.hits(robot) and f.at_tick <= tick < (f.until_tick or f.at_tick + 1)
-    ]
+    window [at_tick, rejoin_at) holds tick."""
+    due = [rejoin_at(f) for f in faults if f.hits(robot) and f.at_tick <= tick < rejoin_at(f)]
     return max(due) if due else None

@@ -44,12 +44,14 @@ def test_a_run_s_faults_are_marked_where_they_acted():
         {"kind": "kill", "at_tick": 50, "until_tick": None, "robots": [3]},
         {"kind": "mocap_dropout", "at_tick": 300, "until_tick": None, "robots": [2]},
         {"kind": "radio_loss", "at_tick": 200, "until_tick": 250, "robots": [], "rate": 0.5},
+        {"kind": "restart", "at_tick": 120, "until_tick": None, "robots": [4]},  # 1 tick down
     ]
     handles = mark_faults(axes, faults, horizon=400)
-    assert [h.get_label() for h in handles] == ["radio loss", "kill", "mocap dropout"]
+    kinds = ["radio loss", "kill", "mocap dropout", "restart"]
+    assert [h.get_label() for h in handles] == kinds
     for ax in axes:
         spans = sorted((p.get_x(), p.get_x() + p.get_width()) for p in ax.patches)
-        assert spans == [(0, 100), (200, 250), (300, 400)]
+        assert spans == [(0, 100), (120, 121), (200, 250), (300, 400)]
         assert [line.get_xdata()[0] for line in ax.lines] == [50]
     plt.close(fig)
 
