@@ -9,7 +9,9 @@ a test proves both give the same blocks and commands.
 
 The function has one signature and is compiled when this module is first imported (about 4 s),
 then loaded from numba's cache on disk (__pycache__); agent processes forked from the fork
-server share the compiled code.
+server share the compiled code. The same holds for the two other functions here: the checks of
+a bundle's tx records (`tx_records_ok`) and the Kalman filter's period (`kalman_step`, for
+agent.estimation).
 """
 
 from __future__ import annotations
