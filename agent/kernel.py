@@ -9,9 +9,10 @@ a test proves both give the same blocks and commands.
 
 The function has one signature and is compiled when this module is first imported (about 4 s),
 then loaded from numba's cache on disk (__pycache__); agent processes forked from the fork
-server share the compiled code. The same holds for the two other functions here: the checks of
-a bundle's tx records (`tx_records_ok`) and the Kalman filter's period (`kalman_step`, for
-agent.estimation).
+server share the compiled code. The same holds for the other functions here: the checks of a
+batch of tx records (`tx_records_ok`) and of a whole rx bundle, its header and lengths as well
+(`rx_bundle_ok`: an agent reads each tick's bundle with one call), and the Kalman filter's
+period (`kalman_step`, for agent.estimation).
 """
 
 from __future__ import annotations
@@ -194,43 +195,78 @@ def step(
         u[c] = min(a_max, max(-a_max, u[c]))
 
 
-_WORDS = types.Array(types.int64, 2, "C", readonly=True)
-_FLOATS = types.Array(types.float64, 2, "C", readonly=True)
+_WORDS = types.Array(types.int64, 1, "C", readonly=True)
+_FLOATS = types.Array(types.float64, 1, "C", readonly=True)
+_I64 = types.int64
 
 
 @njit(
-    types.boolean(
-        _WORDS, _FLOATS, types.int64, types.int64, types.int64, types.int64, _out(2, types.int64)
-    ),
+    types.boolean(_WORDS, _FLOATS, _I64, _I64, _I64, _I64, _I64, _I64, _I64, _out(2, _I64)),
     cache=True,
     nogil=True,
 )
-def tx_records_ok(words, floats, first_word, shape_word, tick, oldest, ints):
+def tx_records_ok(words, floats, base, m, width, first_word, shape_word, tick, oldest, ints):
     """Whether every tx record passes every check of agent.messages (magic, schema, shapes,
     sender, group, tick window, seq, finite numbers, no sender twice); on the way, the senders,
-    groups and sequence numbers into ints (3, M). The records are rows of words and floats, two
-    views of the same bytes: the 48-byte header is six 8-byte words (agent.messages)."""
-    m, width = words.shape
+    groups and sequence numbers into ints (3, M). The M records of `width` 8-byte words each
+    start at word `base` of words and floats, two views of the same bytes: the 48-byte header
+    is six 8-byte words (agent.messages)."""
     for r in range(m):
-        if words[r, 0] != first_word or words[r, 5] != shape_word:
+        at = base + r * width
+        if words[at] != first_word or words[at + 5] != shape_word:
             return False
-        sender = words[r, 1] & 0xFFFFFFFF  # the low half; a negative int32 comes out > 2^31
-        group = words[r, 1] >> 32
-        t, seq = words[r, 2], words[r, 4]
+        sender = words[at + 1] & 0xFFFFFFFF  # the low half; a negative int32 comes out > 2^31
+        group = words[at + 1] >> 32
+        t, seq = words[at + 2], words[at + 4]
         if sender > 1 << 20 or group < 0 or group > 1023 or seq < 0:
             return False
         if t < 0 or t < oldest or t > tick:
             return False
-        if not np.isfinite(floats[r, 3]):  # the stamp
+        if not np.isfinite(floats[at + 3]):  # the stamp
             return False
-        for c in range(6, width):  # pos, vel and blocks
-            if not np.isfinite(floats[r, c]):
+        for c in range(at + 6, at + width):  # pos, vel and blocks
+            if not np.isfinite(floats[c]):
                 return False
         for q in range(r):
             if ints[0, q] == sender:
                 return False
         ints[0, r], ints[1, r], ints[2, r] = sender, group, seq
     return True
+
+
+@njit(
+    types.boolean(_WORDS, _FLOATS, _I64, _I64, _I64, _I64, _I64, _I64, _I64, _out(2, _I64)),
+    cache=True,
+    nogil=True,
+)
+def rx_bundle_ok(
+    words, floats, first_word, sender, width, tx_first_word, shape_word, tick, oldest, ints
+):
+    """Whether an rx bundle, read as 8-byte words, is one that agent.messages would take
+    whole: its 40-byte header (first word: magic, schema, flags 0; then `sender`, the count
+    M = ints.shape[1] > 0, a tick and seq in [0, 2^53], a finite stamp), M lengths of `width`
+    words each adding up to the bundle's size, and M tx records that pass tx_records_ok
+    (whose ints it fills). False sends the caller to the checks that say what is wrong."""
+    m = ints.shape[1]
+    if words.shape[0] < 5 or words[0] != first_word:
+        return False
+    who = words[1] & 0xFFFFFFFF
+    if who >= 1 << 31:
+        who -= 1 << 32
+    if who != sender or (words[1] >> 32) & 0xFFFFFFFF != m or m == 0:
+        return False
+    limit = 1 << 53
+    if not (0 <= words[2] <= limit and 0 <= words[4] <= limit and np.isfinite(floats[3])):
+        return False
+    base = 5 + (m + m % 2) // 2  # the header's 5 words, then M uint32 lengths padded to 8 bytes
+    if words.shape[0] != base + m * width:
+        return False
+    for j in range(m):
+        if (words[5 + j // 2] >> (32 * (j % 2))) & 0xFFFFFFFF != 8 * width:
+            return False
+    return tx_records_ok(
+        words, floats, base, m, width, tx_first_word, shape_word, tick, oldest, ints
+    )
 
 
 @njit(inline="always")

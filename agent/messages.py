@@ -397,6 +397,7 @@ _TX_HEADER = np.dtype(
     ]
 )
 TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
+assert struct.calcsize("<4sHHiiqdqHHHH") == _TX_HEADER.itemsize
 # The header's first 8 bytes as an int64 (magic, schema, and the reserved bytes, zero).
 _TX_FIRST_WORD = int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
 MAX_TX_SENDER = 1 << 20
@@ -411,17 +412,19 @@ def _tx_dtype(dim: int, k: int, f: int, w: int) -> np.dtype:
     return np.dtype(_TX_HEADER.descr + [("x", "<f8", (_tx_floats(dim, k, f, w),))])
 
 
+# _TX_HEADER as a struct, to write a record's header in one call.
+_TX_HEAD = struct.Struct("<4sHHiiqdqHHHH")
+
+
 def _encode_tx(msg: Tx) -> bytes:
     h = msg.header
     k, f = msg.blocks.shape
     g = msg.group_blocks
     w = 0 if g is None else g.shape[1]
-    head = np.zeros((), _TX_HEADER)
-    head["magic"], head["schema"], head["sender"], head["tick"] = TX_MAGIC, SCHEMA, h.sender, h.tick
-    head["stamp"], head["seq"], head["group"] = h.stamp_s, h.seq, msg.group
-    head["dim"], head["k"], head["f"], head["w"] = len(msg.pos), k, f, w
+    fields = (h.sender, msg.group, h.tick, h.stamp_s, h.seq, len(msg.pos), k, f, w)
+    head = _TX_HEAD.pack(TX_MAGIC, SCHEMA, 0, *fields)
     parts = [msg.pos, msg.vel, msg.blocks.ravel()] + ([] if g is None else [g.ravel()])
-    return head.tobytes() + np.concatenate(parts).astype(_FLOAT).tobytes()
+    return head + np.concatenate(parts).astype(_FLOAT, copy=False).tobytes()
 
 
 def _tx_checks(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list:
@@ -518,20 +521,28 @@ def _tx_batch_all_good(
     compiled call; None when any record fails one (the caller then works out why)."""
     from agent import kernel  # numba: only the processes that decode bundles load it
 
-    d, k, f, w = shape
     m, width = len(rows), rows.dtype.itemsize // 8
     if m == 0 or rows.dtype.itemsize % 8:
         return None
-    words = np.frombuffer(rows.data, "<i8").reshape(m, width)
-    floats = np.frombuffer(rows.data, _FLOAT).reshape(m, width)
+    words = np.frombuffer(rows.data, "<i8")
     if not words.flags.aligned:
         return None
+    floats = words.view(_FLOAT)
     ints = np.empty((3, m), np.int64)  # sender, group, seq
-    if not kernel.tx_records_ok(
-        words, floats, _TX_FIRST_WORD, _tx_shape_word(shape), tick, oldest, ints
-    ):
+    first, shape_word = _TX_FIRST_WORD, _tx_shape_word(shape)
+    if not kernel.tx_records_ok(words, floats, 0, m, width, first, shape_word, tick, oldest, ints):
         return None
-    x = floats[:, _TX_HEADER.itemsize // 8 :]
+    return _batch_view(floats, ints, shape)
+
+
+def _batch_view(floats: np.ndarray, ints: np.ndarray, shape: tuple[int, int, int, int]) -> TxBatch:
+    """The TxBatch of M checked tx records, the last M·width words of floats, as views of them;
+    ints (3, M): their senders, groups and sequence numbers."""
+    d, k, f, w = shape
+    m = ints.shape[1]
+    width = _tx_dtype(*shape).itemsize // 8
+    rows = floats[len(floats) - m * width :].reshape(m, width)
+    x = rows[:, _TX_HEADER.itemsize // 8 :]
     return TxBatch(
         ints[0],
         ints[1],
@@ -540,7 +551,7 @@ def _tx_batch_all_good(
         x[:, 2 * d : 2 * d + k * f].reshape(m, k, f),
         None if w == 0 else x[:, 2 * d + k * f :].reshape(m, k, w, d + 1),
         ints[2],
-        floats[:, _TX_HEADER.fields["stamp"][1] // 8],
+        rows[:, _TX_HEADER.fields["stamp"][1] // 8],
     )
 
 
@@ -683,9 +694,8 @@ def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
 def _encode_rx(msg: Rx) -> bytes:
     h, count = msg.header, len(msg.peers)
     head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, h.sender, count, h.tick, h.stamp_s, h.seq)
-    lengths = np.zeros(count + count % 2, "<u4")
-    lengths[:count] = [len(p) for p in msg.peers]
-    return head + lengths.tobytes() + b"".join(msg.peers)
+    lengths = struct.pack(f"<{count + count % 2}I", *map(len, msg.peers), *[0] * (count % 2))
+    return head + lengths + b"".join(msg.peers)
 
 
 def _rx_parts(payload: bytes, sender: int | None) -> tuple[Header, np.ndarray, int]:
@@ -720,14 +730,19 @@ def decode_rx_batch(
     signer: Signer | None = None,
 ) -> tuple[Header | None, TxBatch | None, list[str]]:
     """An rx bundle straight to the arrays of its tx records: (header, batch, drops), or
-    (None, None, [why]) when the bundle itself is bad. The checks are decode_tx_batch's. When
-    every record has a tx record's size (no tags, no garbage), numpy reads them where they lie
-    in the bundle; otherwise they are split and checked one by one."""
+    (None, None, [why]) when the bundle itself is bad. The checks are decode_tx_batch's. A
+    bundle that passes them all (the common case) is checked by one compiled call and read
+    where it lies; when every record has a tx record's size (no tags, no garbage), numpy reads
+    them where they lie too; otherwise they are split and checked one by one."""
+    shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
+    if signer is None:
+        whole = _rx_batch_whole(payload, tick, shape, tick if oldest_tick is None else oldest_tick)
+        if whole is not None:
+            return *whole, []
     try:
         header, lengths, start = _rx_parts(bytes(payload), RADIO)
     except _DropError as bad:
         return None, None, [str(bad)]
-    shape = (dim, exchanges, n_features, 0 if n_groups is None else n_groups)
     dtype = _tx_dtype(*shape)
     if signer is None and (lengths == dtype.itemsize).all():
         rows = np.frombuffer(payload, dtype, count=len(lengths), offset=start)
@@ -735,3 +750,32 @@ def decode_rx_batch(
     peers = _decode_rx(bytes(payload), RADIO).peers
     rows, where, drops = _tx_records(peers, dtype, signer)
     return header, *_tx_batch(rows, where, drops, tick, shape, oldest_tick)
+
+
+_RX_FIRST_WORD = int(np.frombuffer(RX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
+
+
+def _rx_batch_whole(
+    payload: bytes, tick: int, shape: tuple[int, int, int, int], oldest: int
+) -> tuple[Header, TxBatch] | None:
+    """An rx bundle whose header and tx records all pass every check, read by one compiled
+    call (agent.kernel.rx_bundle_ok) where it lies: its header and batch. None for any other,
+    which decode_rx_batch then reads piece by piece to say what is wrong. The common case: a
+    bundle an agent gets every tick."""
+    from agent import kernel  # numba: only the processes that decode bundles load it
+
+    width, odd = divmod(_tx_dtype(*shape).itemsize, 8)
+    if len(payload) % 8 or len(payload) < _HEAD.size or odd:
+        return None
+    words = np.frombuffer(payload, "<i8")
+    count = (int(words[1]) >> 32) & 0xFFFFFFFF
+    if not words.flags.aligned or not 0 < count <= MAX_PEERS:
+        return None
+    floats = words.view(_FLOAT)
+    ints = np.empty((3, count), np.int64)  # sender, group, seq
+    tx_first, shape_word = _TX_FIRST_WORD, _tx_shape_word(shape)
+    args = (_RX_FIRST_WORD, RADIO, width, tx_first, shape_word, tick, oldest, ints)
+    if not kernel.rx_bundle_ok(words, floats, *args):
+        return None
+    header = Header(RADIO, int(words[2]), float(floats[3]), int(words[4]))
+    return header, _batch_view(floats, ints, shape)

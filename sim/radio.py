@@ -13,6 +13,7 @@ least that long before.
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -145,8 +146,9 @@ class Radio:
         if rates.any():
             heard = radio_loss.drop(heard, rates, self.rng)
         self.lost += int((near & ~heard)[:, senders].sum())
-        for i in range(self.n):
-            peers = tuple(sent[j] for j in senders if heard[i, j])
+        payloads = [sent[j] for j in senders]
+        for i, row in enumerate(heard[:, senders].tolist()):
+            peers = tuple(itertools.compress(payloads, row))
             self.seq += 1
             header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
             self.pubs[i].put(msg.seal(msg.encode(msg.Rx(header, peers)), self.signer))

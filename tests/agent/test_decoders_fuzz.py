@@ -2,6 +2,7 @@
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -94,3 +95,54 @@ def test_truncated_and_bit_flipped_messages_never_raise(data):
         if payload:
             payload[i] ^= 0xFF
     check(bytes(payload))
+
+
+def _piece_by_piece(payload, *args, **kwargs):
+    """decode_rx_batch without its whole-bundle path: the checks that say what is wrong."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(m, "_rx_batch_whole", lambda *a: None)
+        return m.decode_rx_batch(payload, *args, **kwargs)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and np.array_equal(a, b)
+    if isinstance(a, m.TxBatch):
+        return all(_same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    return a == b
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_the_whole_bundle_path_gives_what_the_checks_piece_by_piece_give(data):
+    """Every bundle an agent takes is read by one compiled call (agent.kernel.rx_bundle_ok)
+    when it passes every check; whatever it is, good or with bytes flipped anywhere (header,
+    lengths, records), the result is the one the piece-by-piece checks give."""
+    count = data.draw(st.integers(1, 9))
+    relay = data.draw(st.booleans())
+    groups, shape = (5, (2, 3, 14, 5)) if relay else (None, (2, 3, 14, 0))
+    rng = np.random.default_rng(count)
+    records = [
+        m.encode(
+            m.Tx(
+                m.Header(s, data.draw(st.integers(4, 8)), 1.5, 10 + s),
+                s % 5,
+                rng.normal(size=2),
+                rng.normal(size=2),
+                rng.normal(size=(3, 14)),
+                rng.normal(size=(3, 5, 3)) if relay else None,
+            )
+        )
+        for s in range(count)
+    ]
+    payload = bytearray(m.encode(m.Rx(m.Header(m.RADIO, 7, 2.5, 3), tuple(records))))
+    flips = data.draw(st.lists(st.integers(0, len(payload) - 1), max_size=3))
+    for i in flips:
+        payload[i] ^= data.draw(st.integers(1, 255))
+    payload = bytes(payload)
+    oldest = data.draw(st.sampled_from([None, 5]))
+    got = m.decode_rx_batch(payload, 7, 2, 3, 14, groups, oldest_tick=oldest)
+    ref = _piece_by_piece(payload, 7, 2, 3, 14, groups, oldest_tick=oldest)
+    assert all(_same(a, b) for a, b in zip(got, ref, strict=True))
+    whole = m._rx_batch_whole(payload, 7, shape, 7 if oldest is None else oldest)
+    assert (whole is not None) == (ref[0] is not None and len(ref[1]) == count and not ref[2])
