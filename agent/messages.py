@@ -229,9 +229,8 @@ class SeqGuard:
             if ok:
                 last[sender] = seq
             out.append(ok)
-        mask = np.array(out, dtype=bool)
-        self.rejected += len(out) - int(mask.sum())
-        return mask
+        self.rejected += out.count(False)
+        return np.array(out, dtype=bool)
 
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth
@@ -265,9 +264,17 @@ def _array(obj: Any, name: str, ndim: int) -> np.ndarray:
             f"{name}: {len(data) if isinstance(data, bytes) else '?'} bytes for {shape}"
         )
     a = np.frombuffer(data, dtype=_FLOAT).reshape(shape)
-    if not np.isfinite(a).all():
+    if not _all_finite(a):
         raise _DropError(f"{name}: not finite")
     return a
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether every number of a is finite: for the few numbers of a pose or a command, in
+    Python (numpy's isfinite and its reduction cost 4 µs here, ten times as much)."""
+    if a.size <= 16:
+        return all(map(math.isfinite, a.ravel().tolist()))
+    return bool(np.isfinite(a).all())
 
 
 def _int(obj: Any, name: str, lo: int = 0, hi: int = 2**53) -> int:
@@ -686,7 +693,7 @@ def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
     if len(payload) != _HEAD.size + 8 * n * (1 + flags):
         raise _DropError(f"mocap: {len(payload)} bytes for D={n}")
     values = np.frombuffer(payload, _FLOAT, offset=_HEAD.size)
-    if not np.isfinite(values).all():
+    if not _all_finite(values):
         raise _DropError("pos: not finite")
     return Mocap(header, values[:n], values[n:] if flags else None)
 

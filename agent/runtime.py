@@ -564,9 +564,11 @@ class LockstepAgent:
     def _fresh(self, peers: msg.TxBatch) -> msg.TxBatch:
         """The peers whose tx is not older than one already used (realtime: the radio's latest
         may come again, never an older one)."""
+        refused = self.guard.rejected
         fresh = self.guard.accept_many(peers.ids, peers.seqs, allow_equal=True)
-        if not fresh.all():
-            self._count("replayed", int((~fresh).sum()))
+        refused = self.guard.rejected - refused
+        if refused:
+            self._count("replayed", refused)
             peers = peers.take(fresh)
         return peers
 

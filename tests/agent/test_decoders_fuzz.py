@@ -117,7 +117,8 @@ def _same(a, b) -> bool:
 def test_the_whole_bundle_path_gives_what_the_checks_piece_by_piece_give(data):
     """Every bundle an agent takes is read by one compiled call (agent.kernel.rx_bundle_ok)
     when it passes every check; whatever it is, good or with bytes flipped anywhere (header,
-    lengths, records), the result is the one the piece-by-piece checks give."""
+    lengths, records), the result is the one the piece-by-piece checks give. (The whole path
+    may turn down what those take, a reserved byte set say: it then hands the bundle to them.)"""
     count = data.draw(st.integers(1, 9))
     relay = data.draw(st.booleans())
     groups, shape = (5, (2, 3, 14, 5)) if relay else (None, (2, 3, 14, 0))
@@ -145,4 +146,5 @@ def test_the_whole_bundle_path_gives_what_the_checks_piece_by_piece_give(data):
     ref = _piece_by_piece(payload, 7, 2, 3, 14, groups, oldest_tick=oldest)
     assert all(_same(a, b) for a, b in zip(got, ref, strict=True))
     whole = m._rx_batch_whole(payload, 7, shape, 7 if oldest is None else oldest)
-    assert (whole is not None) == (ref[0] is not None and len(ref[1]) == count and not ref[2])
+    if not flips:  # a bundle with every record good is read whole (the radio's, every tick)
+        assert (whole is not None) == (len(ref[1]) == count and not ref[2])
