@@ -1,10 +1,10 @@
 """Wire messages of the runtime (DESIGN.md "Messages"), with a schema version.
 
 Every message carries its kind, schema version, sender id, tick, send time and sequence number.
-Arrays travel as little-endian float64 bytes with their shape. The three messages of every
-robot's every tick (mocap, tx, rx) are fixed binary records that numpy reads in one call; the
-others are msgpack maps. `decode` never raises: it returns the message, or None and the reason
-it was dropped, so a loop can count drops and carry on.
+Arrays travel as little-endian float64 bytes with their shape. The four messages of every
+robot's every tick (mocap, tx, rx, cmd) are fixed binary records that numpy reads in one call;
+the others (status, truth) are msgpack maps. `decode` never raises: it returns the message, or
+None and the reason it was dropped, so a loop can count drops and carry on.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import math
 import struct
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
-SCHEMA = 2  # 2: mocap and rx became binary records
+SCHEMA = 3  # 2: mocap and rx became binary records; 3: cmd too
 MAX_MESSAGE_BYTES = 1 << 20  # bigger payloads are dropped unread
 MAX_ARRAY_ELEMENTS = 1 << 16
 MAX_PEERS = 1024
@@ -29,8 +29,10 @@ _FLOAT = np.dtype("<f8")
 SIM_SERVER, RADIO, COORDINATOR = -1, -2, -3
 
 
-@dataclass(frozen=True)
-class Header:
+class Header(NamedTuple):
+    """What every message carries. A named tuple, not a frozen dataclass: an agent makes four
+    a tick, and a frozen dataclass costs five times as much to make (2 µs here)."""
+
     sender: int  # robot id, or SIM_SERVER / RADIO / COORDINATOR
     tick: int  # control step the content belongs to
     stamp_s: float  # send time [s; sender's monotonic clock]
@@ -291,6 +293,8 @@ def encode(msg: Message) -> bytes:
         return _encode_mocap(msg)
     if isinstance(msg, Rx):
         return _encode_rx(msg)
+    if isinstance(msg, Cmd):
+        return _encode_cmd(msg)
     h = msg.header
     body: dict[str, Any] = {
         "v": SCHEMA,
@@ -300,9 +304,7 @@ def encode(msg: Message) -> bytes:
         "ts": float(h.stamp_s),
         "q": int(h.seq),
     }
-    if isinstance(msg, Cmd):
-        body |= {"a": _pack_array(msg.accel)}
-    elif isinstance(msg, Status):
+    if isinstance(msg, Status):
         body |= {"state": msg.state, "c": {str(k): int(v) for k, v in msg.counters.items()}}
     elif isinstance(msg, Truth):
         body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
@@ -322,6 +324,8 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
         return _decode_mocap(bytes(payload), sender, dim)
     if kind == "rx":
         return _decode_rx(bytes(payload), sender)
+    if kind == "cmd":
+        return _decode_cmd(bytes(payload), sender, dim)
     try:
         body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for malformed input
@@ -344,14 +348,6 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
     if sender is not None and header.sender != sender:
         raise _DropError(f"sender {header.sender} does not match its key ({sender})")
 
-    def vec(name: str, key: str) -> np.ndarray:
-        a = _array(body.get(key), name, 1)
-        if dim is not None and a.shape != (dim,):
-            raise _DropError(f"{name}: shape {a.shape}, expected ({dim},)")
-        return a
-
-    if kind == "cmd":
-        return Cmd(header, vec("accel", "a"))
     if kind == "status":
         state, counters = body.get("state"), body.get("c")
         if not isinstance(state, str) or len(state) > 64:
@@ -652,18 +648,23 @@ def _tx_batch(
 # 40-byte header _HEAD. Mocap: then float64 pos (D) and, with flag 1, vel (D). Rx: then the
 # byte length of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads
 # one after another: a bundle of equal records is read by numpy where it lies, without copying.
-MOCAP_MAGIC, RX_MAGIC = b"ZSMC", b"ZSRX"
-# magic, schema, flags (mocap) or 0 (rx), sender, D (mocap) or count (rx), tick, stamp, seq.
+MOCAP_MAGIC, RX_MAGIC, CMD_MAGIC = b"ZSMC", b"ZSRX", b"ZSCM"
+# magic, schema, flags (mocap) or 0 (rx, cmd), sender, D (mocap, cmd) or count (rx), tick,
+# stamp, seq. A cmd record: then float64 accel (D).
 _HEAD = struct.Struct("<4sHHiIqdq")
 # Where the tick lies in each binary record, for a peek that decodes nothing else.
-TICK_OFFSETS = {TX_MAGIC: TX_TICK_OFFSET, MOCAP_MAGIC: 16, RX_MAGIC: 16}
+TICK_OFFSETS = {TX_MAGIC: TX_TICK_OFFSET, MOCAP_MAGIC: 16, RX_MAGIC: 16, CMD_MAGIC: 16}
 MAX_DIM = 16
-_NOT_A = {MOCAP_MAGIC: "mocap: not a mocap record", RX_MAGIC: "rx: not an rx record"}
+_NOT_A = {
+    MOCAP_MAGIC: "mocap: not a mocap record",
+    RX_MAGIC: "rx: not an rx record",
+    CMD_MAGIC: "cmd: not a cmd record",
+}
 
 
 def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[Header, int, int]:
-    """The header of a mocap or rx record, checked, and its two small fields (tx records are
-    checked in bulk)."""
+    """The header of a mocap, rx or cmd record, checked, and its two small fields (tx records
+    are checked in bulk)."""
     if len(payload) < _HEAD.size or payload[:4] != magic:
         raise _DropError(_NOT_A[magic])
     _, schema, small, who, size, tick, stamp, seq = _HEAD.unpack_from(payload)
@@ -684,18 +685,61 @@ def _encode_mocap(msg: Mocap) -> bytes:
     return head + np.concatenate(parts).astype(_FLOAT).tobytes()
 
 
-def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
-    header, flags, n = _binary_header(payload, MOCAP_MAGIC, sender)
-    if not 0 < n <= MAX_DIM or flags not in (0, 1):
-        raise _DropError(f"mocap: dimension {n} or flags {flags} out of range")
+@functools.lru_cache(maxsize=8)
+def _mocap_dtype(dim: int, with_vel: bool) -> np.dtype:
+    """A mocap record as a numpy record: _HEAD's fields, then pos (and vel)."""
+    head = [("magic", "S4"), ("schema", "<u2"), ("flags", "<u2"), ("sender", "<i4")]
+    head += [("dim", "<u4"), ("tick", "<i8"), ("stamp", "<f8"), ("seq", "<i8")]
+    return np.dtype([*head, ("x", "<f8", ((1 + with_vel) * dim,))])
+
+
+def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> list[bytes]:
+    """The mocap records of M robots at once, pos (M, D) and vel (M, D) or None: what
+    encode(Mocap(...)) gives for each, with the header's sequence number counting up from
+    one robot to the next (header.seq for the first). The coordinator's every tick."""
+    m, dim = pos.shape
+    rows = np.zeros(m, _mocap_dtype(dim, vel is not None))
+    rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, int(vel is not None)
+    rows["sender"], rows["dim"], rows["tick"] = header.sender, dim, header.tick
+    rows["stamp"], rows["seq"] = header.stamp_s, header.seq + np.arange(m)
+    rows["x"] = pos if vel is None else np.concatenate([pos, vel], axis=1)
+    data, size = rows.tobytes(), rows.dtype.itemsize
+    return [data[i * size : (i + 1) * size] for i in range(m)]
+
+
+def _vector_record(
+    payload: bytes, magic: bytes, sender: int | None, dim: int | None, flag_max: int, name: str
+) -> tuple[Header, int, int, np.ndarray]:
+    """A mocap or cmd record checked: its header, flags, D and its 1 + flags vectors of D
+    numbers (name: the first one's, for the reasons)."""
+    header, flags, n = _binary_header(payload, magic, sender)
+    kind = _NOT_A[magic].split(":")[0]
+    if not 0 < n <= MAX_DIM or not 0 <= flags <= flag_max:
+        raise _DropError(f"{kind}: dimension {n} or flags {flags} out of range")
     if dim is not None and n != dim:
-        raise _DropError(f"pos: shape ({n},), expected ({dim},)")
+        raise _DropError(f"{name}: shape ({n},), expected ({dim},)")
     if len(payload) != _HEAD.size + 8 * n * (1 + flags):
-        raise _DropError(f"mocap: {len(payload)} bytes for D={n}")
+        raise _DropError(f"{kind}: {len(payload)} bytes for D={n}")
     values = np.frombuffer(payload, _FLOAT, offset=_HEAD.size)
     if not _all_finite(values):
-        raise _DropError("pos: not finite")
+        raise _DropError(f"{name}: not finite")
+    return header, flags, n, values
+
+
+def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
+    header, flags, n, values = _vector_record(payload, MOCAP_MAGIC, sender, dim, 1, "pos")
     return Mocap(header, values[:n], values[n:] if flags else None)
+
+
+def _encode_cmd(msg: Cmd) -> bytes:
+    h, accel = msg.header, np.asarray(msg.accel, dtype=_FLOAT)
+    head = _HEAD.pack(CMD_MAGIC, SCHEMA, 0, h.sender, len(accel), h.tick, h.stamp_s, h.seq)
+    return head + accel.tobytes()
+
+
+def _decode_cmd(payload: bytes, sender: int | None, dim: int | None) -> Cmd:
+    header, _, _, accel = _vector_record(payload, CMD_MAGIC, sender, dim, 0, "accel")
+    return Cmd(header, accel)
 
 
 def _encode_rx(msg: Rx) -> bytes:

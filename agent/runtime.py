@@ -169,7 +169,7 @@ def _peek_tick(payload: bytes) -> int | None:
     """The tick of a payload without decoding it all (the loop validates it): the header keys
     come first, so a bundle of 90 peers is not unpacked on Zenoh's thread (3 µs instead of 14)."""
     offset = msg.TICK_OFFSETS.get(payload[:4])
-    if offset is not None:  # a binary record: tx, mocap or rx
+    if offset is not None:  # a binary record: tx, mocap, rx or cmd
         if len(payload) < offset + 8:
             return None
         tick = int.from_bytes(payload[offset : offset + 8], "little")

@@ -53,15 +53,14 @@ class Coordinator:
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             if truth is None:
                 continue
-            sigmas = np.array([self.plan.mocap_noise_m(i, t, self.noise_m) for i in range(self.n)])
+            sigmas, dropped = self.plan.mocap_at(t, self.n, self.noise_m)
             pos = mocap_noise.perturb(truth.pos, sigmas, self.rng)
-            for i in range(self.n):
-                if self.plan.mocap_dropped(i, t):  # a lost marker: no pose for this robot
-                    self.dropped_poses += 1
-                    continue
-                self.seq += 1
-                header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq)
-                mocap = msg.encode(msg.Mocap(header, pos[i], truth.vel[i]))
+            sent = np.flatnonzero(~dropped)  # a lost marker: no pose for that robot
+            self.dropped_poses += self.n - len(sent)
+            header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq + 1)
+            poses = msg.encode_mocaps(header, pos[sent], truth.vel[sent])
+            self.seq += len(sent)
+            for i, mocap in zip(sent.tolist(), poses, strict=True):
                 self.pubs[i].put(msg.seal(mocap, self.signer))
 
     def close(self) -> None:

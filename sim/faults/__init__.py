@@ -149,11 +149,13 @@ class Plan:
         return radio_partition.cut_links(self.of(FaultKind.RADIO_PARTITION), tick, n)
 
     # Coordinator
-    def mocap_dropped(self, robot: int, tick: int) -> bool:
-        return mocap_dropout.dropped(self.of(FaultKind.MOCAP_DROPOUT), robot, tick)
-
-    def mocap_noise_m(self, robot: int, tick: int, base: float) -> float:
-        return mocap_noise.sigma_m(self.of(FaultKind.MOCAP_NOISE), robot, tick, base)
+    def mocap_at(self, tick: int, n: int, base: float) -> tuple[np.ndarray, np.ndarray]:
+        """For robots 0..n−1 at tick: the position noise (N,) [m], at least base, and which
+        poses are dropped (N,) bool."""
+        noisy, lost = self.of(FaultKind.MOCAP_NOISE), self.of(FaultKind.MOCAP_DROPOUT)
+        sigmas = np.array([mocap_noise.sigma_m(noisy, i, tick, base) for i in range(n)])
+        dropped = np.array([mocap_dropout.dropped(lost, i, tick) for i in range(n)], dtype=bool)
+        return sigmas.reshape(n), dropped.reshape(n)
 
     # Sim server
     def stall_s(self, tick: int) -> float:

@@ -52,7 +52,7 @@ def test_mocap_without_velocity_and_tx_without_group_blocks_round_trip():
 
 
 def body(**over):
-    b = msgpack.unpackb(m.encode(SAMPLES["cmd"]), raw=False)
+    b = msgpack.unpackb(m.encode(SAMPLES["truth"]), raw=False)
     b.update(over)
     return msgpack.packb(b, use_bin_type=True)
 
@@ -60,20 +60,20 @@ def body(**over):
 @pytest.mark.parametrize(
     ("payload", "kind", "reason"),
     [
-        (b"\xc1garbage", "cmd", "not msgpack"),
-        (m.encode(SAMPLES["cmd"])[:-3], "cmd", "not msgpack"),
-        (msgpack.packb([1, 2]), "cmd", "not a map"),
-        (body(v=m.SCHEMA + 1), "cmd", "schema"),
-        (body(k="tx"), "cmd", "kind"),
-        (body(s=9), "cmd", "does not match its key"),
-        (body(a=[[2], np.array([np.nan, 0.0]).tobytes()]), "cmd", "not finite"),
-        (body(a=[[3], np.zeros(3).tobytes()]), "cmd", "expected (2,)"),
-        (body(a=[[2], b"short"]), "cmd", "bytes"),
-        (body(a=[[10**9], b""]), "cmd", "shape"),
-        (body(q=-1), "cmd", "seq"),
-        (body(ts=float("inf")), "cmd", "stamp"),
-        (body(t="7"), "cmd", "tick"),
-        (b"x" * (m.MAX_MESSAGE_BYTES + 1), "cmd", "too large"),
+        (b"\xc1garbage", "truth", "not msgpack"),
+        (m.encode(SAMPLES["truth"])[:-3], "truth", "not msgpack"),
+        (msgpack.packb([1, 2]), "truth", "not a map"),
+        (body(v=m.SCHEMA + 1), "truth", "schema"),
+        (body(k="tx"), "truth", "kind"),
+        (body(s=9), "truth", "does not match its key"),
+        (body(p=[[1, 2], np.array([np.nan, 0.0]).tobytes()]), "truth", "not finite"),
+        (body(p=[[6, 3], np.zeros(18).tobytes()]), "truth", "shapes"),
+        (body(p=[[6, 2], b"short"]), "truth", "bytes"),
+        (body(p=[[10**9, 2], b""]), "truth", "shape"),
+        (body(q=-1), "truth", "seq"),
+        (body(ts=float("inf")), "truth", "stamp"),
+        (body(t="7"), "truth", "tick"),
+        (b"x" * (m.MAX_MESSAGE_BYTES + 1), "truth", "too large"),
     ],
 )
 def test_bad_payloads_are_dropped_with_a_reason(payload, kind, reason):
@@ -258,6 +258,28 @@ def test_bad_mocap_and_rx_records_are_dropped_with_a_reason():
     assert got is None and "does not match its key" in why
 
 
+def test_bad_cmd_records_are_dropped_with_a_reason():
+    cmd = m.encode(m.Cmd(H, np.array([0.5, -1.0])))
+    flagged = bytearray(cmd)
+    flagged[6:8] = (1).to_bytes(2, "little")
+    nan = bytearray(cmd)
+    nan[-8:] = np.array([np.nan]).tobytes()
+    cases = [
+        (cmd[:30], "not a cmd record"),
+        (cmd[:-8], "bytes for D=2"),
+        (bytes(flagged), "flags 1"),
+        (bytes(nan), "accel: not finite"),
+        (m.encode(m.Cmd(H, np.zeros(3))), "expected (2,)"),
+        (m.encode(SAMPLES["mocap"]), "not a cmd record"),
+        (m.encode(SAMPLES["status"]), "not a cmd record"),
+    ]
+    for payload, reason in cases:
+        got, why = m.decode(payload, "cmd", sender=3, dim=2)
+        assert got is None and reason in why, (reason, why)
+    got, why = m.decode(cmd, "cmd", sender=4)
+    assert got is None and "does not match its key" in why
+
+
 def _corrupt(raw: bytes, field: str, value) -> bytes:
     row = np.frombuffer(raw, m._tx_dtype(2, 3, 14, 5)).copy()
     row[field] = value
@@ -284,3 +306,16 @@ def test_the_compiled_check_refuses_each_bad_field_and_the_numpy_one_names_it(fi
     assert list(batch.ids) == [0, 1, 3, 4] and len(drops) == 1 and reason in drops[0]
     for name in ("ids", "groups", "pos", "vel", "blocks", "group_blocks", "seqs", "stamps"):
         np.testing.assert_array_equal(getattr(batch, name), getattr(fast, name)[[0, 1, 3, 4]])
+
+
+@pytest.mark.parametrize("with_vel", [True, False])
+def test_the_coordinator_s_poses_at_once_are_each_robot_s_pose(with_vel):
+    pos, vel = RNG.normal(size=(5, 3)), RNG.normal(size=(5, 3)) if with_vel else None
+    header = m.Header(m.COORDINATOR, 41, 12.5, 700)
+    poses = m.encode_mocaps(header, pos, vel)
+    for i, payload in enumerate(poses):
+        one = m.Mocap(
+            m.Header(m.COORDINATOR, 41, 12.5, 700 + i), pos[i], None if vel is None else vel[i]
+        )
+        assert payload == m.encode(one)
+    assert m.encode_mocaps(header, pos[:0], None if vel is None else vel[:0]) == []

@@ -9,8 +9,9 @@ from tests.sim.faults.helpers import plan
 
 def test_noise_is_a_window_on_its_robots():
     p = plan({"kind": "mocap_noise", "at_tick": 3, "until_tick": 5, "noise_m": 0.2, "robots": [1]})
-    assert p.mocap_noise_m(1, 4, 0.01) == 0.2 and p.mocap_noise_m(0, 4, 0.01) == 0.01
-    assert p.mocap_noise_m(1, 5, 0.0) == 0.0
+    assert p.mocap_at(4, 3, 0.01)[0].tolist() == [0.01, 0.2, 0.01]
+    assert p.mocap_at(5, 3, 0.0)[0].tolist() == [0.0, 0.0, 0.0]
+    assert not p.mocap_at(4, 3, 0.01)[1].any()  # noise drops no pose
 
 
 def test_perturb_has_the_spread_asked_and_spares_the_others():
