@@ -400,7 +400,9 @@ _TX_HEADER = np.dtype(
     ]
 )
 TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
-assert struct.calcsize("<4sHHiiqdqHHHH") == _TX_HEADER.itemsize
+# _TX_HEADER as a struct, to write a record's header in one call.
+_TX_HEAD = struct.Struct("<4sHHiiqdqHHHH")
+assert _TX_HEAD.size == _TX_HEADER.itemsize
 # The header's first 8 bytes as an int64 (magic, schema, and the reserved bytes, zero).
 _TX_FIRST_WORD = int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
 MAX_TX_SENDER = 1 << 20
@@ -413,10 +415,6 @@ def _tx_floats(dim: int, k: int, f: int, w: int) -> int:
 @functools.lru_cache(maxsize=64)
 def _tx_dtype(dim: int, k: int, f: int, w: int) -> np.dtype:
     return np.dtype(_TX_HEADER.descr + [("x", "<f8", (_tx_floats(dim, k, f, w),))])
-
-
-# _TX_HEADER as a struct, to write a record's header in one call.
-_TX_HEAD = struct.Struct("<4sHHiiqdqHHHH")
 
 
 def _encode_tx(msg: Tx) -> bytes:
