@@ -677,10 +677,8 @@ def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[He
 
 
 def _encode_mocap(msg: Mocap) -> bytes:
-    h, flags = msg.header, int(msg.vel is not None)
-    head = _HEAD.pack(MOCAP_MAGIC, SCHEMA, flags, h.sender, len(msg.pos), h.tick, h.stamp_s, h.seq)
-    parts = [msg.pos] if msg.vel is None else [msg.pos, msg.vel]
-    return head + np.concatenate(parts).astype(_FLOAT).tobytes()
+    vel = None if msg.vel is None else np.asarray(msg.vel, dtype=_FLOAT)[None]
+    return encode_mocaps(msg.header, np.asarray(msg.pos, dtype=_FLOAT)[None], vel)[0]
 
 
 @functools.lru_cache(maxsize=8)
@@ -692,9 +690,9 @@ def _mocap_dtype(dim: int, with_vel: bool) -> np.dtype:
 
 
 def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> list[bytes]:
-    """The mocap records of M robots at once, pos (M, D) and vel (M, D) or None: what
-    encode(Mocap(...)) gives for each, with the header's sequence number counting up from
-    one robot to the next (header.seq for the first). The coordinator's every tick."""
+    """The mocap records of M robots at once, pos (M, D) and vel (M, D) or None, the header's
+    sequence number counting up from one robot to the next (header.seq for the first): the
+    coordinator's every tick, and encode(Mocap(...)) for one."""
     m, dim = pos.shape
     rows = np.zeros(m, _mocap_dtype(dim, vel is not None))
     rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, int(vel is not None)

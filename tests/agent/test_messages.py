@@ -313,9 +313,10 @@ def test_the_coordinator_s_poses_at_once_are_each_robot_s_pose(with_vel):
     pos, vel = RNG.normal(size=(5, 3)), RNG.normal(size=(5, 3)) if with_vel else None
     header = m.Header(m.COORDINATOR, 41, 12.5, 700)
     poses = m.encode_mocaps(header, pos, vel)
-    for i, payload in enumerate(poses):
-        one = m.Mocap(
-            m.Header(m.COORDINATOR, 41, 12.5, 700 + i), pos[i], None if vel is None else vel[i]
-        )
-        assert payload == m.encode(one)
+    assert len(poses) == 5
+    for i, payload in enumerate(poses):  # decoded by the header's struct, not the batch's dtype
+        got, why = m.decode(payload, "mocap", sender=m.COORDINATOR, dim=3)
+        assert why is None and got.header == m.Header(m.COORDINATOR, 41, 12.5, 700 + i)
+        assert np.array_equal(got.pos, pos[i])
+        assert got.vel is None if vel is None else np.array_equal(got.vel, vel[i])
     assert m.encode_mocaps(header, pos[:0], None if vel is None else vel[:0]) == []
