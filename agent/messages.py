@@ -403,8 +403,15 @@ TX_TICK_OFFSET = _TX_HEADER.fields["tick"][1]
 # _TX_HEADER as a struct, to write a record's header in one call.
 _TX_HEAD = struct.Struct("<4sHHiiqdqHHHH")
 assert _TX_HEAD.size == _TX_HEADER.itemsize
-# The header's first 8 bytes as an int64 (magic, schema, and the reserved bytes, zero).
-_TX_FIRST_WORD = int(np.frombuffer(TX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
+
+
+def _first_word(magic: bytes) -> int:
+    """A binary record's first 8 bytes as an int64: its magic, the schema, and the two bytes
+    after it zero (tx: reserved; rx: its flags), as the compiled checks compare them."""
+    return int(np.frombuffer(magic + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
+
+
+_TX_FIRST_WORD = _first_word(TX_MAGIC)
 MAX_TX_SENDER = 1 << 20
 
 
@@ -799,7 +806,7 @@ def decode_rx_batch(
     return header, *_tx_batch(rows, where, drops, tick, shape, oldest_tick)
 
 
-_RX_FIRST_WORD = int(np.frombuffer(RX_MAGIC + SCHEMA.to_bytes(2, "little") + bytes(2), "<i8")[0])
+_RX_FIRST_WORD = _first_word(RX_MAGIC)
 
 
 def _rx_batch_whole(
