@@ -1,14 +1,20 @@
 """What one Zenoh message costs the Python process that receives it, on this machine.
 
     python -m benchmarks.zenoh_cost [--messages 400] [--sizes 200 15000]
-        [--out benchmarks/results/zenoh_cost.json]
+        [--networks router hubs] [--out benchmarks/results/zenoh_cost.json]
 
-A publisher sends messages of 200 bytes (a pose) and 15 kB (a 19-peer bundle) through a loopback
-router to a subscriber in a fresh interpreter, which counts its CPU time (all its threads, and
-its main thread alone) over the messages. Messages come 10 ms apart (an agent's wait between
+A publisher sends messages of 200 bytes (a pose) and 15 kB (a 19-peer bundle) to a subscriber
+in a fresh interpreter, which counts its CPU time (all its threads, and its main thread alone)
+over the messages. The two link as a run's processes do: through a loopback router, both its
+clients (`router`), or (`hubs`, the launcher's default) the subscriber a peer linked straight
+to the publisher's peer, with an agent's one Zenoh runtime thread (deploy.launch's
+AGENT_ZENOH_RUNTIME). Zenoh's shared memory is on, as in a run: a message of 3072 bytes or more
+is handed over through it. Messages come 10 ms apart (an agent's wait between
 two messages of a lockstep round at N = 20) or 0.5 ms apart (back to back). The subscriber takes
-them the way the agents do, with a Python callback (zenoh-python runs it on a thread of its own
-and the callback wakes the main loop), or from a FIFO channel read by the main thread.
+them with a Python callback (zenoh-python runs it on a thread of its own) that wakes the main
+loop (`callback`, as the agents did before session 8) or that does all there is to do
+(`callback_alone`, as the message-driven agents do now: the main thread sleeps), or from a FIFO
+channel read by the main thread (`fifo`).
 
 Every agent tick receives two messages (pose, bundle) and sends two (tx, command), so these
 figures bound what an agent process costs per tick whatever its own code does: the lockstep
@@ -20,6 +26,7 @@ included.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import select
@@ -33,27 +40,34 @@ import zenoh
 
 from agent.transport import ZenohSettings, free_tcp_port
 from benchmarks.timing import write_result
+from deploy.launch import AGENT_ZENOH_RUNTIME
 
 SIZES = (200, 15000)
 GAPS_S = (0.01, 0.0005)
-MODES = ("callback", "fifo")
+MODES = ("callback", "callback_alone", "fifo")
 KEY = "zenswarm/bench/cost"
 
 SUBSCRIBER = """
 import sys, threading, time, zenoh
 from agent.transport import ZenohSettings
-port, mode, n = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
-with zenoh.open(ZenohSettings.loopback_client(port).config()) as s:
-    got, cond = [0], threading.Condition()
-    if mode == "callback":
+port, mode, n, network = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4]
+if network == "hubs":
+    settings = ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))
+else:
+    settings = ZenohSettings.loopback_client(port)
+with zenoh.open(settings.config()) as s:
+    got, cond, wake_at = [0], threading.Condition(), [1]
+    if mode in ("callback", "callback_alone"):
         def on_sample(sample):
             sample.payload.to_bytes()
             with cond:
                 got[0] += 1
-                cond.notify_all()
+                if mode == "callback" or got[0] >= wake_at[0]:
+                    cond.notify_all()
         sub = s.declare_subscriber(KEY, on_sample)
         def take(k, deadline):
             with cond:
+                wake_at[0] = k
                 while got[0] < k and time.monotonic() < deadline:
                     cond.wait(0.5)
             return got[0] >= k
@@ -74,16 +88,18 @@ with zenoh.open(ZenohSettings.loopback_client(port).config()) as s:
 """.replace("KEY", repr(KEY))
 
 
-def measure(port: int, pub, mode: str, size: int, gap_s: float, n: int) -> dict:
+def measure(network: str, port: int, pub, mode: str, size: int, gap_s: float, n: int) -> dict:
     """One subscriber process over n messages: CPU µs per message, all threads and main."""
     env = {**os.environ, "MALLOC_ARENA_MAX": "1"}
-    cmd = [sys.executable, "-c", SUBSCRIBER, str(port), mode, str(n)]
+    if network == "hubs":
+        env["ZENOH_RUNTIME"] = AGENT_ZENOH_RUNTIME
+    cmd = [sys.executable, "-c", SUBSCRIBER, str(port), mode, str(n), network]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
     try:
         ready, _, _ = select.select([proc.stdout], [], [], 30.0)
         if not ready or proc.stdout.readline().strip() != "ready":
             raise RuntimeError(f"subscriber ({mode}) did not start")
-        time.sleep(0.3)  # its subscription reaches the router
+        time.sleep(0.3)  # its subscription reaches the router or the publisher
         payload = bytes(size)
         for _ in range(n):
             pub.put(payload)
@@ -99,30 +115,50 @@ def measure(port: int, pub, mode: str, size: int, gap_s: float, n: int) -> dict:
     return {"process_us": float(cpu), "main_thread_us": float(main)}
 
 
+NETWORKS = ("router", "hubs")
+
+
+@contextlib.contextmanager
+def publisher(network: str, port: int):
+    """The publisher's side of a network: its publisher on KEY (router: a router and a client
+    of it in this process; hubs: a peer that listens, as the sim server, coordinator and radio
+    do)."""
+    with contextlib.ExitStack() as stack:
+        if network == "hubs":
+            settings = ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",))
+        else:
+            stack.enter_context(zenoh.open(ZenohSettings.loopback_router(port).config()))
+            settings = ZenohSettings.loopback_client(port)
+        session = stack.enter_context(zenoh.open(settings.config()))
+        pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+        try:
+            yield pub
+        finally:
+            pub.undeclare()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--messages", type=int, default=400)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians kept")
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="payload bytes")
+    ap.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/zenoh_cost.json"))
     args = ap.parse_args()
-    port = free_tcp_port()
     cases = [(m, s, g) for s in args.sizes for g in GAPS_S for m in MODES]
-    samples: dict[tuple, list[dict]] = {c: [] for c in cases}
-    router = zenoh.open(ZenohSettings.loopback_router(port).config())
-    try:
-        with zenoh.open(ZenohSettings.loopback_client(port).config()) as session:
-            pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK)
-            for r in range(args.rounds):
+    samples: dict[tuple, list[dict]] = {(n, *c): [] for n in args.networks for c in cases}
+    for r in range(args.rounds):
+        for network in args.networks:  # each network its own port: no link outlives its round
+            port = free_tcp_port()
+            with publisher(network, port) as pub:
                 for case in cases:
-                    samples[case].append(measure(port, pub, *case, args.messages))
-                print(f"round {r + 1}/{args.rounds} done", flush=True)
-            pub.undeclare()
-    finally:
-        router.close()
+                    samples[(network, *case)].append(
+                        measure(network, port, pub, *case, args.messages)
+                    )
+        print(f"round {r + 1}/{args.rounds} done", flush=True)
     rows = []
-    for (mode, size, gap), got in samples.items():
-        row = {"mode": mode, "bytes": size, "gap_ms": gap * 1e3}
+    for (network, mode, size, gap), got in samples.items():
+        row = {"network": network, "mode": mode, "bytes": size, "gap_ms": gap * 1e3}
         for key in ("process_us", "main_thread_us"):
             row[key] = round(statistics.median(s[key] for s in got), 1)
         rows.append(row)
