@@ -345,11 +345,19 @@ def test_a_realtime_run_misses_no_command_as_it_starts(tmp_path):
     first call of the compiled step and the message code in a forked process): at 16 robots on
     2 cores, 10-12 commands were missed at ticks 1-2 in each of 5 runs. The fork server now
     warms the agent's code up once before it forks (agent.runtime.warm_up): none missed in 5
-    runs."""
-    res = launch(realtime20(16, 4, 40, seed=2), tmp_path, progress=False, plots=False)
-    rt = res["runtime"]
-    assert rt["ticks"] == 40 and len(rt["last_command_tick"]) == 16
-    at_start = [(tick, robot) for tick, robot in rt["missed_first"] if tick <= 2]
+    runs. A host that stalls makes robots miss commands at any tick, the first ones too (in CI
+    once: 5 at tick 0 and 21 more at ticks 6-12, the sim server's tick 19 ms late); such a run
+    says nothing of the start-up, and the run is made again, at most 3 times."""
+    for attempt in range(3):
+        out = tmp_path / f"run{attempt}"
+        res = launch(realtime20(16, 4, 40, seed=2), out, progress=False, plots=False)
+        rt = res["runtime"]
+        assert rt["ticks"] == 40 and len(rt["last_command_tick"]) == 16
+        at_start = [(tick, robot) for tick, robot in rt["missed_first"] if tick <= 2]
+        if rt["missed_commands"] == len(at_start):  # none missed after the start: a quiet host
+            break
+    else:
+        pytest.fail(f"the host stalled in each of 3 runs; the last missed {rt['missed_first']}")
     assert len(at_start) <= 1, at_start  # one, for a host that stalls just then
 
 
