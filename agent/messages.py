@@ -735,9 +735,21 @@ def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
 
 
 def _encode_cmd(msg: Cmd) -> bytes:
-    h, accel = msg.header, np.asarray(msg.accel, dtype=_FLOAT)
-    head = _HEAD.pack(CMD_MAGIC, SCHEMA, 0, h.sender, len(accel), h.tick, h.stamp_s, h.seq)
-    return head + accel.tobytes()
+    h = msg.header
+    return encode_cmd(h.sender, h.tick, h.stamp_s, h.seq, np.asarray(msg.accel, dtype=_FLOAT))
+
+
+@functools.lru_cache(maxsize=MAX_DIM)
+def _cmd_record(dim: int) -> struct.Struct:
+    return struct.Struct(f"{_HEAD.format}{dim}d")
+
+
+def encode_cmd(sender: int, tick: int, stamp_s: float, seq: int, accel: np.ndarray) -> bytes:
+    """encode(Cmd(Header(sender, tick, stamp_s, seq), accel)) in one call, without the
+    message's objects: an agent's command path, run right after each pose."""
+    values = accel.tolist()
+    dim = len(values)
+    return _cmd_record(dim).pack(CMD_MAGIC, SCHEMA, 0, sender, dim, tick, stamp_s, seq, *values)
 
 
 def _decode_cmd(payload: bytes, sender: int | None, dim: int | None) -> Cmd:

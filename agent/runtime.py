@@ -291,7 +291,9 @@ class LockstepAgent:
         return msg.Header(self.id, tick, time.monotonic(), self.seq)
 
     def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
-        self.pub_cmd.put(msg.seal(msg.encode(msg.Cmd(self._header(tick), accel)), self.signer))
+        self.seq += 1
+        cmd = msg.encode_cmd(self.id, tick, time.monotonic(), self.seq, accel)
+        self.pub_cmd.put(msg.seal(cmd, self.signer))
         self.last_accel = accel
 
     def brake(self, tick: int) -> None:
@@ -667,7 +669,10 @@ class RealtimeAgent(LockstepAgent):
         }
         self.bundle_tick = -1  # the newest bundle decoded
         self.heard_peers = self.core.no_peers()  # its peers, with their stamps
-        self.tx_due: tuple[float, bytes] | None = None  # (when, payload) of the next broadcast
+        self.heard_oldest = float("inf")  # the stamp of the oldest of heard_peers
+        # (when, message) of the next broadcast: encoded when it is sent, out of the burst of
+        # command paths that follows each pose
+        self.tx_due: tuple[float, msg.Tx] | None = None
         self.sampling = False  # off until warmup_s after the first pose
 
     @staticmethod
@@ -686,7 +691,9 @@ class RealtimeAgent(LockstepAgent):
         """Decode the newest bundle into heard_peers (any tick: freshness is judged by each
         message's age when it is used)."""
         self.bundle_tick, payload = self.rx.latest()
-        self.heard_peers = self._peers(payload, None)
+        self.heard_peers = peers = self._peers(payload, None)
+        # The oldest message's stamp: while it is fresh, every one of them is.
+        self.heard_oldest = float(peers.stamps.min()) if len(peers.ids) else float("inf")
 
     def _peers_now(self, woke: float, max_age_s: float) -> msg.TxBatch:
         """The peers to step with at `woke`: no older than max_age_s."""
@@ -697,21 +704,21 @@ class RealtimeAgent(LockstepAgent):
             peers = self._decode_peers([p for _, p in got.values()], ANY_TICK, senders, oldest=0)
             arrived = {sender: at for sender, (at, _) in got.items()}
             age = woke - np.array([arrived[j] for j in peers.ids.tolist()], dtype=float)
+            self._sample("peer_age_ms", (age[age <= max_age_s] * 1e3).tolist())
         else:
             if self.rx.newest > self.bundle_tick:  # a bundle came with the pose: use it
                 self._take_bundle()
             peers = self.heard_peers
-            if len(peers.ids) == 0:
+            if woke - self.heard_oldest <= max_age_s:  # all fresh (or none): the usual case
                 return peers
-            age = woke - peers.stamps
+            age = woke - peers.stamps  # their ages are sampled after the command
         fresh = age <= max_age_s
         self.counters["stale"] = self.counters.get("stale", 0) + int((~fresh).sum())
-        self._sample("peer_age_ms", (age[fresh] * 1e3).tolist())
         return peers.take(fresh) if not fresh.all() else peers
 
     def _broadcast_due(self, now: float, force: bool = False) -> None:
         if self.tx_due is not None and (force or now >= self.tx_due[0] - TX_SLACK_S):
-            self.pub_tx.put(self.tx_due[1])
+            self.pub_tx.put(msg.seal(msg.encode(self.tx_due[1]), self.signer))
             self.tx_due = None
 
     def _period_s(self) -> float:
@@ -810,20 +817,23 @@ class RealtimeAgent(LockstepAgent):
         self.sampling = woke >= r.sample_from
         r.braking, r.last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
         r.brake_at = woke + s.watchdog_ticks * period
-        self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
-        self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
-        if r.k > 1:
-            self._sample("period_ms", [(woke - r.last_step) * 1e3])
-        r.last_step = woke
+        last_step, r.last_step = r.last_step, woke
         pos, vel = self._estimate(pose)
         blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
         peers = self._peers_now(woke, s.max_peer_age_ticks * period)
-        self._sample("peers_per_step", [len(peers.ids)])
         u = core.step(pos, vel, peers)
         self._send_cmd(tick, u)
         sent = time.monotonic()
-        self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
-        self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
+        if self.sampling:  # after the command: none of it is on its way
+            self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
+            self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
+            self._sample("wake_after_pose_ms", [(woke - pose_stamp) * 1e3])
+            self._sample("pose_arrival_ms", [(self.mocap.taken_arrived - pose_stamp) * 1e3])
+            if r.k > 1:
+                self._sample("period_ms", [(woke - last_step) * 1e3])
+            self._sample("peers_per_step", [len(peers.ids)])
+            if len(peers.ids) and self.roster is None:
+                self._sample("peer_age_ms", ((woke - peers.stamps) * 1e3).tolist())
         # A broadcast still waiting (a pose came early) goes now, before the new one.
         self._broadcast_due(sent, force=True)
         tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
@@ -832,7 +842,7 @@ class RealtimeAgent(LockstepAgent):
         # on another clock delays it by at most the phase, or not at all.
         phase = s.tx_phase * period
         due = woke + min(max(phase - (woke - pose_stamp), 0.0), phase)
-        self.tx_due = (due, msg.seal(msg.encode(tx), self.signer))
+        self.tx_due = (due, tx)
         r.tx_guess = due + period
         self.counters["ticks"] += 1
         self.last_pose_tick = tick

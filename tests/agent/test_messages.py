@@ -1,5 +1,7 @@
 """Wire messages: every type round-trips; bad payloads are dropped with a reason, never raised."""
 
+import struct
+
 import msgpack
 import numpy as np
 import pytest
@@ -49,6 +51,18 @@ def test_mocap_without_velocity_and_tx_without_group_blocks_round_trip():
     ):
         back, why = m.decode(m.encode(msg), kind)
         assert why is None and same(back, msg)
+
+
+def test_the_command_paths_encoder_writes_the_record_of_a_cmd_message():
+    for accel in (np.array([0.25, -1.5]), np.array([0.0, 1.0, -2.0])):
+        # The record's layout (messages.py): magic, schema, 0, sender, D, tick, stamp, seq,
+        # then D little-endian float64.
+        head = (b"ZSCM", m.SCHEMA, 0, H.sender, len(accel), H.tick, H.stamp_s, H.seq)
+        want = struct.pack("<4sHHiIqdq", *head) + accel.astype("<f8").tobytes()
+        got = m.encode_cmd(H.sender, H.tick, H.stamp_s, H.seq, accel)
+        assert got == want == m.encode(m.Cmd(H, accel))
+        back, why = m.decode(got, "cmd", sender=H.sender, dim=len(accel))
+        assert why is None and same(back, m.Cmd(H, accel))
 
 
 def body(**over):

@@ -345,6 +345,43 @@ def test_the_pose_drives_a_realtime_step_and_the_loop_sends_the_broadcast_later(
         assert agent.counters["ticks"] == 4 and agent.counters["watchdog"] == 0
 
 
+def test_a_realtime_step_uses_the_peers_fresh_enough_and_counts_the_stale_ones():
+    """Realtime: a peer's tx older than max_peer_age_ticks periods when the pose comes is
+    left out of the step and counted as stale; the fresh ones are used, and their ages
+    sampled."""
+    agent, session, pose, _ = _driven_agent(loop=RealtimeAgent, rate_hz=20.0, warmup_s=0.0)
+    pol = agent.core.policy
+    peers = {j: AgentCore(j, 0, 5, pol, 5.0, 10.0, 12.0) for j in (1, 2)}
+
+    def bundle(t: int, ages_s: dict[int, float]) -> None:
+        now, records = time.monotonic(), []
+        for j, age_s in ages_s.items():
+            blocks, groups = peers[j].outgoing()
+            h = m.Header(j, t, now - age_s, t + 1)
+            tx = m.Tx(h, 0, np.array([1.0 * j, 0.0]), np.zeros(2), blocks, groups)
+            records.append(m.encode(tx))
+        agent.rx.put(t, m.encode(m.Rx(m.Header(m.RADIO, t, now, t + 1), tuple(records))))
+        agent._advance_guarded()
+
+    with session:
+        runner = _running(agent, max_ticks=3)
+        pose(0)
+        assert _wait(lambda: len(agent.pub_cmd.sent) == 1)
+        max_age_s = agent.settings.max_peer_age_ticks / 20.0  # 0.15 s
+        bundle(0, {1: 0.01, 2: max_age_s + 0.05})  # robot 2's is too old
+        pose(1)
+        assert agent.samples["peers_per_step"][-1] == 1
+        assert agent.counters["stale"] == 1
+        assert 0.0 < agent.samples["peer_age_ms"][-1] < max_age_s * 1e3
+        bundle(1, {1: 0.02, 2: 0.01})  # both fresh: both used, nothing more counted
+        pose(2)
+        assert agent.samples["peers_per_step"][-1] == 2
+        assert agent.counters["stale"] == 1
+        assert len(agent.samples["peer_age_ms"]) == 3
+        runner.join(timeout=3.0)
+        assert not runner.is_alive()
+
+
 @pytest.mark.parametrize("loop", [LockstepAgent, RealtimeAgent])
 def test_an_error_on_a_callbacks_thread_ends_the_loop_with_it(loop):
     agent, session, pose, bundle = _driven_agent(loop=loop)
