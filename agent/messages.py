@@ -279,7 +279,10 @@ def _all_finite(a: np.ndarray) -> bool:
     return bool(np.isfinite(a).all())
 
 
-def _int(obj: Any, name: str, lo: int = 0, hi: int = 2**53) -> int:
+_MAX_INT = 2**53
+
+
+def _int(obj: Any, name: str, lo: int = 0, hi: int = _MAX_INT) -> int:
     if isinstance(obj, bool) or not isinstance(obj, int) or not lo <= obj <= hi:
         raise _DropError(f"{name}: {obj!r} is not an integer in [{lo}, {hi}]")
     return obj
@@ -665,6 +668,7 @@ _NOT_A = {
     RX_MAGIC: "rx: not an rx record",
     CMD_MAGIC: "cmd: not a cmd record",
 }
+_KIND = {magic: why.split(":")[0] for magic, why in _NOT_A.items()}
 
 
 def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[Header, int, int]:
@@ -677,7 +681,10 @@ def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[He
         raise _DropError(f"schema {schema}, expected {SCHEMA}")
     if not math.isfinite(stamp):
         raise _DropError("stamp: not a finite float")
-    header = Header(_int(who, "sender", -16), _int(tick, "tick"), stamp, _int(seq, "seq"))
+    if who >= -16 and 0 <= tick <= _MAX_INT and 0 <= seq <= _MAX_INT:  # struct gave ints
+        header = Header(who, tick, stamp, seq)
+    else:  # the field that is out of range, named
+        header = Header(_int(who, "sender", -16), _int(tick, "tick"), stamp, _int(seq, "seq"))
     if sender is not None and header.sender != sender:
         raise _DropError(f"sender {header.sender} does not match its key ({sender})")
     return header, small, size
@@ -716,7 +723,7 @@ def _vector_record(
     """A mocap or cmd record checked: its header, flags, D and its 1 + flags vectors of D
     numbers (name: the first one's, for the reasons)."""
     header, flags, n = _binary_header(payload, magic, sender)
-    kind = _NOT_A[magic].split(":")[0]
+    kind = _KIND[magic]
     if not 0 < n <= MAX_DIM or not 0 <= flags <= flag_max:
         raise _DropError(f"{kind}: dimension {n} or flags {flags} out of range")
     if dim is not None and n != dim:
