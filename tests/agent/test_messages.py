@@ -294,6 +294,24 @@ def test_bad_cmd_records_are_dropped_with_a_reason():
     assert got is None and "does not match its key" in why
 
 
+@pytest.mark.parametrize(
+    ("field", "value"), [("sender", -17), ("tick", -1), ("seq", -1), ("tick", 2**53 + 1)]
+)
+@pytest.mark.parametrize("kind", ["mocap", "cmd", "rx"])
+def test_a_binary_record_whose_header_integer_is_out_of_range_is_dropped_naming_it(
+    kind, field, value
+):
+    fields = {"sender": H.sender, "tick": H.tick, "seq": H.seq} | {field: value}
+    header = m.Header(fields["sender"], fields["tick"], H.stamp_s, fields["seq"])
+    message = {
+        "mocap": m.Mocap(header, np.zeros(2), np.zeros(2)),
+        "cmd": m.Cmd(header, np.zeros(2)),
+        "rx": m.Rx(header, ()),
+    }[kind]
+    got, why = m.decode(m.encode(message), kind, dim=2)
+    assert got is None and why.startswith(f"{field}: {value} is not an integer"), why
+
+
 def _corrupt(raw: bytes, field: str, value) -> bytes:
     row = np.frombuffer(raw, m._tx_dtype(2, 3, 14, 5)).copy()
     row[field] = value
