@@ -2,6 +2,15 @@
 
 Each robot gets its own `mocap/<id>` (position, and velocity, which the simulator measures),
 optionally with Gaussian position noise. No control and no global state reach an agent here.
+
+In realtime (`at_once`) the poses go out from the truth's Zenoh callback, on Zenoh's own
+thread, so that no Python thread of this process has to wake before the robots' poses leave.
+Measured side by side on SCHED_FIFO (benchmarks/results/runtime_compare_coordinator_at_once.json,
+4 rounds, each better): 20 robots at 20 Hz, mocap-to-command p99 6.26 -> 5.62 ms and 9% less CPU
+per tick; 100 robots at 20 Hz, p99 104 -> 59 ms and the sim server's lateness p99 49 -> 13 ms.
+Lockstep keeps its loop on a thread of its own: publishing from the callback there ran it at
+0.29 of the ticks per second, with 2.7 times the CPU per tick
+(runtime_compare_coordinator_callback_lockstep.json).
 """
 
 from __future__ import annotations
@@ -29,15 +38,29 @@ class Coordinator:
         seed: int = 0,
         signer: msg.Signer | None = None,
         plan=None,
+        at_once: bool = False,
     ):
-        self.signer, self.plan = signer, plan or Plan()
+        self.signer, self.plan, self.at_once = signer, plan or Plan(), at_once
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.rng = np.random.default_rng(seed)
-        self.truth = TickInbox()
-        self.sub = session.declare_subscriber(
-            keys.truth, self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
-        )
+        self.truth = TickInbox()  # run() follows it to the run's end
+        self.lock, self.last_tick = threading.Lock(), -1
+        file_truth = self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
+        handler = file_truth
+        if at_once:
+
+            def on_truth(sample: zenoh.Sample) -> None:
+                payload = msg.open_sealed(bytes(sample.payload.to_bytes()), signer)
+                if payload is not None:
+                    try:
+                        self._publish(payload)
+                    except zenoh.ZError:  # the session closed under it (a stop): nothing to send
+                        return
+                file_truth(sample)  # then: run() may end at the last truth and close
+
+            handler = zenoh.handlers.Callback(on_truth, indirect=False)
+        self.sub = session.declare_subscriber(keys.truth, handler)
         qos = round_qos()
         self.pubs = [
             session.declare_publisher(keys.robot("mocap", i), **qos) for i in range(n_robots)
@@ -49,10 +72,18 @@ class Coordinator:
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
         """Mocap for every truth the sim server publishes, as it comes: the same in lockstep and
         in realtime (wait_s is unused: there is no round to wait out here)."""
-        for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
-            truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
-            if truth is None:
-                continue
+        for _, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
+            if not self.at_once:  # at once, the truth's callback has published it
+                self._publish(payload)
+
+    def _publish(self, payload: bytes) -> None:
+        """Every robot's pose from one truth, unless the truth is bad or not newer than the
+        last one published."""
+        truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+        with self.lock:
+            if truth is None or truth.header.tick <= self.last_tick:
+                return
+            t = self.last_tick = truth.header.tick
             sigmas, dropped = self.plan.mocap_at(t, self.n, self.noise_m)
             pos = mocap_noise.perturb(truth.pos, sigmas, self.rng)
             sent = np.flatnonzero(~dropped)  # a lost marker: no pose for that robot

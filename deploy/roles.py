@@ -106,6 +106,7 @@ def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
             spec.seed,
             _signer(spec),
             _live_plan(spec, s, k),
+            at_once=spec.clock == "realtime",
         ),
     )
 
