@@ -902,20 +902,20 @@ class TickInbox:
         """For a key with a single sender (truth): payloads are filed under `sender`."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            payload = msg.open_sealed(bytes(sample.payload.to_bytes()), signer)
-            if payload is None:
-                self.dropped += 1
-                return
-            tick = _peek_tick(payload)
-            if tick is None:
-                self.dropped += 1
-                return
-            with self.cond:
-                got = self.by_tick.setdefault(tick, {})
-                got[sender] = payload
-                self._maybe_wake(tick, len(got))
+            self.file(sender, msg.open_sealed(bytes(sample.payload.to_bytes()), signer))
 
         return on_sample
+
+    def file(self, sender: int, payload: bytes | None) -> None:
+        """A payload whose tag was checked (None: it failed), filed under its tick."""
+        tick = None if payload is None else _peek_tick(payload)
+        if tick is None:
+            self.dropped += 1
+            return
+        with self.cond:
+            got = self.by_tick.setdefault(tick, {})
+            got[sender] = payload
+            self._maybe_wake(tick, len(got))
 
     def _maybe_wake(self, tick: int, count: int) -> None:
         """Wake the waiting loop once, when its round may be complete (not once per message:

@@ -46,8 +46,7 @@ class Coordinator:
         self.rng = np.random.default_rng(seed)
         self.truth = TickInbox()  # run() follows it to the run's end
         self.lock, self.last_tick = threading.Lock(), -1
-        file_truth = self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
-        handler = file_truth
+        handler = self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
         if at_once:
 
             def on_truth(sample: zenoh.Sample) -> None:
@@ -57,7 +56,7 @@ class Coordinator:
                         self._publish(payload)
                     except zenoh.ZError:  # the session closed under it (a stop): nothing to send
                         return
-                file_truth(sample)  # then: run() may end at the last truth and close
+                self.truth.file(msg.SIM_SERVER, payload)  # then: run() may end with it, and close
 
             handler = zenoh.handlers.Callback(on_truth, indirect=False)
         self.sub = session.declare_subscriber(keys.truth, handler)
