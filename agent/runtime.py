@@ -291,8 +291,8 @@ class LockstepAgent:
         return msg.Header(self.id, tick, time.monotonic(), self.seq)
 
     def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
-        self.seq += 1
-        cmd = msg.encode_cmd(self.id, tick, time.monotonic(), self.seq, accel)
+        h = self._header(tick)
+        cmd = msg.encode_cmd(h.sender, h.tick, h.stamp_s, h.seq, accel)
         self.pub_cmd.put(msg.seal(cmd, self.signer))
         self.last_accel = accel
 

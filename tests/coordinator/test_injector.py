@@ -12,13 +12,11 @@ from agent import messages as m
 from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
 from coordinator.injector import Coordinator
+from deploy.processes import wait_until
 
 
-def _wait(predicate, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate() and time.monotonic() < deadline:
-        time.sleep(0.005)
-    return predicate()
+def _wait(predicate) -> bool:
+    return wait_until(predicate, 3.0, poll_s=0.005)
 
 
 @pytest.mark.parametrize("at_once", [False, True], ids=["loop", "at once"])
