@@ -11,8 +11,9 @@ The function has one signature and is compiled when this module is first importe
 then loaded from numba's cache on disk (__pycache__); agent processes forked from the fork
 server share the compiled code. The same holds for the other functions here: the checks of a
 batch of tx records (`tx_records_ok`) and of a whole rx bundle, its header and lengths as well
-(`rx_bundle_ok`: an agent reads each tick's bundle with one call), and the Kalman filter's
-period (`kalman_step`, for agent.estimation).
+(`rx_bundle_ok`: an agent reads each tick's bundle with one call), the replay check of a
+bundle's peers (`accept_seqs`) and the Kalman filter's period (`kalman_step`, for
+agent.estimation).
 """
 
 from __future__ import annotations
@@ -267,6 +268,31 @@ def rx_bundle_ok(
     return tx_records_ok(
         words, floats, base, m, width, tx_first_word, shape_word, tick, oldest, ints
     )
+
+
+@njit(
+    _I64(_out(1, _I64), _in(1, _I64), _in(1, _I64), types.boolean, _out(1, types.boolean)),
+    cache=True,
+    nogil=True,
+)
+def accept_seqs(last, senders, seqs, allow_equal, ok):
+    """agent.messages.SeqGuard.accept for each (sender, seq) pair in turn: last[sender] is the
+    last sequence number accepted from that robot (−1: none yet), ok[j] whether pair j was.
+    Returns how many were refused, or −1 (and changes nothing) if a sender is not in `last`."""
+    for j in range(senders.shape[0]):
+        if not 0 <= senders[j] < last.shape[0]:
+            return -1
+    refused = 0
+    for j in range(senders.shape[0]):
+        sender, seq = senders[j], seqs[j]
+        prev = last[sender]
+        if seq > prev or (allow_equal and seq == prev):
+            last[sender] = seq
+            ok[j] = True
+        else:
+            ok[j] = False
+            refused += 1
+    return refused
 
 
 @njit(inline="always")

@@ -208,31 +208,64 @@ def first_seq() -> int:
 
 class SeqGuard:
     """Replay and reordering protection: per sender, a sequence number must exceed the last
-    one accepted (or, with allow_equal, equal it: the same message forwarded again)."""
+    one accepted (or, with allow_equal, equal it: the same message forwarded again).
+
+    Robots' ids (0 ≤ id < TABLE_IDS) keep their last number in an array, so that a bundle's
+    peers are judged by one compiled pass (agent.kernel.accept_seqs) instead of a Python loop
+    over them: 90 peers at N = 100 took about 60 µs a tick that way, hot. Other senders (the
+    services' negative ids) are kept in a dict."""
+
+    TABLE_IDS = 1 << 16
 
     def __init__(self) -> None:
-        self.last: dict[int, int] = {}
+        self.others: dict[int, int] = {}
+        self.table = np.full(0, -1, dtype=np.int64)  # robot id -> last seq (-1: none yet)
         self.rejected = 0
 
+    def _room(self, top: int) -> np.ndarray:
+        """The table, grown (by doubling) to hold ids up to top."""
+        if top >= len(self.table):
+            grown = np.full(max(64, 1 << int(top).bit_length()), -1, dtype=np.int64)
+            grown[: len(self.table)] = self.table
+            self.table = grown
+        return self.table
+
     def accept(self, sender: int, seq: int, allow_equal: bool = False) -> bool:
-        last = self.last.get(sender, -1)
+        in_table = 0 <= sender < self.TABLE_IDS
+        last = int(self._room(sender)[sender]) if in_table else self.others.get(sender, -1)
         if seq > last or (allow_equal and seq == last):
-            self.last[sender] = seq
+            if in_table:
+                self.table[sender] = seq
+            else:
+                self.others[sender] = seq
             return True
         self.rejected += 1
         return False
 
     def accept_many(self, senders: np.ndarray, seqs: np.ndarray, allow_equal: bool) -> np.ndarray:
         """accept() for each (sender, seq) pair in turn; the mask of those accepted."""
-        last, out = self.last, []
-        for sender, seq in zip(senders.tolist(), seqs.tolist(), strict=True):
-            prev = last.get(sender, -1)
-            ok = seq > prev or (allow_equal and seq == prev)
-            if ok:
-                last[sender] = seq
-            out.append(ok)
-        self.rejected += out.count(False)
-        return np.array(out, dtype=bool)
+        from agent import kernel  # numba: only the processes that decode bundles load it
+
+        ok = np.empty(len(senders), dtype=bool)
+        senders = np.asarray(senders, dtype=np.int64)
+        seqs = np.asarray(seqs, dtype=np.int64)
+        refused = kernel.accept_seqs(self.table, senders, seqs, allow_equal, ok)
+        if refused < 0:  # a sender the table does not hold yet
+            low, top = int(senders.min()), int(senders.max())
+            if low < 0 or top >= self.TABLE_IDS:  # not robots' ids: one by one
+                pairs = zip(senders.tolist(), seqs.tolist(), strict=True)
+                for j, (sender, seq) in enumerate(pairs):
+                    ok[j] = self.accept(sender, seq, allow_equal)
+                return ok
+            refused = kernel.accept_seqs(self._room(top), senders, seqs, allow_equal, ok)
+        self.rejected += refused
+        return ok
+
+    def seen(self) -> dict[int, int]:
+        """The last sequence number accepted from each sender heard."""
+        robots = np.flatnonzero(self.table >= 0)
+        table = dict(zip(robots.tolist(), self.table[robots].tolist(), strict=True))
+        return {**self.others, **table}
 
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth

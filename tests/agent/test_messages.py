@@ -204,7 +204,22 @@ def test_accept_many_is_accept_in_turn(allow_equal):
     one, many = m.SeqGuard(), m.SeqGuard()
     expected = [one.accept(int(i), int(q), allow_equal) for i, q in zip(senders, seqs, strict=True)]
     assert many.accept_many(senders, seqs, allow_equal).tolist() == expected
-    assert many.rejected == one.rejected > 0 and many.last == one.last
+    assert many.rejected == one.rejected > 0 and many.seen() == one.seen()
+
+
+def test_accept_many_takes_any_sender_as_accept_does():
+    """Robots' ids beyond the table grow it; ids it cannot hold (the services' negative ones,
+    huge ones) are judged one by one; a later call sees what an earlier one accepted."""
+    guard = m.SeqGuard()
+    first = guard.accept_many(np.array([3, 700, 3]), np.array([5, 1, 5]), allow_equal=False)
+    assert first.tolist() == [True, True, False]
+    odd = guard.accept_many(np.array([-2, 1 << 40, 700]), np.array([9, 9, 2]), allow_equal=False)
+    assert odd.tolist() == [True, True, True]
+    assert guard.accept(700, 2, allow_equal=True) and not guard.accept(-2, 9)
+    again = guard.accept_many(np.array([3, 700, -2]), np.array([5, 2, 10]), allow_equal=True)
+    assert again.tolist() == [True, True, True]
+    assert guard.seen() == {3: 5, 700: 2, -2: 10, 1 << 40: 9} and guard.rejected == 2
+    assert guard.accept_many(np.array([], dtype=np.int64), np.array([]), True).tolist() == []
 
 
 def _bundle(payloads, tick=7, seq=5):
