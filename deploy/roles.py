@@ -21,11 +21,36 @@ from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
 from sim.spec import RunSpec
 
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+_stops: dict[int, threading.Event] = {}  # pid -> the event of stop_event (one per process)
 
-def _stop_event() -> threading.Event:
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+
+def stop_event() -> threading.Event:
+    """An event that SIGTERM and SIGINT set (the same one however often it is asked for in a
+    process; call it from the main thread).
+
+    Not set by the Python signal handler itself. That handler runs on the main thread between
+    two bytecodes, and the main thread may then be inside `stop.wait()` holding the event's own
+    lock: `set()` would wait for that lock forever, and the process would hang until it was
+    killed, with no clean shutdown (a main thread waiting in `stop.wait` and sent SIGTERM
+    300 times hung in 6 of 6 tries). The C handler writes the signal's number to a pipe
+    (signal.set_wakeup_fd) and a thread of its own reads it and sets the event."""
+    stop = _stops.get(os.getpid())
+    if stop is not None:
+        return stop
+    stop = _stops[os.getpid()] = threading.Event()
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, lambda *_: None)  # the wakeup fd carries it
+
+    def watch() -> None:
+        while data := os.read(read_fd, 64):  # blocks until a signal; ends with the process
+            if any(sig in data for sig in _STOP_SIGNALS):
+                stop.set()
+
+    threading.Thread(target=watch, name="stop-signals", daemon=True).start()
     return stop
 
 
@@ -47,7 +72,7 @@ def launched(mode: str, connect: list[str], listen: list[str]) -> ZenohSettings:
 
 
 def run_router(listen: str) -> int:
-    stop = _stop_event()
+    stop = stop_event()
     with open_session(ZenohSettings(mode="router", listen=(listen,))):
         while not stop.wait(0.5):
             pass
@@ -74,7 +99,7 @@ def _signer(spec: RunSpec):
 
 def _run_node(spec: RunSpec, zenoh: ZenohSettings, make_node) -> int:
     """Open its session, build the node, run its bounded loop, always close both."""
-    stop = _stop_event()
+    stop = stop_event()
     with open_session(zenoh) as session:
         node = make_node(session, Keys(spec.swarm))
         node.stop = stop
@@ -147,7 +172,7 @@ def run_sim_server(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     from sim.progress import PROGRESS_FILE
     from sim.server import SimServer, wait_for_tokens
 
-    stop = _stop_event()
+    stop = stop_event()
     keys = Keys(spec.swarm)
     services = {"coordinator"} | ({"radio"} if spec.radio == "radio" else set())
     names = {str(i) for i in range(spec.scenario.n_robots)} | services
@@ -251,7 +276,7 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     from agent import policy as policy_mod
     from deploy import priority
 
-    stop = _stop_event()
+    stop = stop_event()
     pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
     _warm_up(spec, pol, robot, group)  # before it announces itself
     priority.use_fifo(spec.rt_priority)  # before the session: Zenoh's threads inherit it
@@ -302,7 +327,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
         os.close(read_fd)
         code = 1  # the agent of one robot, in the child
         try:
-            stop = _stop_event()
+            stop = stop_event()
             with open_session(zenoh) as session:
                 agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
                 agent.stop = stop
