@@ -118,7 +118,7 @@ AGENT_ZENOH_RUNTIME = (
 )
 
 
-def _child_env(role: str = "") -> dict:
+def child_env(role: str = "") -> dict:
     """Every process of the run gets one malloc arena: the Zenoh and Python threads of a process
     would otherwise each fill an arena of their own (measured on a 50-agent run: 1175 against
     1295 MB PSS in all, the same ticks per second). And no OpenBLAS worker thread: numpy's
@@ -247,14 +247,14 @@ def launch(
             endpoint = net["router"][0]
             port = int(endpoint.rsplit(":", 1)[1])
             router = [*cli, "router", "--listen", endpoint, "--rt-priority", str(spec.rt_priority)]
-            group.start("router", router, env=_child_env())
+            group.start("router", router, env=child_env())
             if not wait_until(lambda: _port_open(port), 20.0):
                 raise ConfigError(f"launch: the Zenoh router did not listen on {endpoint}")
         # All at once: a peer retries an endpoint that does not listen yet (deploy/roles.py).
         for role in (r for r in ROLES if r in net):
             extra = ["--out", str(out)] if role in ("sim-server", "radio", "agents") else []
             argv = [*cli, role, "--spec", str(spec_path), *net[role], *extra]
-            group.start(role, argv, env=_child_env(role))
+            group.start(role, argv, env=child_env(role))
         server = group.procs["sim-server"]
 
         def finished() -> bool:

@@ -78,9 +78,9 @@ def test_stubborn_processes_share_one_grace_period():
 
 
 def test_the_run_s_processes_get_one_malloc_arena_unless_told_otherwise(monkeypatch):
-    from deploy.launch import _child_env
+    from deploy.launch import child_env
 
     monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
-    assert _child_env()["MALLOC_ARENA_MAX"] == "1"
+    assert child_env()["MALLOC_ARENA_MAX"] == "1"
     monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
-    assert _child_env()["MALLOC_ARENA_MAX"] == "4"
+    assert child_env()["MALLOC_ARENA_MAX"] == "4"
