@@ -212,7 +212,8 @@ class SeqGuard:
 
     Robots' ids (0 ≤ id < TABLE_IDS) keep their last number in an array, so that a bundle's
     peers are judged by one compiled pass (agent.kernel.accept_seqs) instead of a Python loop
-    over them: 90 peers at N = 100 took about 60 µs a tick that way, hot. Other senders (the
+    over them (an agent's two callbacks with 90 peers: 101 µs a tick hot, against 116 with the
+    loop; lockstep CPU per tick 0.89 at N = 100, README, Benchmarks). Other senders (the
     services' negative ids) are kept in a dict."""
 
     TABLE_IDS = 1 << 16
