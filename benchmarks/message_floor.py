@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from agent.keys import Keys
 from agent.transport import ZenohSettings, free_tcp_port, open_session, round_qos
 from benchmarks.timing import write_result
 from deploy import priority
@@ -62,7 +63,7 @@ from deploy.launch import child_env
 from deploy.processes import ProcessGroup
 from deploy.roles import PEER, stop_event
 
-KEY = "zenswarm/floor"
+KEYS = Keys("floor")  # the runtime's key expressions, under a swarm name of their own
 ATTEMPTS = 3
 RESEND_S = 1.0
 WARM_TICKS = 30  # rounds before the timed ones: links up, caches and allocators settled
@@ -103,8 +104,8 @@ def _tick(payload: bytes) -> int:
     return int.from_bytes(payload[:8], "little")
 
 
-def _sender(sample: zenoh.Sample) -> int:
-    return int(str(sample.key_expr).rsplit("/", 1)[1])
+def _sender(sample: zenoh.Sample, topic: str) -> int | None:
+    return KEYS.robot_id(str(sample.key_expr), topic)
 
 
 def _stamped(size: int, tick: int) -> bytes:
@@ -157,7 +158,7 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
     resent: list[int] = []  # the sim server: the rounds whose truth went again
     with open_session(_settings(hubs[role], links)) as s:
         if role == "sim-server":
-            truth_pub = s.declare_publisher(f"{KEY}/truth", **qos)
+            truth_pub = s.declare_publisher(KEYS.truth, **qos)
             got: dict[int, set[int]] = {}  # tick -> the robots whose command came
             done = [-1]  # the last round completed
             ends: list[float] = []  # when each timed round completed
@@ -168,7 +169,7 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
                     if t <= done[0]:  # a resent round's command again
                         return
                     heard = got.setdefault(t, set())
-                    heard.add(_sender(sample))
+                    heard.add(_sender(sample, "cmd"))
                     if len(heard) < n:
                         return
                     del got[t]
@@ -181,13 +182,13 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
                 else:
                     truth_pub.put(_stamped(sizes["truth"], t + 1))
 
-            subs = [s.declare_subscriber(f"{KEY}/cmd/*", on_cmd)]
+            subs = [s.declare_subscriber(KEYS.all_robots("cmd"), on_cmd)]
             # Everyone's subscriptions are declared before their tokens: once all tokens are
             # here (and a moment for the declarations to reach every hub), the first truth goes.
             everyone = n + 2
             deadline = time.monotonic() + args.timeout_s
             while not stop.is_set() and time.monotonic() < deadline:
-                heard = list(s.liveliness().get(f"{KEY}/alive/**", timeout=1.0))
+                heard = list(s.liveliness().get(KEYS.all_robots("alive"), timeout=1.0))
                 if len([r for r in heard if r.ok is not None]) >= everyone:
                     break
                 time.sleep(0.1)
@@ -209,7 +210,7 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
                     raise SystemExit(f"message_floor: N = {n} wedged after round {seen}")
                 truth_pub.put(_stamped(sizes["truth"], seen + 1))
         elif role == "coordinator":
-            pubs = [s.declare_publisher(f"{KEY}/mocap/{i}", **qos) for i in range(n)]
+            pubs = [s.declare_publisher(KEYS.robot("mocap", i), **qos) for i in range(n)]
             routed = pubs
 
             def on_truth(sample: zenoh.Sample) -> None:
@@ -219,15 +220,15 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
                 for pub in pubs:
                     pub.put(pose)
 
-            subs = [s.declare_subscriber(f"{KEY}/truth", on_truth)]
+            subs = [s.declare_subscriber(KEYS.truth, on_truth)]
         else:  # the radio
-            pubs = [s.declare_publisher(f"{KEY}/rx/{i}", **qos) for i in range(n)]
+            pubs = [s.declare_publisher(KEYS.robot("rx", i), **qos) for i in range(n)]
             routed = pubs
             heard: dict[int, set[int]] = {}  # tick -> the robots whose tx came
             again: dict[int, set[int]] = {}  # a delivered tick's tx heard again (a resend)
 
             def on_tx(sample: zenoh.Sample) -> None:
-                t, sender = _tick(sample.payload.to_bytes()), _sender(sample)
+                t, sender = _tick(sample.payload.to_bytes()), _sender(sample, "tx")
                 with lock:
                     # Delivered already (a resend): delivered again once all have come again.
                     pending = again[t] if t in again else heard.setdefault(t, set())
@@ -247,12 +248,12 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
                 sample.payload.to_bytes()
 
             subs = [
-                s.declare_subscriber(f"{KEY}/tx/*", on_tx),
-                s.declare_subscriber(f"{KEY}/truth", on_truth),
+                s.declare_subscriber(KEYS.all_robots("tx"), on_tx),
+                s.declare_subscriber(KEYS.truth, on_truth),
             ]
         if role != "sim-server":
             _routed(routed, args.timeout_s)
-        token = s.liveliness().declare_token(f"{KEY}/alive/{role}")
+        token = s.liveliness().declare_token(KEYS.service_alive(role))
         stop.wait(args.timeout_s)
         token.undeclare()
         for sub in subs:
@@ -266,8 +267,8 @@ def _agent(i: int, args: argparse.Namespace, stop: threading.Event) -> dict:
     qos = round_qos()
     timed = _Timed(WARM_TICKS, last)
     with open_session(_settings(None, args.hubs.split(","))) as s:
-        pub_tx = s.declare_publisher(f"{KEY}/tx/{i}", **qos)
-        pub_cmd = s.declare_publisher(f"{KEY}/cmd/{i}", **qos)
+        pub_tx = s.declare_publisher(KEYS.robot("tx", i), **qos)
+        pub_cmd = s.declare_publisher(KEYS.robot("cmd", i), **qos)
         posed = [-1]
 
         def on_pose(sample: zenoh.Sample) -> None:
@@ -281,11 +282,11 @@ def _agent(i: int, args: argparse.Namespace, stop: threading.Event) -> dict:
             pub_cmd.put(_stamped(sizes["cmd"], t))
 
         subs = [
-            s.declare_subscriber(f"{KEY}/mocap/{i}", on_pose),
-            s.declare_subscriber(f"{KEY}/rx/{i}", on_bundle),
+            s.declare_subscriber(KEYS.robot("mocap", i), on_pose),
+            s.declare_subscriber(KEYS.robot("rx", i), on_bundle),
         ]
         _routed([pub_tx, pub_cmd], args.timeout_s)
-        token = s.liveliness().declare_token(f"{KEY}/alive/agent/{i}")
+        token = s.liveliness().declare_token(KEYS.robot("alive", i))
         stop.wait(args.timeout_s)
         token.undeclare()
         for sub in subs:
