@@ -60,8 +60,9 @@ from agent.transport import ZenohSettings, free_tcp_port, open_session, round_qo
 from benchmarks.timing import write_result
 from deploy import priority
 from deploy.launch import child_env
-from deploy.processes import ProcessGroup
+from deploy.processes import ProcessGroup, wait_until
 from deploy.roles import PEER, stop_event
+from sim.server import wait_for_tokens
 
 KEYS = Keys("floor")  # the runtime's key expressions, under a swarm name of their own
 ATTEMPTS = 3
@@ -135,11 +136,8 @@ def _routed(pubs: list, timeout_s: float) -> None:
     """Wait until every publisher has its subscriber: a process's token then says that its
     messages will reach their receivers (the floor swarm has no deadlines to recover a lost
     one, where the runtime's lockstep round has)."""
-    deadline = time.monotonic() + timeout_s
-    while not all(p.matching_status for p in pubs):
-        if time.monotonic() > deadline:
-            raise SystemExit("message_floor: a publisher never found its subscriber")
-        time.sleep(0.02)
+    if not wait_until(lambda: all(p.matching_status for p in pubs), timeout_s):
+        raise SystemExit("message_floor: a publisher never found its subscriber")
 
 
 def _settings(listen: str | None, connect: list[str]) -> ZenohSettings:
@@ -185,15 +183,10 @@ def _serve(role: str, args: argparse.Namespace, stop: threading.Event) -> dict:
             subs = [s.declare_subscriber(KEYS.all_robots("cmd"), on_cmd)]
             # Everyone's subscriptions are declared before their tokens: once all tokens are
             # here (and a moment for the declarations to reach every hub), the first truth goes.
-            everyone = n + 2
-            deadline = time.monotonic() + args.timeout_s
-            while not stop.is_set() and time.monotonic() < deadline:
-                heard = list(s.liveliness().get(KEYS.all_robots("alive"), timeout=1.0))
-                if len([r for r in heard if r.ok is not None]) >= everyone:
-                    break
-                time.sleep(0.1)
-            else:
-                raise SystemExit(f"message_floor: the {everyone} processes did not all come up")
+            everyone = {str(i) for i in range(n)} | {"coordinator", "radio"}
+            missing = wait_for_tokens(s, KEYS, everyone, args.timeout_s, stop)
+            if missing:
+                raise SystemExit(f"message_floor: {len(missing)} processes did not come up")
             _routed([truth_pub], args.timeout_s)
             truth_pub.put(_stamped(sizes["truth"], 0))
             # A round takes milliseconds. One that has not moved for RESEND_S lost a message
@@ -334,15 +327,21 @@ def _role_main(args: argparse.Namespace) -> int:
     for pid in children:  # the group had the signal too; pass it on in case it did not
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + 10.0
-    while children and time.monotonic() < deadline:
-        pid, status = os.waitpid(-1, os.WNOHANG)
-        if pid == 0:
-            time.sleep(0.02)
-        elif pid in children:
-            children.remove(pid)
-            if status:
-                print(f"message_floor: agent process {pid}: wait status {status}", file=sys.stderr)
+
+    def reaped() -> bool:
+        """Every child that has exited reaped; whether none is left."""
+        while children:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                return False
+            if pid in children:
+                children.remove(pid)
+                if status:
+                    why = f"message_floor: agent process {pid}: wait status {status}"
+                    print(why, file=sys.stderr)
+        return True
+
+    wait_until(reaped, 10.0)
     return 0
 
 
