@@ -12,8 +12,9 @@ then loaded from numba's cache on disk (__pycache__); agent processes forked fro
 server share the compiled code. The same holds for the other functions here: the checks of a
 batch of tx records (`tx_records_ok`) and of a whole rx bundle, its header and lengths as well
 (`rx_bundle_ok`: an agent reads each tick's bundle with one call), the replay check of a
-bundle's peers (`accept_seqs`) and the Kalman filter's period (`kalman_step`, for
-agent.estimation).
+bundle's peers (`accept_seqs`), the Kalman filter's period (`kalman_step`, for
+agent.estimation), and a lockstep round's two messages each in one call (`pose_tx`: a pose
+to the tx; `bundle_cmd`: a bundle to the command, with `step`; for agent.lane).
 """
 
 from __future__ import annotations
@@ -199,6 +200,7 @@ def step(
 _WORDS = types.Array(types.int64, 1, "C", readonly=True)
 _FLOATS = types.Array(types.float64, 1, "C", readonly=True)
 _I64 = types.int64
+_F64 = types.float64
 
 
 @njit(
@@ -371,3 +373,207 @@ def kalman_step(x, p, f, q, h, r, z, measured):
         x[i] = fx[i] + ky[i]
     i_kh = np.eye(n) - _mm(gain, h)
     p[:, :] = _mm(_mm(i_kh, pp), i_kh, True) + _mm(_mm(gain, r), gain, True)
+
+
+# A payload as numba takes it straight from Python: the bytes Zenoh hands a callback (no numpy
+# array to make first: 17 µs instead of 33 in a process waking with cold caches), and the
+# bytearray an agent writes its next message into.
+_BYTES = types.Bytes(types.uint8, 1, "C", readonly=True)
+_BYTEARRAY = types.ByteArray(types.uint8, 1, "C")
+
+
+@njit(
+    types.boolean(
+        _BYTES, _I64, _I64, _I64, _out(1, _I64), _out(1), _in(2), _in(3), _BYTEARRAY, _F64, _I64
+    ),
+    cache=True,
+    nogil=True,
+)
+def pose_tx(pose, first_word, who_dim, tick, services, state, blocks, group_blocks, tx, stamp, seq):
+    """A lockstep agent's pose to its tx in one call (agent.lane): whether `pose` is a mocap
+    record that agent.messages would take as this round's, measured velocity and all: first
+    word first_word (magic, schema, the velocity flag), sender and dimension who_dim (the
+    second word), tick `tick`, a finite stamp, a sequence number above the last one accepted
+    from its sender (services[−sender − 1], SeqGuard's) and at most 2^53, finite numbers. If it
+    is: its sequence number accepted, position and velocity into state (2D,), and the tx record
+    of the tick into tx: stamp, seq, state, blocks[:-1] and group_blocks[:-1] (the caller wrote
+    its constant words 0, 1 and 5 once). False: not such a record, nothing changed (the
+    caller's decode then says why)."""
+    d = state.shape[0] // 2
+    if len(pose) != 8 * (5 + 2 * d):
+        return False
+    words = np.frombuffer(pose, np.int64)
+    floats = words.view(np.float64)
+    if words[0] != first_word or words[1] != who_dim or words[2] != tick:
+        return False
+    who = np.int64(np.int32(words[1] & 0xFFFFFFFF))
+    slot = -who - 1
+    if not 0 <= slot < services.shape[0]:
+        return False
+    if not (services[slot] < words[4] <= 1 << 53) or not np.isfinite(floats[3]):
+        return False
+    for c in range(2 * d):
+        if not np.isfinite(floats[5 + c]):
+            return False
+    services[slot] = words[4]
+    out = np.frombuffer(tx, np.int64)
+    out_f = out.view(np.float64)
+    out[2], out_f[3], out[4] = tick, stamp, seq
+    for c in range(2 * d):
+        state[c] = floats[5 + c]
+        out_f[6 + c] = floats[5 + c]
+    at = 6 + 2 * d
+    for b in range(blocks.shape[0] - 1):
+        for i in range(blocks.shape[1]):
+            out_f[at] = blocks[b, i]
+            at += 1
+    for b in range(group_blocks.shape[0] - 1):
+        for g in range(group_blocks.shape[1]):
+            for c in range(group_blocks.shape[2]):
+                out_f[at] = group_blocks[b, g, c]
+                at += 1
+    return True
+
+
+@njit(
+    types.boolean(
+        _BYTES,
+        _in(1, _I64),
+        _I64,
+        _I64,
+        _out(1, _I64),
+        _out(1, _I64),
+        _I64,
+        _I64,
+        _in(1),
+        _in(1),
+        _F64,
+        _F64,
+        _F64,
+        _in(1),
+        types.boolean,
+        _out(2),
+        _out(3),
+        _in(2),
+        _in(1),
+        _in(2),
+        _in(1),
+        _F64,
+        _out(1),
+        _BYTEARRAY,
+        _F64,
+        _I64,
+    ),
+    cache=True,
+    nogil=True,
+)
+def bundle_cmd(
+    bundle,
+    layout,
+    tick,
+    oldest,
+    services,
+    table,
+    robot_id,
+    group,
+    pos,
+    vel,
+    d_same,
+    d_diff,
+    radius,
+    goal,
+    mean,
+    blocks,
+    group_blocks,
+    w_in,
+    b1,
+    w2_t,
+    b2,
+    a_max,
+    u,
+    cmd,
+    stamp,
+    seq,
+):
+    """A lockstep agent's bundle to its command in one call (agent.lane): whether `bundle` is
+    the rx record of `tick` that agent.messages would take whole (rx_bundle_ok, with the tx of
+    ticks oldest..tick and at most layout[5] of them), its sequence number above the radio's
+    last (services[-layout[1] - 1]) and no peer's below the last one accepted from that robot
+    (table, SeqGuard's: the same message forwarded again passes). If it is: every sequence
+    number accepted, the step of `step` from the pose (pos, vel) and the peers, in place on
+    blocks and group_blocks, and the command into u and into the cmd record `cmd` (stamp,
+    seq; the caller wrote its words 0 and 1 once). False: nothing changed (the caller's
+    decode then says why). layout: the rx record's first word, the radio's id, the tx
+    record's first word, its shape word and width in words, the most peers of a bundle."""
+    if len(bundle) % 8 or len(bundle) < 40:
+        return False
+    words = np.frombuffer(bundle, np.int64)
+    floats = words.view(np.float64)
+    m = (words[1] >> 32) & 0xFFFFFFFF
+    if not 0 < m <= layout[5] or words[2] != tick:
+        return False
+    width = layout[4]
+    ints = np.empty((3, m), np.int64)  # sender, group, seq
+    if not rx_bundle_ok(
+        words, floats, layout[0], layout[1], width, layout[2], layout[3], tick, oldest, ints
+    ):
+        return False
+    slot = -layout[1] - 1
+    if not 0 <= slot < services.shape[0] or words[4] <= services[slot]:
+        return False
+    for j in range(m):
+        sender = ints[0, j]
+        if sender >= table.shape[0] or ints[2, j] < table[sender]:
+            return False
+    services[slot] = words[4]
+    for j in range(m):
+        table[ints[0, j]] = ints[2, j]
+    d, k, f = pos.shape[0], blocks.shape[0] - 1, blocks.shape[1]
+    w = group_blocks.shape[1]
+    base = 5 + (m + m % 2) // 2
+    rows = floats[base : base + m * width].reshape((m, width))
+    x = rows[:, 6:]
+    peer_blocks = np.empty((m, k, f))
+    peer_groups = np.empty((m, k, w, d + 1))
+    for j in range(m):
+        at = 2 * d
+        for b in range(k):
+            for i in range(f):
+                peer_blocks[j, b, i] = x[j, at]
+                at += 1
+        for b in range(k):
+            for g in range(w):
+                for c in range(d + 1):
+                    peer_groups[j, b, g, c] = x[j, at]
+                    at += 1
+    step(
+        robot_id,
+        group,
+        pos,
+        vel,
+        ints[0],
+        ints[1],
+        x[:, :d],
+        x[:, d : 2 * d],
+        peer_blocks,
+        peer_groups,
+        d_same,
+        d_diff,
+        radius,
+        goal,
+        mean,
+        blocks,
+        group_blocks,
+        w_in,
+        b1,
+        w2_t,
+        b2,
+        a_max,
+        u,
+    )
+    out = np.frombuffer(cmd, np.int64)
+    out_f = out.view(np.float64)
+    out[2], out_f[3], out[4] = tick, stamp, seq
+    for c in range(d):
+        out_f[5 + c] = u[c]
+    return True

@@ -213,14 +213,17 @@ class SeqGuard:
     Robots' ids (0 ≤ id < TABLE_IDS) keep their last number in an array, so that a bundle's
     peers are judged by one compiled pass (agent.kernel.accept_seqs) instead of a Python loop
     over them (an agent's two callbacks with 90 peers: 101 µs a tick hot, against 116 with the
-    loop; lockstep CPU per tick 0.89 at N = 100, README, Benchmarks). Other senders (the
-    services' negative ids) are kept in a dict."""
+    loop; lockstep CPU per tick 0.89 at N = 100, README, Benchmarks). The services' ids (−1 to
+    −SERVICE_IDS) have an array of their own, services[−id − 1], which agent.lane's compiled
+    calls read and write as well; any other sender is kept in a dict."""
 
     TABLE_IDS = 1 << 16
+    SERVICE_IDS = 16
 
     def __init__(self) -> None:
         self.others: dict[int, int] = {}
         self.table = np.full(0, -1, dtype=np.int64)  # robot id -> last seq (-1: none yet)
+        self.services = np.full(self.SERVICE_IDS, -1, dtype=np.int64)  # -id - 1 -> last seq
         self.rejected = 0
 
     def _room(self, top: int) -> np.ndarray:
@@ -232,13 +235,18 @@ class SeqGuard:
         return self.table
 
     def accept(self, sender: int, seq: int, allow_equal: bool = False) -> bool:
-        in_table = 0 <= sender < self.TABLE_IDS
-        last = int(self._room(sender)[sender]) if in_table else self.others.get(sender, -1)
+        if 0 <= sender < self.TABLE_IDS:
+            table, at = self._room(sender), sender
+        elif -self.SERVICE_IDS <= sender < 0:
+            table, at = self.services, -sender - 1
+        else:
+            table, at = None, sender
+        last = self.others.get(sender, -1) if table is None else int(table[at])
         if seq > last or (allow_equal and seq == last):
-            if in_table:
-                self.table[sender] = seq
-            else:
+            if table is None:
                 self.others[sender] = seq
+            else:
+                table[at] = seq
             return True
         self.rejected += 1
         return False
@@ -266,7 +274,9 @@ class SeqGuard:
         """The last sequence number accepted from each sender heard."""
         robots = np.flatnonzero(self.table >= 0)
         table = dict(zip(robots.tolist(), self.table[robots].tolist(), strict=True))
-        return {**self.others, **table}
+        slots = np.flatnonzero(self.services >= 0)
+        services = dict(zip((-1 - slots).tolist(), self.services[slots].tolist(), strict=True))
+        return {**self.others, **services, **table}
 
 
 Message = Mocap | Tx | Rx | Cmd | Status | Truth
@@ -886,3 +896,32 @@ def _rx_batch_whole(
         return None
     header = Header(RADIO, int(words[2]), float(floats[3]), int(words[4]))
     return header, _batch_view(floats, ints, shape)
+
+
+@dataclass(frozen=True)
+class LaneRecords:
+    """The binary records as agent.lane's two compiled calls (agent.kernel.pose_tx and
+    bundle_cmd) read and write them, for one robot: its tx and cmd records with their constant
+    words written (magic, schema, sender, group, shapes; the kernels fill in the rest each
+    tick), the first two words of the mocap record it takes (with velocity, from the
+    coordinator) and the rx bundle's layout."""
+
+    tx: bytearray
+    cmd: bytearray
+    pose_first_word: int
+    pose_who_dim: int
+    rx_layout: np.ndarray  # rx first word, RADIO, tx first word, tx shape word, width, MAX_PEERS
+
+
+def lane_records(sender: int, group: int, shape: tuple[int, int, int, int]) -> LaneRecords:
+    """LaneRecords of robot `sender` in `group`, its tx records of shape (D, K, F, W)."""
+    dim = shape[0]
+    tx = bytearray(_tx_dtype(*shape).itemsize)
+    _TX_HEAD.pack_into(tx, 0, TX_MAGIC, SCHEMA, 0, sender, group, 0, 0.0, 0, *shape)
+    cmd = bytearray(_cmd_record(dim).size)
+    _HEAD.pack_into(cmd, 0, CMD_MAGIC, SCHEMA, 0, sender, dim, 0, 0.0, 0)
+    pose = _HEAD.pack(MOCAP_MAGIC, SCHEMA, 1, COORDINATOR, dim, 0, 0.0, 0)
+    first, who_dim = np.frombuffer(pose, "<i8", count=2).tolist()
+    width = _tx_dtype(*shape).itemsize // 8
+    layout = [_RX_FIRST_WORD, RADIO, _TX_FIRST_WORD, _tx_shape_word(shape), width, MAX_PEERS]
+    return LaneRecords(tx, cmd, first, who_dim, np.array(layout, dtype=np.int64))

@@ -22,6 +22,7 @@ from agent import messages as msg
 from agent.errors import ConfigError
 from agent.estimation import VelocityEstimator
 from agent.keys import Keys
+from agent.lane import LockstepLane
 from agent.transport import round_qos
 
 if TYPE_CHECKING:
@@ -193,12 +194,16 @@ class LockstepAgent:
     the tx and the bundle's sends the command (`_advance`, on the Zenoh callback's thread), and
     the thread that calls `run` only keeps the deadlines (the round's, the watchdog's) and the
     stop. A message then wakes one thread of this process instead of two (lockstep 4-21% more
-    ticks per second, measured side by side: README, Benchmarks). With `direct_roster` (the ids
+    ticks per second, measured side by side: README, Benchmarks). A message's common case takes
+    the lane (agent.lane: `_lane_pose`, `_lane_bundle`), one compiled call from the callback to
+    the next message sent; any other message, and a swarm key or the Kalman filter, takes the
+    general path (`_advance`), which says and counts what it drops. With `direct_roster` (the ids
     of the swarm) there is no radio: the agent subscribes to every `tx/*` itself, waits in `run`
     for the live robots' tx of the tick and keeps the peers within R by its own view (AgentCore
     does that)."""
 
     event_driven = True  # with a radio; False (direct mode): the loop waits for each message
+    uses_lane = True  # the compiled path of a round's common case (agent.lane), where it fits
 
     def __init__(
         self,
@@ -233,10 +238,20 @@ class LockstepAgent:
         self.kalman = (
             VelocityEstimator(core.dim, settings.dt_s) if settings.estimator == "kalman" else None
         )
+        # The compiled path of a round's common case (agent.lane): poses with measured
+        # velocity, bundles that pass whole, no swarm key. Anything else takes the general one.
+        lane_fits = self.uses_lane and signer is None and self.kalman is None and core.compiled
+        self.lane = LockstepLane(core, self.guard) if lane_fits else None
 
-        def store(box: _Latest):
+        def store(box: _Latest, fast=None):
+            """The callback that files a message in its box and lets the round go on; with
+            `fast` (the lane's _lane_pose or _lane_bundle), that takes it first if it can."""
+
             def on_sample(sample: zenoh.Sample) -> None:
-                payload = msg.open_sealed(bytes(sample.payload.to_bytes()), self.signer)
+                payload = sample.payload.to_bytes()
+                if fast is not None and self._take_fast(fast, payload):
+                    return
+                payload = msg.open_sealed(payload, self.signer)
                 if payload is None:
                     self.counters["forged"] = self.counters.get("forged", 0) + 1
                     return
@@ -256,13 +271,14 @@ class LockstepAgent:
         # callback runs on a Python thread of its own, fed by Zenoh's network thread, so the
         # callbacks that drive a lockstep round (compute and publish, no waits) never hold up
         # Zenoh's own threads.
-        def subscribe(topic: str, box: _Latest):
-            handler = zenoh.handlers.Callback(store(box), indirect=True)
+        def subscribe(topic: str, box: _Latest, fast=None):
+            handler = zenoh.handlers.Callback(store(box, fast), indirect=True)
             return session.declare_subscriber(keys.robot(topic, self.id), handler)
 
-        self.subs = [subscribe("mocap", self.mocap)]
+        lane_driven = self.lane is not None and self.event_driven
+        self.subs = [subscribe("mocap", self.mocap, self._lane_pose if lane_driven else None)]
         if self.roster is None:
-            self.subs.append(subscribe("rx", self.rx))
+            self.subs.append(subscribe("rx", self.rx, self._lane_bundle if lane_driven else None))
         else:
             self.heard, on_tx = self._tx_inbox(keys, signer)
             self.subs.append(session.declare_subscriber(keys.all_robots("tx"), on_tx))
@@ -380,8 +396,59 @@ class LockstepAgent:
             try:
                 self._advance()
             except Exception as exc:
-                self.round.phase, self.round.failed = "done", exc
-                self.wake.set()
+                self._fail(exc)
+
+    def _take_fast(self, take, payload: bytes) -> bool:
+        """take(payload) (_lane_pose or _lane_bundle) on a Zenoh callback's thread, the lock
+        held: whether it took the message. An error ends the loop, as in _advance_guarded."""
+        with self.lock:
+            try:
+                return take(payload)
+            except Exception as exc:
+                self._fail(exc)
+                return True
+
+    def _fail(self, exc: Exception) -> None:
+        self.round.phase, self.round.failed = "done", exc
+        self.wake.set()
+
+    def _lane_pose(self, payload: bytes) -> bool:
+        """A pose's common case, all of it in one go (the lock held): the pose of the round,
+        taken by the lane, and its tx sent. False: nothing done, the general path files it."""
+        r = self.round
+        tick = r.tick
+        if r.phase != "pose" or self.stop.is_set() or not self._gate_open(tick):
+            return False
+        if r.max_ticks is not None and tick >= r.max_ticks:
+            return False
+        pose = self._lane_tx(tick, payload)
+        if pose is None:
+            return False
+        self._await_bundle(pose)
+        if self.rx.newest >= tick:  # its bundle came first, and waits in its box
+            self._advance()
+        return True
+
+    def _lane_bundle(self, payload: bytes) -> bool:
+        """A bundle's common case in one go (the lock held): the bundle of the round, taken by
+        the lane, and the command sent. False: nothing done, the general path files it."""
+        r = self.round
+        tick = r.tick
+        if r.phase != "bundle" or self.stop.is_set() or not self._lane_cmd(tick, payload, *r.pose):
+            return False
+        self._round_done(tick)
+        r.tick, r.phase = tick + 1, "pose"
+        if (r.max_ticks is not None and r.tick >= r.max_ticks) or self.mocap.newest > tick:
+            self._advance()  # the loop's end, or the next pose already here
+        return True
+
+    def _await_bundle(self, pose: tuple) -> None:
+        """The round has its pose (pos, vel): now it waits for its bundle."""
+        r = self.round
+        r.last_pose_at = time.monotonic()
+        r.braking = False
+        r.pose, r.phase = pose, "bundle"
+        r.bundle_due = r.last_pose_at + self.settings.wait_s
 
     def _advance(self) -> None:
         """Take the round as far as the messages that are here let it go (the lock held)."""
@@ -406,13 +473,11 @@ class LockstepAgent:
                     r.phase = "done"
                     self.wake.set()
                     return
-                r.last_pose_at = time.monotonic()
                 if taken == "silent":
+                    r.last_pose_at = time.monotonic()
                     r.tick += 1
                     continue
-                r.braking = False
-                r.pose, r.phase = taken, "bundle"
-                r.bundle_due = r.last_pose_at + self.settings.wait_s
+                self._await_bundle(taken)
             else:
                 bundle = self.rx.take(tick)
                 if bundle is None:
@@ -424,12 +489,16 @@ class LockstepAgent:
                         continue
                     if time.monotonic() < r.bundle_due:
                         return
-                self._finish_round(tick, *r.pose, self._peers(bundle, tick))
+                self._finish_round(tick, *r.pose, bundle)
                 r.tick, r.phase = tick + 1, "pose"
 
     def _take_pose(self, tick: int, payload: bytes):
         """The pose of the round: decoded, checked, through the fault gate and the estimator,
         and this robot's tx sent. Returns (pos, vel), "halt", "silent", or None (dropped)."""
+        if self.lane is not None and self._gate_open(tick):
+            pose = self._lane_tx(tick, payload)
+            if pose is not None:
+                return pose
         pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=self.core.dim)
         if pose is None or pose.header.tick != tick:
             self.counters["dropped"] += 1
@@ -461,11 +530,42 @@ class LockstepAgent:
         self.vel_est = vel
         return pos, vel
 
-    def _finish_round(self, tick: int, pos, vel, peers: msg.TxBatch) -> None:
-        """The step from the round's peers, and its command (a round with a pose is never one
-        of braking: the pose ended that)."""
-        u = self.core.step(pos, vel, peers)
-        self._send_cmd(tick, u)
+    def _lane_tx(self, tick: int, payload: bytes) -> tuple | None:
+        """The lane's take of the pose of `tick`, and this robot's tx sent: (pos, vel), or None
+        (not a pose the lane takes; nothing done)."""
+        lane = self.lane
+        if not lane.pose(payload, tick, time.monotonic(), self.seq + 1):
+            return None
+        self.seq += 1
+        self.pub_tx.put(lane.tx)
+        self.last_pose_tick, self.vel_est = tick, lane.vel
+        return lane.pos, lane.vel
+
+    def _lane_cmd(self, tick: int, payload: bytes | None, pos, vel) -> bool:
+        """The lane's take of the bundle of `tick`: the step from the pose (pos, vel) and the
+        command sent. False: not a bundle the lane takes (or no lane); nothing done."""
+        lane = self.lane
+        if lane is None or payload is None:
+            return False
+        oldest = tick - self.settings.max_peer_age_ticks
+        if not lane.bundle(payload, tick, oldest, pos, vel, time.monotonic(), self.seq + 1):
+            return False
+        self.seq += 1
+        self.pub_cmd.put(lane.cmd)
+        self.last_accel = lane.accel
+        return True
+
+    def _finish_round(self, tick: int, pos, vel, peers: bytes | msg.TxBatch | None) -> None:
+        """The step from the round's peers (its bundle, None for none, or the peers decoded),
+        and its command (a round with a pose is never one of braking: the pose ended that)."""
+        if isinstance(peers, msg.TxBatch):
+            self._send_cmd(tick, self.core.step(pos, vel, peers))
+        elif not self._lane_cmd(tick, peers, pos, vel):
+            self._send_cmd(tick, self.core.step(pos, vel, self._peers(peers, tick)))
+        self._round_done(tick)
+
+    def _round_done(self, tick: int) -> None:
+        """The round of `tick` has sent its command: count it (and say so now and then)."""
         self.counters["ticks"] += 1
         if tick % self.settings.status_every == 0:
             self._status(tick, "running")
@@ -528,6 +628,10 @@ class LockstepAgent:
             self._count("silent_ticks")
             return "silent"
         return None
+
+    def _gate_open(self, tick: int) -> bool:
+        """Whether _gate would let this tick's pose through as it is (no side effects)."""
+        return self.token is not None and not self.halt(tick) and not self.silent(tick)
 
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
@@ -651,6 +755,8 @@ class RealtimeAgent(LockstepAgent):
     every peer message it uses, and mocap-to-command latency (from the pose's measurement stamp
     to the command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
     network) a peer message's age is the time since it arrived, on this robot's own clock."""
+
+    uses_lane = False  # its step samples its timings and peers' ages: the general path
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
