@@ -963,6 +963,10 @@ class RealtimeAgent(LockstepAgent):
             self.wake.set()  # the thread of `run` would sleep past the broadcast: wake it
 
 
+# The most keys a TickInbox's callback keeps the parsed sender of (a swarm's robots' keys).
+MAX_KEYS_KEPT = 1 << 14
+
+
 class TickInbox:
     """Payloads of one kind from many senders, by tick (sim server: cmd; radio: tx). Filled by
     a Zenoh callback that only stores; the loop waits until every expected sender has spoken."""
@@ -980,26 +984,37 @@ class TickInbox:
         a valid tag is dropped here, before it could take a sender's slot; strip=False keeps the
         tag (the radio forwards tx as their senders signed them)."""
 
+        # The sender of each key heard, parsed once (a hub hears the same N keys every tick;
+        # the parse was a fifth of the callback's time). Bounded: keys beyond it are parsed.
+        senders: dict[str, int | None] = {}
+
         def on_sample(sample: zenoh.Sample) -> None:
-            sender = keys.robot_id(str(sample.key_expr), topic)
-            raw = bytes(sample.payload.to_bytes())
+            key = str(sample.key_expr)
+            sender = senders.get(key, -1)
+            if sender == -1:
+                sender = keys.robot_id(key, topic)
+                if len(senders) < MAX_KEYS_KEPT:
+                    senders[key] = sender
+            raw = sample.payload.to_bytes()
             body = msg.open_sealed(raw, signer)
             if body is None:
                 self.dropped += 1
                 return
-            payload = body if strip else raw
             tick = _peek_tick(body)
             if sender is None or tick is None:
                 self.dropped += 1
                 return
             with self.cond:
+                got = self.by_tick.get(tick)
+                if got is None:  # a new tick: the oldest ones go
+                    got = self.by_tick[tick] = {}
+                    for old in [t for t in self.by_tick if t < tick - self.keep_ticks]:
+                        del self.by_tick[old]
                 # The first payload per sender and tick stands: a duplicate never replaces it.
-                got = self.by_tick.setdefault(tick, {})
-                got.setdefault(sender, payload)
+                if sender not in got:
+                    got[sender] = body if strip else raw
                 if tick > self.newest_by_sender.get(sender, -1):
                     self.newest_by_sender[sender] = tick
-                for old in [t for t in self.by_tick if t < tick - self.keep_ticks]:
-                    del self.by_tick[old]
                 self._maybe_wake(tick, len(got))
 
         return on_sample

@@ -21,7 +21,7 @@ of a radio loss or mocap fault mean all robots.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -119,11 +119,27 @@ class Plan:
     module's)."""
 
     faults: tuple[Fault, ...] = ()
+    # (faults, robots): the robots some fault an agent applies hits (None: every robot), for
+    # agent_faulted, kept until the faults change (a LivePlan replaces its tuple then).
+    _agent_hit: tuple = field(default=(None, None), init=False, repr=False, compare=False)
 
     def of(self, kind: FaultKind) -> list[Fault]:
         return [f for f in self.faults if f.kind == kind]
 
     # Agents
+    def agent_faulted(self, robot: int) -> bool:
+        """Whether any fault an agent applies itself (kill, restart, freeze) ever hits this
+        robot. An agent asks every tick; for a robot no such fault names, the answer is a
+        lookup instead of the questions below, a dozen Python calls in a cold process."""
+        faults, robots = self._agent_hit
+        now = self.faults  # once: a LivePlan may replace it meanwhile, on Zenoh's thread
+        if faults is not now:
+            mine = [f for f in now if RULES[f.kind].applied_by == "agent"]
+            every = any(not f.robots for f in mine)
+            robots = None if every else frozenset(r for f in mine for r in f.robots)
+            self._agent_hit = (now, robots)
+        return robots is None or robot in robots
+
     def killed(self, robot: int, tick: int) -> bool:
         return kill.killed(self.of(FaultKind.KILL), robot, tick)
 

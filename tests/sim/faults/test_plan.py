@@ -88,3 +88,15 @@ def test_a_live_plan_places_each_kind_at_the_next_tick():
     assert other.faults == live.faults
     with pytest.raises(ConfigError, match="for_ticks 0"):
         live.add({"kind": "freeze", "robots": [1], "for_ticks": 0}, next_tick=42)
+
+
+def test_an_agent_asks_the_fault_questions_only_when_a_fault_of_its_own_names_it():
+    from sim.faults import LivePlan
+
+    live = LivePlan(parse([{"kind": "radio_loss", "at_tick": 0, "rate": 0.5}], 6), 6)
+    assert not any(live.agent_faulted(r) for r in range(6))  # the radio's fault, not theirs
+    live.add({"kind": "freeze", "robots": [2], "for_ticks": 5}, next_tick=10)
+    assert live.agent_faulted(2) and not live.agent_faulted(3)  # the new tuple is seen
+    live.add({"kind": "kill", "robots": [4]}, next_tick=12)
+    assert [r for r in range(6) if live.agent_faulted(r)] == [2, 4]
+    assert live.silent(2, 12) and live.halts(4, 12) and not live.halts(3, 12)
