@@ -270,6 +270,21 @@ class SeqGuard:
         self.rejected += refused
         return ok
 
+    def accept_distinct(
+        self, senders: np.ndarray, seqs: np.ndarray, allow_equal: bool
+    ) -> np.ndarray:
+        """accept() for each (sender, seq) pair, the senders all different robots' ids (0 ≤ id
+        < TABLE_IDS: a round's commands, one per robot), at once in numpy; the mask of those
+        accepted."""
+        if len(senders) == 0:
+            return np.zeros(0, dtype=bool)
+        table = self._room(int(senders.max()))
+        last = table[senders]
+        ok = seqs >= last if allow_equal else seqs > last
+        table[senders[ok]] = seqs[ok]
+        self.rejected += int(len(ok) - ok.sum())
+        return ok
+
     def seen(self) -> dict[int, int]:
         """The last sequence number accepted from each sender heard."""
         robots = np.flatnonzero(self.table >= 0)
@@ -740,11 +755,12 @@ def _encode_mocap(msg: Mocap) -> bytes:
 
 
 @functools.lru_cache(maxsize=8)
-def _mocap_dtype(dim: int, with_vel: bool) -> np.dtype:
-    """A mocap record as a numpy record: _HEAD's fields, then pos (and vel)."""
+def _vector_dtype(dim: int, vectors: int) -> np.dtype:
+    """A mocap or cmd record as a numpy record: _HEAD's fields, then `vectors` vectors of D
+    numbers (mocap: pos, and vel if flagged; cmd: accel)."""
     head = [("magic", "S4"), ("schema", "<u2"), ("flags", "<u2"), ("sender", "<i4")]
     head += [("dim", "<u4"), ("tick", "<i8"), ("stamp", "<f8"), ("seq", "<i8")]
-    return np.dtype([*head, ("x", "<f8", ((1 + with_vel) * dim,))])
+    return np.dtype([*head, ("x", "<f8", (vectors * dim,))])
 
 
 def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> list[bytes]:
@@ -752,7 +768,7 @@ def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> li
     sequence number counting up from one robot to the next (header.seq for the first): the
     coordinator's every tick, and encode(Mocap(...)) for one."""
     m, dim = pos.shape
-    rows = np.zeros(m, _mocap_dtype(dim, vel is not None))
+    rows = np.zeros(m, _vector_dtype(dim, 1 + (vel is not None)))
     rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, int(vel is not None)
     rows["sender"], rows["dim"], rows["tick"] = header.sender, dim, header.tick
     rows["stamp"], rows["seq"] = header.stamp_s, header.seq + np.arange(m)
@@ -803,16 +819,58 @@ def encode_cmd(sender: int, tick: int, stamp_s: float, seq: int, accel: np.ndarr
     return _cmd_record(dim).pack(CMD_MAGIC, SCHEMA, 0, sender, dim, tick, stamp_s, seq, *values)
 
 
+def decode_cmd_batch(
+    payloads: list[bytes], senders: np.ndarray, tick: int | None, dim: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The commands of one round at once, in a few numpy passes: (ok, accel, seqs), ok[j]
+    whether decode(payloads[j], "cmd", sender=senders[j], dim=dim) takes payloads[j] and
+    (unless tick is None) it is of `tick`; accel (M, D) and seqs (M,) of every record (those
+    of the others mean nothing). None when the payloads are not all of a command's size: the
+    caller then decodes them one by one. The sim server's every tick: with 100 robots, one
+    decode each cost it 1.7 ms."""
+    dtype = _vector_dtype(dim, 1)
+    blob = b"".join(payloads)
+    if len(blob) != dtype.itemsize * len(payloads):
+        return None
+    rows = np.frombuffer(blob, dtype)
+    limit = _MAX_INT
+    ok = (rows["magic"] == CMD_MAGIC) & (rows["schema"] == SCHEMA) & (rows["flags"] == 0)
+    ok &= (rows["sender"] == senders) & (rows["dim"] == dim)
+    ok &= (rows["tick"] >= 0) & (rows["tick"] <= limit) & (rows["seq"] >= 0)
+    ok &= (rows["seq"] <= limit) & np.isfinite(rows["stamp"]) & np.isfinite(rows["x"]).all(axis=1)
+    if tick is not None:
+        ok &= rows["tick"] == tick
+    return ok, rows["x"], rows["seq"]
+
+
 def _decode_cmd(payload: bytes, sender: int | None, dim: int | None) -> Cmd:
     header, _, _, accel = _vector_record(payload, CMD_MAGIC, sender, dim, 0, "accel")
     return Cmd(header, accel)
 
 
 def _encode_rx(msg: Rx) -> bytes:
-    h, count = msg.header, len(msg.peers)
-    head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, h.sender, count, h.tick, h.stamp_s, h.seq)
-    lengths = struct.pack(f"<{count + count % 2}I", *map(len, msg.peers), *[0] * (count % 2))
-    return head + lengths + b"".join(msg.peers)
+    h = msg.header
+    return encode_rx(h.sender, h.tick, h.stamp_s, h.seq, msg.peers)
+
+
+def encode_rx(sender: int, tick: int, stamp_s: float, seq: int, peers: tuple[bytes, ...]) -> bytes:
+    """encode(Rx(Header(sender, tick, stamp_s, seq), peers)) without the message's objects:
+    the radio's every bundle. When the peers' payloads are all of one size (tx records, no
+    tags) the lengths' bytes are made once per count and size."""
+    count = len(peers)
+    head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, sender, count, tick, stamp_s, seq)
+    size = len(peers[0]) if count else 0
+    if all(len(p) == size for p in peers):
+        lengths = _rx_lengths(count, size)
+    else:
+        lengths = struct.pack(f"<{count + count % 2}I", *map(len, peers), *[0] * (count % 2))
+    return b"".join((head, lengths, *peers))
+
+
+@functools.lru_cache(maxsize=4096)
+def _rx_lengths(count: int, size: int) -> bytes:
+    """An rx record's lengths: count of `size`, padded to 8 bytes."""
+    return struct.pack(f"<{count + count % 2}I", *[size] * count, *[0] * (count % 2))
 
 
 def _rx_parts(payload: bytes, sender: int | None) -> tuple[Header, np.ndarray, int]:

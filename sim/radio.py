@@ -147,11 +147,12 @@ class Radio:
             heard = radio_loss.drop(heard, rates, self.rng)
         self.lost += int((near & ~heard)[:, senders].sum())
         payloads = [sent[j] for j in senders]
+        stamp, signer = truth.header.stamp_s, self.signer
         for i, row in enumerate(heard[:, senders].tolist()):
             peers = tuple(itertools.compress(payloads, row))
             self.seq += 1
-            header = msg.Header(msg.RADIO, t, truth.header.stamp_s, self.seq)
-            self.pubs[i].put(msg.seal(msg.encode(msg.Rx(header, peers)), self.signer))
+            bundle = msg.encode_rx(msg.RADIO, t, stamp, self.seq, peers)
+            self.pubs[i].put(msg.seal(bundle, signer))
             self.delivered += len(peers)
 
     def close(self) -> None:

@@ -115,10 +115,7 @@ class SimServer:
                 t, lambda: self.live.expected(self.ids), spec.wait_s, self.stop
             )
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
-            for robot, payload in got.items():
-                accel = self._command(robot, payload, tick=t)
-                if accel is not None:
-                    u[robot] = accel
+            self._apply_commands(got, u, tick=t)
             self._count_misses(t, got.keys())
             self._say_faults_once_linked(got.keys())
             state = point_mass.step(state, u[None], params, sc.dt_s)
@@ -200,6 +197,24 @@ class SimServer:
     def _sealed_live(self) -> bytes:
         return msg.seal(json.dumps(self.plan.live).encode(), self.signer)
 
+    def _apply_commands(self, got: dict[int, bytes], u: np.ndarray, tick: int | None = None):
+        """Each robot's command in `got` (of `tick`, unless None) into u[robot], those that
+        pass (_command's checks); the others leave u as it is (braking). All at once when
+        every payload has a command's size (msg.decode_cmd_batch), else one by one."""
+        sc = self.spec.scenario
+        robots = np.fromiter(got, dtype=np.int64, count=len(got))
+        batch = msg.decode_cmd_batch(list(got.values()), robots, tick, sc.dim)
+        if batch is None:
+            for robot, payload in got.items():
+                accel = self._command(robot, payload, tick=tick)
+                if accel is not None:
+                    u[robot] = accel
+            return
+        ok, accel, seqs = batch
+        ok &= (robots >= 0) & (robots < sc.n_robots)
+        taken = self.guard.accept_distinct(robots[ok], seqs[ok], allow_equal=True)
+        u[robots[ok][taken]] = accel[ok][taken]
+
     def _command(self, robot: int, payload: bytes, tick: int | None = None):
         """The acceleration a command payload gives, or None: bad, of another tick, from no
         robot of this swarm, or replayed (its seq below the last one taken)."""
@@ -237,10 +252,7 @@ class SimServer:
             if t > 0:  # the step from pose t − 1, which the commands answer, to pose t
                 u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
                 fresh = self.latest.fresh(3 * period)
-                for robot, payload in fresh.items():
-                    accel = self._command(robot, payload)
-                    if accel is not None:
-                        u[robot] = accel
+                self._apply_commands(fresh, u)
                 self._count_misses(t - 1, fresh.keys())  # by the pose's tick, as in lockstep
                 self._say_faults_once_linked(fresh.keys())
                 state = point_mass.step(state, u[None], params, sc.dt_s)

@@ -222,6 +222,42 @@ def test_accept_many_takes_any_sender_as_accept_does():
     assert guard.accept_many(np.array([], dtype=np.int64), np.array([]), True).tolist() == []
 
 
+@pytest.mark.parametrize("allow_equal", [False, True])
+def test_accept_distinct_is_accept_for_a_rounds_senders(allow_equal):
+    rng = np.random.default_rng(6)
+    one, distinct = m.SeqGuard(), m.SeqGuard()
+    for _ in range(50):  # rounds of commands, each robot at most once
+        senders = rng.permutation(300)[: rng.integers(0, 40)]
+        seqs = rng.integers(0, 60, len(senders))
+        expected = [
+            one.accept(int(i), int(q), allow_equal) for i, q in zip(senders, seqs, strict=True)
+        ]
+        assert distinct.accept_distinct(senders, seqs, allow_equal).tolist() == expected
+    assert distinct.rejected == one.rejected > 0 and distinct.seen() == one.seen()
+
+
+@pytest.mark.parametrize("tick", [5, None])
+def test_a_rounds_commands_at_once_are_what_decode_takes_one_by_one(tick):
+    rng = np.random.default_rng(8)
+    good = [m.encode_cmd(r, 5, 1.0 + r, 40 + r, rng.normal(size=3)) for r in range(30)]
+    senders = np.arange(30)
+    for trial in range(400):
+        payloads = []
+        for p in good:
+            raw = bytearray(p)
+            if rng.random() < 0.3:  # harm some of them
+                raw[rng.integers(0, len(raw))] = rng.integers(0, 256)
+            payloads.append(bytes(raw))
+        ok, accel, seqs = m.decode_cmd_batch(payloads, senders, tick, 3)
+        for j, payload in enumerate(payloads):
+            cmd, _ = m.decode(payload, "cmd", sender=j, dim=3)
+            takes = cmd is not None and (tick is None or cmd.header.tick == tick)
+            assert ok[j] == takes, (trial, j)
+            if takes:
+                assert seqs[j] == cmd.header.seq and accel[j].tolist() == cmd.accel.tolist()
+    assert m.decode_cmd_batch(good[:2] + [good[2] + b"\0"], senders[:3], tick, 3) is None
+
+
 def _bundle(payloads, tick=7, seq=5):
     return m.encode(m.Rx(m.Header(m.RADIO, tick, 2.5, seq), tuple(payloads)))
 
