@@ -160,9 +160,10 @@ class Sampler:
             self.pss_max_mb = max(self.pss_max_mb, total)
         self.own_cpu_s += time.process_time() - started
 
-    def cpu_cores_by_role(self, since: float) -> dict[str, float]:
-        """Cores used by each role between `since` and the last snapshot (start-up excluded)."""
-        window = [s for s in self.snapshots if s[0] >= since]
+    def cpu_cores_by_role(self, since: float, until: float = float("inf")) -> dict[str, float]:
+        """Cores used by each role between the first snapshot at or after `since` and the last
+        one by `until` (start-up and tear-down excluded); {} with fewer than two."""
+        window = [s for s in self.snapshots if since <= s[0] <= until]
         if len(window) < 2:
             return {}
         (t0, first), (t1, last) = window[0], window[-1]
@@ -193,8 +194,12 @@ def run_one(
     name += f"-{estimator}"
     res = launch(spec, workdir / name, progress=False, plots=False, on_poll=sampler)
     rt, summary = res["runtime"], res["result"]["summary"]
-    # Steady state: from one second after the first round on.
-    cores = sampler.cpu_cores_by_role(started + rt["startup_s"] + 1.0)
+    # Steady state: the rounds, from a second after the first (a quarter of the run, for a
+    # short one) to the last. From the start-up on to the end, a 300-tick run at 200 ticks/s
+    # (1.5 s) had no two snapshots in it, or only its tear-down's.
+    first = started + rt["startup_s"]
+    run_s = rt["ticks"] / max(rt["ticks_per_s"], 1e-9)
+    cores = sampler.cpu_cores_by_role(first + min(1.0, run_s / 4), first + run_s)
     timing = {
         k: round(v, 2)
         for k, v in rt.items()
