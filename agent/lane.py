@@ -12,6 +12,9 @@ the next message's record in place (agent.kernel.pose_tx and bundle_cmd): 22.5 Â
 cold. Side by side over real processes on SCHED_FIFO, lockstep ran 1.46 times the ticks per
 second at N = 20 and 1.45 at N = 100 (benchmarks/results/runtime_compare_lane.json).
 
+A realtime agent takes its poses through the lane too (`pose`: the check and the tx record of
+the tick, ready for its broadcast), and steps on the peers it heard as before.
+
 The lane takes a message only when agent.messages would take it whole: a pose with measured
 velocity, a bundle all of whose records pass, no sequence number replayed, robots' ids within
 the replay guard's table, no swarm key. For any other the call changes nothing and says no,

@@ -722,6 +722,14 @@ _HEAD = struct.Struct("<4sHHiIqdq")
 # Where the tick lies in each binary record, for a peek that decodes nothing else.
 TICK_OFFSETS = {TX_MAGIC: TX_TICK_OFFSET, MOCAP_MAGIC: 16, RX_MAGIC: 16, CMD_MAGIC: 16}
 MAX_DIM = 16
+_STAMP = struct.Struct("<d")
+
+
+def record_stamp(payload: bytes) -> float:
+    """The stamp of a mocap, rx or cmd record that has been checked (_HEAD: at byte 24)."""
+    return _STAMP.unpack_from(payload, 24)[0]
+
+
 _NOT_A = {
     MOCAP_MAGIC: "mocap: not a mocap record",
     RX_MAGIC: "rx: not an rx record",

@@ -100,6 +100,13 @@ def warm_up(core: AgentCore) -> float:
     mine = msg.Tx(msg.Header(core.robot_id, 0, 0.0, 1), core.group, zero, zero, *core.outgoing())
     msg.encode(mine)
     msg.encode(msg.Cmd(msg.Header(core.robot_id, 0, 0.0, 2), u))
+    if core.compiled:  # the lane's two calls too: their first cost realtime 3 ticks' commands
+        guard = msg.SeqGuard()
+        guard.accept(peer.header.sender, 0)  # the table holds the peer
+        lane = LockstepLane(core, guard)
+        took = lane.pose(msg.encode(mocap), 0, 0.0, 1)
+        if not took or not lane.bundle(msg.encode(bundle), 0, 0, lane.pos, lane.vel, 0.0, 2):
+            raise RuntimeError("warm-up: the lane no longer takes its made-up messages")
     core.reset()
     return time.monotonic() - started
 
@@ -204,6 +211,7 @@ class LockstepAgent:
 
     event_driven = True  # with a radio; False (direct mode): the loop waits for each message
     uses_lane = True  # the compiled path of a round's common case (agent.lane), where it fits
+    lane_callbacks = True  # the lane takes a round's messages straight in their callbacks
 
     def __init__(
         self,
@@ -275,7 +283,7 @@ class LockstepAgent:
             handler = zenoh.handlers.Callback(store(box, fast), indirect=True)
             return session.declare_subscriber(keys.robot(topic, self.id), handler)
 
-        lane_driven = self.lane is not None and self.event_driven
+        lane_driven = self.lane is not None and self.event_driven and self.lane_callbacks
         self.subs = [subscribe("mocap", self.mocap, self._lane_pose if lane_driven else None)]
         if self.roster is None:
             self.subs.append(subscribe("rx", self.rx, self._lane_bundle if lane_driven else None))
@@ -756,7 +764,9 @@ class RealtimeAgent(LockstepAgent):
     to the command's send). In direct mode (no radio: each tx straight off `tx/*`, as on a real
     network) a peer message's age is the time since it arrived, on this robot's own clock."""
 
-    uses_lane = False  # its step samples its timings and peers' ages: the general path
+    # The lane checks its poses and writes its tx records (agent.lane); the step and the rest
+    # stay in _step_on_pose, which samples their timings.
+    lane_callbacks = False
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -777,8 +787,8 @@ class RealtimeAgent(LockstepAgent):
         self.heard_peers = self.core.no_peers()  # its peers, with their stamps
         self.heard_oldest = float("inf")  # the stamp of the oldest of heard_peers
         # (when, message) of the next broadcast: encoded when it is sent, out of the burst of
-        # command paths that follows each pose
-        self.tx_due: tuple[float, msg.Tx] | None = None
+        # command paths that follows each pose (or its record, written by the lane already)
+        self.tx_due: tuple[float, msg.Tx | bytes] | None = None
         self.sampling = False  # off until warmup_s after the first pose
 
     @staticmethod
@@ -824,7 +834,8 @@ class RealtimeAgent(LockstepAgent):
 
     def _broadcast_due(self, now: float, force: bool = False) -> None:
         if self.tx_due is not None and (force or now >= self.tx_due[0] - TX_SLACK_S):
-            self.pub_tx.put(msg.seal(msg.encode(self.tx_due[1]), self.signer))
+            tx = self.tx_due[1]
+            self.pub_tx.put(tx if isinstance(tx, bytes) else msg.seal(msg.encode(tx), self.signer))
             self.tx_due = None
 
     def _period_s(self) -> float:
@@ -899,13 +910,21 @@ class RealtimeAgent(LockstepAgent):
         woke = time.monotonic()
         tick, payload = self.mocap.latest()
         r.pose_tick = tick
-        pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
-        if pose is None:
-            self.counters["dropped"] += 1
-            return
-        if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
-            self._count("replayed")
-            return
+        lane = self.lane
+        # The lane checks the pose and writes the tx record of its tick (the blocks of t − 1,
+        # before the step makes t's) in one call; any other pose is decoded here.
+        if lane is not None and lane.pose(payload, tick, woke, self.seq + 1):
+            self.seq += 1  # the tx record's
+            pose, pose_stamp = None, msg.record_stamp(payload)
+        else:
+            pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
+            if pose is None:
+                self.counters["dropped"] += 1
+                return
+            if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
+                self._count("replayed")
+                return
+            pose_stamp = pose.header.stamp_s
         if tick < r.start_tick:  # a restarted agent: not yet back
             return
         gate = self._gate(tick)
@@ -921,11 +940,15 @@ class RealtimeAgent(LockstepAgent):
         if r.k == 1:
             r.sample_from = woke + s.warmup_s
         self.sampling = woke >= r.sample_from
-        r.braking, r.last_pose_at, pose_stamp = False, woke, pose.header.stamp_s
+        r.braking, r.last_pose_at = False, woke
         r.brake_at = woke + s.watchdog_ticks * period
         last_step, r.last_step = r.last_step, woke
-        pos, vel = self._estimate(pose)
-        blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
+        if pose is None:  # the lane's: its pose, and the tx record to send
+            pos, vel, tx = lane.pos.copy(), lane.vel.copy(), bytes(lane.tx)
+            self.vel_est = vel
+        else:
+            pos, vel = self._estimate(pose)
+            blocks, group_blocks = core.outgoing()  # of t − 1, before the step makes t's
         peers = self._peers_now(woke, s.max_peer_age_ticks * period)
         u = core.step(pos, vel, peers)
         self._send_cmd(tick, u)
@@ -942,7 +965,8 @@ class RealtimeAgent(LockstepAgent):
                 self._sample("peer_age_ms", ((woke - peers.stamps) * 1e3).tolist())
         # A broadcast still waiting (a pose came early) goes now, before the new one.
         self._broadcast_due(sent, force=True)
-        tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
+        if pose is not None:
+            tx = msg.Tx(self._header(tick), core.group, pos, vel, blocks, group_blocks)
         # At tx_phase of the period after the pose's stamp, so that a robot that stepped
         # late does not push its broadcast past the radio's window. Clamped: a mocap system
         # on another clock delays it by at most the phase, or not at all.

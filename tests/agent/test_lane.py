@@ -2,6 +2,7 @@
 general path sends, byte for byte but the stamps, and leaves every other message to it."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from agent.core import AgentCore
 from agent.keys import Keys
 from agent.lane import LockstepLane
 from agent.offline import OfflineSession
-from agent.runtime import LockstepAgent, LoopSettings
+from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
 
 
 class _General(LockstepAgent):
@@ -231,3 +232,62 @@ def test_the_lane_takes_a_bundle_only_if_the_decoder_takes_it_whole_and_steps_as
             **dict(zip(peers.ids.tolist(), peers.seqs.tolist(), strict=True)),
         }
     assert took > 300
+
+
+class _GeneralRealtime(RealtimeAgent):
+    uses_lane = False
+
+
+def test_a_realtime_agent_with_the_lane_steps_and_broadcasts_as_without_it():
+    pol = _policy(2, True)
+    agents = []
+    for loop in (RealtimeAgent, _GeneralRealtime):
+        session = OfflineSession()
+        core = AgentCore(0, 1, 4, pol, 5.0, 10.0, 12.0)
+        agent = loop(core, session, Keys("lane"), LoopSettings(dt_s=0.05, wait_s=5.0))
+        r = agent.round
+        r.phase, r.max_ticks, r.last_pose_at = "running", None, time.monotonic()
+        agents.append((agent, session))
+    lane_of = agents[0][0].lane
+    assert lane_of is not None and agents[1][0].lane is None
+    taken, pose_of = [], lane_of.pose
+    lane_of.pose = lambda *args: taken.append(pose_of(*args)) or taken[-1]
+    swarm = _Swarm(pol, 4, 2, seed=9)
+    for t in range(30):
+        now = time.monotonic()
+        txs = []
+        for p in swarm.peers:  # fresh tx of the peers, each stamped now
+            blocks, group_blocks = p.outgoing()
+            pos, vel = swarm.rng.uniform(-6, 6, 2), swarm.rng.normal(size=2)
+            head = m.Header(p.robot_id, t, now, 10 + t)
+            txs.append(m.encode(m.Tx(head, p.group, pos, vel, blocks, group_blocks)))
+        bundle = m.encode(m.Rx(m.Header(m.RADIO, t, now, 100 + t), tuple(txs)))
+        pose = swarm.pose(t, 500 + t, vel=t != 6)  # one without velocity: the general path
+        for _, session in agents:
+            session.deliver("rx", bundle)
+            session.deliver("mocap", pose)
+    for agent, _ in agents:
+        agent._broadcast_due(float("inf"), force=True)  # the last tx
+
+    def sent(session):
+        out = {"tx": [], "cmd": []}
+        for kind, payload in session.sent:
+            if kind in out:
+                message, why = m.decode(payload, kind, dim=2)
+                assert message is not None, why
+                arrays = [
+                    v.tolist()
+                    for v in dataclasses.astuple(message)[1:]
+                    if isinstance(v, np.ndarray)
+                ]
+                out[kind].append((message.header.tick, message.header.seq, arrays))
+        return out
+
+    lane, general = (sent(session) for _, session in agents)
+    for kind in ("tx", "cmd"):
+        assert [(t, a) for t, _, a in lane[kind]] == [(t, a) for t, _, a in general[kind]]
+        seqs = [q for _, q, _ in lane[kind]]
+        assert seqs == sorted(set(seqs))  # each topic's numbers go up
+    assert len(lane["cmd"]) == 30 and len(lane["tx"]) == 30
+    assert agents[0][0].counters == agents[1][0].counters
+    assert taken.count(True) == 29  # all but the pose without velocity
