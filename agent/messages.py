@@ -861,14 +861,21 @@ def _encode_rx(msg: Rx) -> bytes:
     return encode_rx(h.sender, h.tick, h.stamp_s, h.seq, msg.peers)
 
 
-def encode_rx(sender: int, tick: int, stamp_s: float, seq: int, peers: tuple[bytes, ...]) -> bytes:
+def encode_rx(
+    sender: int,
+    tick: int,
+    stamp_s: float,
+    seq: int,
+    peers: tuple[bytes, ...],
+    size: int | None = None,
+) -> bytes:
     """encode(Rx(Header(sender, tick, stamp_s, seq), peers)) without the message's objects:
-    the radio's every bundle. When the peers' payloads are all of one size (tx records, no
-    tags) the lengths' bytes are made once per count and size."""
+    the radio's every bundle. `size`: the one size of all the peers' payloads, when the caller
+    knows it (tx records without tags, one tick's for every bundle of it); their lengths' bytes
+    are then made once per count and size."""
     count = len(peers)
     head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, sender, count, tick, stamp_s, seq)
-    size = len(peers[0]) if count else 0
-    if all(len(p) == size for p in peers):
+    if size is not None:
         lengths = _rx_lengths(count, size)
     else:
         lengths = struct.pack(f"<{count + count % 2}I", *map(len, peers), *[0] * (count % 2))

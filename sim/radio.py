@@ -148,10 +148,12 @@ class Radio:
         self.lost += int((near & ~heard)[:, senders].sum())
         payloads = [sent[j] for j in senders]
         stamp, signer = truth.header.stamp_s, self.signer
+        sizes = set(map(len, payloads))
+        size = sizes.pop() if len(sizes) == 1 else None  # every bundle's payloads: one size
         for i, row in enumerate(heard[:, senders].tolist()):
             peers = tuple(itertools.compress(payloads, row))
             self.seq += 1
-            bundle = msg.encode_rx(msg.RADIO, t, stamp, self.seq, peers)
+            bundle = msg.encode_rx(msg.RADIO, t, stamp, self.seq, peers, size)
             self.pubs[i].put(msg.seal(bundle, signer))
             self.delivered += len(peers)
 

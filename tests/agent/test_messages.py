@@ -403,3 +403,12 @@ def test_the_coordinator_s_poses_at_once_are_each_robot_s_pose(with_vel):
         assert np.array_equal(got.pos, pos[i])
         assert got.vel is None if vel is None else np.array_equal(got.vel, vel[i])
     assert m.encode_mocaps(header, pos[:0], None if vel is None else vel[:0]) == []
+
+
+@pytest.mark.parametrize("count", [0, 1, 2, 5])
+def test_an_rx_record_of_one_size_of_payloads_is_the_one_encode_makes(count):
+    peers = tuple(bytes([j]) * 24 for j in range(count))
+    rx = m.Rx(m.Header(m.RADIO, 7, 1.5, 3), peers)
+    assert m.encode_rx(m.RADIO, 7, 1.5, 3, peers, 24) == m.encode(rx)
+    mixed = (*peers, b"odd")
+    assert m.decode(m.encode(m.Rx(rx.header, mixed)), "rx")[0].peers == mixed
