@@ -533,19 +533,17 @@ def bundle_cmd(
     base = 5 + (m + m % 2) // 2
     rows = floats[base : base + m * width].reshape((m, width))
     x = rows[:, 6:]
-    peer_blocks = np.empty((m, k, f))
-    peer_groups = np.empty((m, k, w, d + 1))
-    for j in range(m):
-        at = 2 * d
-        for b in range(k):
-            for i in range(f):
-                peer_blocks[j, b, i] = x[j, at]
-                at += 1
-        for b in range(k):
-            for g in range(w):
-                for c in range(d + 1):
-                    peer_groups[j, b, g, c] = x[j, at]
-                    at += 1
+    # The peers' blocks as views of their records where they lie (copied, with 90 peers they
+    # were 56 kB more to write and read each tick, in a process waking with cold caches).
+    row, item = x.strides
+    peer_blocks = np.lib.stride_tricks.as_strided(
+        x[:, 2 * d :], shape=(m, k, f), strides=(row, f * item, item)
+    )
+    peer_groups = np.lib.stride_tricks.as_strided(
+        x[:, 2 * d + k * f :],
+        shape=(m, k, w, d + 1),
+        strides=(row, w * (d + 1) * item, (d + 1) * item, item),
+    )
     step(
         robot_id,
         group,
