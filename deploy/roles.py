@@ -262,8 +262,8 @@ def _agent_loop(
         direct_roster=roster,
         signer=_signer(spec),
         announce=start_tick == 0,
-        silent=lambda tick: plan.agent_faulted(robot) and plan.silent(robot, tick),
-        halt=lambda tick: plan.agent_faulted(robot) and plan.halts(robot, tick),
+        silent=lambda tick: plan.silent(robot, tick),
+        halt=lambda tick: plan.halts(robot, tick),
     )
     agent.plan = plan
     return agent

@@ -129,8 +129,8 @@ class Plan:
     # Agents
     def agent_faulted(self, robot: int) -> bool:
         """Whether any fault an agent applies itself (kill, restart, freeze) ever hits this
-        robot. An agent asks every tick; for a robot no such fault names, the answer is a
-        lookup instead of the questions below, a dozen Python calls in a cold process."""
+        robot. An agent asks `halts` and `silent` every tick; for a robot no such fault names,
+        they answer with this lookup instead of a dozen Python calls in a cold process."""
         faults, robots = self._agent_hit
         now = self.faults  # once: a LivePlan may replace it meanwhile, on Zenoh's thread
         if faults is not now:
@@ -148,10 +148,14 @@ class Plan:
 
     def halts(self, robot: int, tick: int) -> bool:
         """Does this robot's agent process end at tick (killed, or restarted)?"""
+        if not self.agent_faulted(robot):
+            return False
         return self.killed(robot, tick) or self.rejoin_tick(robot, tick) is not None
 
     def silent(self, robot: int, tick: int) -> bool:
         """A frozen agent: alive (its token stays) but it sends nothing."""
+        if not self.agent_faulted(robot):
+            return False
         return freeze.silent(self.of(FaultKind.FREEZE), robot, tick)
 
     # Radio
