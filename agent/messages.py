@@ -875,17 +875,21 @@ def encode_rx(
     are then made once per count and size."""
     count = len(peers)
     head = _HEAD.pack(RX_MAGIC, SCHEMA, 0, sender, count, tick, stamp_s, seq)
-    if size is not None:
-        lengths = _rx_lengths(count, size)
-    else:
-        lengths = struct.pack(f"<{count + count % 2}I", *map(len, peers), *[0] * (count % 2))
+    lengths = _rx_lengths(count, size) if size is not None else _pack_lengths(map(len, peers))
     return b"".join((head, lengths, *peers))
+
+
+def _pack_lengths(lengths) -> bytes:
+    """An rx record's lengths as uint32, padded to 8 bytes."""
+    lengths = tuple(lengths)
+    count = len(lengths)
+    return struct.pack(f"<{count + count % 2}I", *lengths, *[0] * (count % 2))
 
 
 @functools.lru_cache(maxsize=4096)
 def _rx_lengths(count: int, size: int) -> bytes:
-    """An rx record's lengths: count of `size`, padded to 8 bytes."""
-    return struct.pack(f"<{count + count % 2}I", *[size] * count, *[0] * (count % 2))
+    """The lengths of `count` payloads of `size` bytes each, made once."""
+    return _pack_lengths((size,) * count)
 
 
 def _rx_parts(payload: bytes, sender: int | None) -> tuple[Header, np.ndarray, int]:
