@@ -65,13 +65,8 @@ class AgentCore:
             from agent import kernel  # compiles on first import, then numba's cache
 
             self._kernel = kernel.step
-            self._weights = (
-                np.ascontiguousarray(policy._w_in),
-                np.ascontiguousarray(policy.b1),
-                np.ascontiguousarray(policy.w2.T),
-                np.ascontiguousarray(policy.b2),
-                float(m.a_max),
-            )
+            # The policy's own arrays, not copies: an agent shares them with its fork server.
+            self._weights = (policy._w_in, policy.b1, policy._w2_t, policy.b2, float(m.a_max))
             self._goal = np.zeros(0) if goal is None else np.asarray(goal, dtype=float)
         self.reset()
 

@@ -170,15 +170,20 @@ class Policy:
 
     def __post_init__(self) -> None:
         # The fixed input scale folded into the first layer and the linear path, both applied
-        # by one product: (I, H + D).
-        self._w_in = np.concatenate([self.w1, self.w_lin]).T / self.in_scale[:, None]
+        # by one product: (I, H + D). C-contiguous, as the compiled step takes it: the fork
+        # server makes it once and every agent forked from it reads the same pages (a copy
+        # made in each agent would be a hundred copies in the caches of a 100-robot swarm).
+        self._w_in = np.ascontiguousarray(
+            np.concatenate([self.w1, self.w_lin]).T / self.in_scale[:, None]
+        )
+        self._w2_t = np.ascontiguousarray(self.w2.T)  # (H, D)
         self._hidden = self.w1.shape[0]
 
     def act(self, z: np.ndarray) -> np.ndarray:
         """Numpy forward pass, float64: z (..., I) -> clipped u (..., D)."""
         y = z @ self._w_in
         h = np.tanh(y[..., : self._hidden] + self.b1)
-        u = h @ self.w2.T + self.b2 + y[..., self._hidden :]
+        u = h @ self._w2_t + self.b2 + y[..., self._hidden :]
         return np.clip(u, -self.manifest.a_max, self.manifest.a_max)
 
     def act_into(self, z: np.ndarray, work: dict[str, np.ndarray]) -> np.ndarray:
@@ -192,7 +197,7 @@ class Policy:
             work["u"] = np.empty((m, self.w2.shape[0]), z.dtype)
             # The weights in z's precision (float32 batches run in float32 throughout).
             work["weights"] = tuple(
-                np.ascontiguousarray(a, z.dtype) for a in (self._w_in, self.b1, self.w2.T, self.b2)
+                np.ascontiguousarray(a, z.dtype) for a in (self._w_in, self.b1, self._w2_t, self.b2)
             )
         y, h, u = work["y"], work["h"], work["u"]
         w_in, b1, w2_t, b2 = work["weights"]

@@ -51,3 +51,13 @@ def test_a_reset_agent_rebuilds_its_blocks_from_empty():
     ag.reset()
     blocks, group_blocks = ag.outgoing()
     assert not blocks.any() and not group_blocks.any()
+
+
+def test_agents_of_one_policy_step_on_its_own_weights_not_copies():
+    """An agent forked from the fork server reads the weights the server loaded: the pages of
+    one copy for the whole swarm, not a copy per agent in the caches of two cores."""
+    pol = policy_mod.load(policy_mod.shipped_path(2), dim=2)
+    a, b = (AgentCore(i, 0, 5, pol, 5.0, 10.0, 12.0) for i in range(2))
+    for wa, wb in zip(a._weights[:4], b._weights[:4], strict=True):
+        assert wa.flags.c_contiguous and np.shares_memory(wa, wb)
+    assert np.shares_memory(a._weights[0], pol._w_in)
