@@ -75,7 +75,19 @@ PEER = {
 # - PSS at N = 100 fell from 1.2-1.5 GB to 1.0-1.2; lockstep, the medians of 7 runs each:
 #   N = 20 291 against 255 ticks/s, N = 100 41.8 against 39.2;
 # - but realtime 20 @ 20 Hz and 20 @ 50 Hz commanded 7% and 13% later at p99.
-LOCAL = {"transport/shared_memory/enabled": False}
+#
+# And each link keeps RX_BATCHES receive buffers of a batch (64 kB) for reuse. Zenoh's default
+# keeps one: while a sample still holds the last batch read (an agent's callback thread has not
+# taken it yet), the next read allocates a new 64 kB buffer and zeroes it, for a pose of 72
+# bytes as for a bundle. That was 2.3% of a 100-robot swarm's CPU (`perf record -a`, memset
+# in Zenoh's read loop), 1.1% with four; lockstep N = 100 ran 28.2, 29.4 and 30.1 ticks/s
+# against 28.0, 27.1 and 28.6 in turns (a slow hour, session 22). A buffer's pages are touched
+# only as far as batches fill them.
+RX_BATCHES = 4
+LOCAL = {
+    "transport/shared_memory/enabled": False,
+    "transport/link/rx/buffer_size": RX_BATCHES * 65535,
+}
 
 
 def launched(mode: str, connect: list[str], listen: list[str]) -> ZenohSettings:

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from agent.transport import ZenohSettings, free_tcp_port, open_session
-from deploy.roles import PEER, launched
+from deploy.roles import PEER, RX_BATCHES, launched
 
 BUNDLE = bytes(70_000)  # the size of a bundle of 90 peers at N = 100
 
@@ -49,3 +49,36 @@ def test_zenohs_own_default_would_send_them_through_it():
     hub = ZenohSettings(mode="peer", listen=(endpoint,), extra=PEER)
     agent = ZenohSettings(mode="peer", connect=(endpoint,), extra=PEER)
     assert any(_arrived_in_shared_memory(hub, agent))
+
+
+def test_bundles_arrive_whole_while_more_are_held_than_the_links_receive_buffers():
+    """Each link reuses RX_BATCHES receive buffers. Bundles larger than a batch (fragmented),
+    sent back to back while the receiver still holds every sample it got (so no buffer comes
+    back to the pool), arrive whole and in order."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    hub, agent = launched("peer", [], [endpoint]), launched("peer", [endpoint], [])
+    sent = [bytes([i]) * 70_000 + i.to_bytes(4, "little") for i in range(4 * RX_BATCHES)]
+    held, hello, done = [], threading.Event(), threading.Event()
+    with open_session(hub) as hub_session, open_session(agent) as agent_session:
+
+        def on_sample(sample):
+            if len(sample.payload) == 5:
+                hello.set()
+            else:
+                held.append(sample)  # the sample, and so its buffers, kept
+            if len(held) == len(sent):
+                done.set()
+
+        sub = agent_session.declare_subscriber("zenswarm/test/rx/0", on_sample)
+        pub = hub_session.declare_publisher("zenswarm/test/rx/0")
+        for _ in range(100):  # bounded: the subscription takes a moment to reach the hub
+            pub.put(b"hello")
+            if hello.wait(0.05):
+                break
+            time.sleep(0.05)
+        for payload in sent:
+            pub.put(payload)
+        done.wait(10.0)
+        got = [s.payload.to_bytes() for s in held]
+        sub.undeclare()
+    assert got == sent
