@@ -23,6 +23,19 @@ import numpy as np
 from numba import njit, types
 
 
+def compiled(dispatcher):
+    """The compiled function of one of this module's functions (each has one signature),
+    called without numba's dispatch: the dispatcher works out the type of every argument on
+    every call, which for pose_tx's 11 and bundle_cmd's 27 cost an agent 22 µs of its 179 a
+    tick with cold caches and 90 peers (`benchmarks.agent_tick`, its `dispatch` rows).
+    Without it an array of the wrong dtype is still refused (TypeError), but one of the wrong
+    number of dimensions is read as if it had the right one, and a float given for an int is
+    cut to it: a caller passes only arguments whose types it fixed once (agent.lane: its own
+    buffers, Python ints and floats, a payload's bytes)."""
+    (signature,) = dispatcher.signatures
+    return dispatcher.overloads[signature].entry_point
+
+
 # One signature, compiled at import (from numba's cache after the first time). The inputs are
 # read-only arrays of any layout, so the views of a decoded bundle (read-only: they are a
 # received buffer's) and the contiguous arrays of tests both fit it; the outputs are writable.

@@ -46,7 +46,11 @@ class LockstepLane:
             raise ValueError("a lockstep lane needs the compiled step (AgentCore compiled=True)")
         from agent import kernel  # numba: only agent processes load it, not the hubs
 
-        self.core, self.guard, self.kernel = core, guard, kernel
+        self.core, self.guard = core, guard
+        # The two compiled calls without numba's dispatch (kernel.compiled): every argument
+        # below is a buffer of this lane's or its core's, a Python int or float, or a payload.
+        self._pose_tx = kernel.compiled(kernel.pose_tx)
+        self._bundle_cmd = kernel.compiled(kernel.bundle_cmd)
         d, k, f, w = core.tx_shape
         records = msg.lane_records(core.robot_id, core.group, (d, k, f, w or 0))
         self.tx, self.cmd = records.tx, records.cmd
@@ -64,7 +68,7 @@ class LockstepLane:
     def pose(self, payload: bytes, tick: int, stamp_s: float, seq: int) -> bool:
         """Take `payload` as the pose of `tick` and write this robot's tx of it (stamp_s, seq)."""
         core = self.core
-        return self.kernel.pose_tx(
+        return self._pose_tx(
             payload,
             *self.pose_words,
             tick,
@@ -83,7 +87,10 @@ class LockstepLane:
         """Take `payload` as the bundle of `tick` (peers' tx of ticks oldest..tick), step from
         the pose (pos, vel) and write the command (stamp_s, seq)."""
         core = self.core
-        return self.kernel.bundle_cmd(
+        if pos is not self.pos:  # a pose the general path decoded: into the lane's buffers
+            self.pos[:], self.vel[:] = pos, vel
+            pos, vel = self.pos, self.vel
+        return self._bundle_cmd(
             payload,
             self.rx_layout,
             tick,

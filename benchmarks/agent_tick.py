@@ -1,5 +1,6 @@
 """A lockstep agent's round, its two callbacks, timed hot and with its caches emptied: the
-general path against the lane (agent.lane).
+general path against the lane (agent.lane), and the lane's compiled calls with numba's
+dispatch against without (agent.kernel.compiled).
 
     python -m benchmarks.agent_tick [--peers 17 90] [--ticks 400] [--out FILE]
 
@@ -10,6 +11,10 @@ clock. Hot: the ticks back to back. Cold: before each callback a 64 MiB buffer i
 (each cache line of it), as a process of a swarm on two cores wakes to each message after the
 others have run. The real swarm's agents spend about what the cold figure says (README,
 Benchmarks). Both paths must send the same commands; the run stops if they do not.
+
+The dispatch comparison runs two lane agents in one process, taking turns tick by tick (which
+goes first alternating), each callback after the buffer is written over, so that the host's
+drift falls on both alike; it reports the median of the per-tick differences.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent import kernel
 from agent import messages as msg
 from agent import policy as policy_mod
 from agent.core import AgentCore, Peer
@@ -124,6 +130,38 @@ def measure(n_peers: int, ticks: int) -> list[dict]:
     return rows
 
 
+def dispatch_ab(n_peers: int, ticks: int) -> dict:
+    """The lane with numba's dispatch on every call against the lane as it is, cold, in
+    turns (see the module's docstring): the medians [µs] and of their per-tick difference."""
+    real = kernel.compiled
+    kernel.compiled = lambda dispatcher: dispatcher  # the dispatcher itself, as before
+    try:
+        dispatched = agent(LockstepAgent)[1]
+    finally:
+        kernel.compiled = real
+    direct = agent(LockstepAgent)[1]
+    rounds = messages(n_peers, ticks + 50)
+    evict = np.zeros(EVICT_BYTES, np.uint8)
+    times = {"dispatched": [], "direct": []}
+    for t, payloads in enumerate(rounds):
+        turns = [("dispatched", dispatched), ("direct", direct)]
+        for name, session in turns if t % 2 else turns[::-1]:
+            tick_us = time_callbacks(session, [payloads], evict if t >= 50 else None)[0]
+            if t >= 50:
+                times[name].append(tick_us)
+    if commands(dispatched) != commands(direct):
+        raise SystemExit(f"{n_peers} peers: with and without dispatch sent different commands")
+    a, b = np.array(times["dispatched"]), np.array(times["direct"])
+    row = {"peers": n_peers}
+    for name, t in (("dispatched", a), ("direct", b)):
+        row[f"{name}_pose_us"] = round(float(np.median(t[:, 0])), 1)
+        row[f"{name}_bundle_us"] = round(float(np.median(t[:, 1])), 1)
+        row[f"{name}_tick_us"] = round(float(np.median(t.sum(axis=1))), 1)
+    row["saved_per_tick_us"] = round(float(np.median(a.sum(axis=1) - b.sum(axis=1))), 1)
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--peers", type=int, nargs="+", default=[17, 90])
@@ -141,8 +179,11 @@ def main() -> None:
         }
         for n in args.peers
     }
+    dispatch = [dispatch_ab(n, args.ticks) for n in args.peers]
     doc = write_result(
-        args.out, "agent_tick", {"ticks": args.ticks, "rows": rows, "lane_over_general": ratios}
+        args.out,
+        "agent_tick",
+        {"ticks": args.ticks, "rows": rows, "lane_over_general": ratios, "dispatch": dispatch},
     )
     print(json.dumps(doc["lane_over_general"], indent=1))
 

@@ -18,6 +18,9 @@ def test_both_paths_are_timed_on_rounds_that_complete_and_send_alike(tmp_path, m
     for row in doc["rows"]:
         assert 0 < row["hot_pose_us"] < row["hot_tick_us"] and row["cold_bundle_us"] > 0
     assert set(doc["lane_over_general"]["3_peers"]) == {"hot", "cold"}
+    # With and without numba's dispatch: both lanes timed (it exits if their commands differ).
+    (row,) = doc["dispatch"]
+    assert row["peers"] == 3 and row["dispatched_tick_us"] > 0 and row["direct_tick_us"] > 0
 
 
 def test_the_paths_send_the_commands_of_a_real_step():
