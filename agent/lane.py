@@ -61,13 +61,10 @@ class LockstepLane:
         self.accel = np.zeros(d)
         self.no_groups = np.zeros((k + 1, 0, d + 1))  # group_blocks without the group relay
 
-    def _group_blocks(self) -> np.ndarray:
-        blocks = self.core.group_blocks
-        return self.no_groups if blocks is None else blocks
-
     def pose(self, payload: bytes, tick: int, stamp_s: float, seq: int) -> bool:
         """Take `payload` as the pose of `tick` and write this robot's tx of it (stamp_s, seq)."""
         core = self.core
+        groups = core.group_blocks  # (each call here costs a cold agent µs: none to a helper)
         return self._pose_tx(
             payload,
             *self.pose_words,
@@ -75,7 +72,7 @@ class LockstepLane:
             self.guard.services,
             self.state,
             core.blocks,
-            self._group_blocks(),
+            self.no_groups if groups is None else groups,
             self.tx,
             stamp_s,
             seq,
@@ -90,6 +87,7 @@ class LockstepLane:
         if pos is not self.pos:  # a pose the general path decoded: into the lane's buffers
             self.pos[:], self.vel[:] = pos, vel
             pos, vel = self.pos, self.vel
+        groups = core.group_blocks
         return self._bundle_cmd(
             payload,
             self.rx_layout,
@@ -107,7 +105,7 @@ class LockstepLane:
             core._goal,
             core.exchange == "mean",
             core.blocks,
-            self._group_blocks(),
+            self.no_groups if groups is None else groups,
             *core._weights,
             self.accel,
             self.cmd,

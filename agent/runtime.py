@@ -302,6 +302,7 @@ class LockstepAgent:
         # the process then exits the way the fault asks.
         self.halt = halt or (lambda tick: False)
         self.halted_at: int | None = None
+        self.faultless = halt is None and silent is None  # no fault plan asks the gate
 
     @staticmethod
     def _tx_inbox(keys: Keys, signer):
@@ -420,6 +421,12 @@ class LockstepAgent:
         self.round.phase, self.round.failed = "done", exc
         self.wake.set()
 
+    # The lane's two callbacks below do inline what _lane_tx, _await_bundle and _lane_cmd do
+    # for the general path: an agent of a swarm runs them with its caches cold, where each
+    # Python call more costs it 1-3 µs. Inlined (with the gate's fault checks skipped when no
+    # fault plan asks), they took 10-18 µs off its 150-180 a tick (90 peers, three runs of two
+    # agents in turns, each callback after 64 MiB written over, as benchmarks.agent_tick does).
+
     def _lane_pose(self, payload: bytes) -> bool:
         """A pose's common case, all of it in one go (the lock held): the pose of the round,
         taken by the lane, and its tx sent. False: nothing done, the general path files it."""
@@ -429,10 +436,15 @@ class LockstepAgent:
             return False
         if r.max_ticks is not None and tick >= r.max_ticks:
             return False
-        pose = self._lane_tx(tick, payload)
-        if pose is None:
+        lane, now = self.lane, time.monotonic()
+        if not lane.pose(payload, tick, now, self.seq + 1):
             return False
-        self._await_bundle(pose)
+        self.seq += 1
+        self.pub_tx.put(lane.tx)  # as _lane_tx
+        self.last_pose_tick, self.vel_est = tick, lane.vel
+        r.last_pose_at, r.braking = now, False  # as _await_bundle
+        r.pose, r.phase = (lane.pos, lane.vel), "bundle"
+        r.bundle_due = now + self.settings.wait_s
         if self.rx.newest >= tick:  # its bundle came first, and waits in its box
             self._advance()
         return True
@@ -442,8 +454,14 @@ class LockstepAgent:
         the lane, and the command sent. False: nothing done, the general path files it."""
         r = self.round
         tick = r.tick
-        if r.phase != "bundle" or self.stop.is_set() or not self._lane_cmd(tick, payload, *r.pose):
+        if r.phase != "bundle" or self.stop.is_set():
             return False
+        lane, oldest = self.lane, tick - self.settings.max_peer_age_ticks
+        if not lane.bundle(payload, tick, oldest, *r.pose, time.monotonic(), self.seq + 1):
+            return False
+        self.seq += 1
+        self.pub_cmd.put(lane.cmd)  # as _lane_cmd
+        self.last_accel = lane.accel
         self._round_done(tick)
         r.tick, r.phase = tick + 1, "pose"
         if (r.max_ticks is not None and r.tick >= r.max_ticks) or self.mocap.newest > tick:
@@ -639,7 +657,9 @@ class LockstepAgent:
 
     def _gate_open(self, tick: int) -> bool:
         """Whether _gate would let this tick's pose through as it is (no side effects)."""
-        return self.token is not None and not self.halt(tick) and not self.silent(tick)
+        if self.token is None:
+            return False
+        return self.faultless or (not self.halt(tick) and not self.silent(tick))
 
     def _live_peers(self) -> set[int]:
         return self.live.expected(self.roster)
