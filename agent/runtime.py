@@ -255,10 +255,18 @@ class LockstepAgent:
             """The callback that files a message in its box and lets the round go on; with
             `fast` (the lane's _lane_pose or _lane_bundle), that takes it first if it can."""
 
+            lock = self.lock
+
             def on_sample(sample: zenoh.Sample) -> None:
                 payload = sample.payload.to_bytes()
-                if fast is not None and self._take_fast(fast, payload):
-                    return
+                if fast is not None:  # the lane first, the lock held (inline: a call less)
+                    with lock:
+                        try:
+                            if fast(payload):
+                                return
+                        except Exception as exc:  # it ends the loop, as in _advance_guarded
+                            self._fail(exc)
+                            return
                 payload = msg.open_sealed(payload, self.signer)
                 if payload is None:
                     self.counters["forged"] = self.counters.get("forged", 0) + 1
@@ -406,16 +414,6 @@ class LockstepAgent:
                 self._advance()
             except Exception as exc:
                 self._fail(exc)
-
-    def _take_fast(self, take, payload: bytes) -> bool:
-        """take(payload) (_lane_pose or _lane_bundle) on a Zenoh callback's thread, the lock
-        held: whether it took the message. An error ends the loop, as in _advance_guarded."""
-        with self.lock:
-            try:
-                return take(payload)
-            except Exception as exc:
-                self._fail(exc)
-                return True
 
     def _fail(self, exc: Exception) -> None:
         self.round.phase, self.round.failed = "done", exc

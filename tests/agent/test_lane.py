@@ -291,3 +291,22 @@ def test_a_realtime_agent_with_the_lane_steps_and_broadcasts_as_without_it():
     assert len(lane["cmd"]) == 30 and len(lane["tx"]) == 30
     assert agents[0][0].counters == agents[1][0].counters
     assert taken.count(True) == 29  # all but the pose without velocity
+
+
+def test_an_error_in_the_lanes_callback_ends_the_loop_with_it():
+    """The lane runs in the Zenoh callback itself: an error there must end the agent's loop
+    with it (as on the general path), not vanish on Zenoh's thread or leave the round hung."""
+    pol, n_groups = _policy(2, True), 4
+    agent, session = _agent(LockstepAgent, pol, n_groups)
+    swarm = _Swarm(pol, n_groups, 2, seed=5)
+
+    def broken(*args):
+        raise ValueError("bundle: a broken lane")
+
+    agent.lane.bundle = broken
+    session.deliver("mocap", swarm.pose(0, 500))
+    assert agent.round.phase == "bundle"  # the pose went through the lane
+    session.deliver("rx", swarm.bundle(0))
+    assert agent.round.phase == "done" and str(agent.round.failed) == "bundle: a broken lane"
+    assert agent.wake.is_set()  # the loop's thread is told
+    assert not [kind for kind, _ in session.sent if kind == "cmd"]
