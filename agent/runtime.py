@@ -1014,7 +1014,9 @@ class TickInbox:
     a Zenoh callback that only stores; the loop waits until every expected sender has spoken."""
 
     def __init__(self, keep_ticks: int = 8) -> None:
-        self.cond = threading.Condition()
+        # Its callbacks take the lock itself (a C call), not the condition's Python __enter__.
+        self.lock = threading.Lock()
+        self.cond = threading.Condition(self.lock)
         self.by_tick: dict[int, dict[int, bytes]] = {}
         self.newest_by_sender: dict[int, int] = {}  # the newest tick each sender was heard at
         self.keep_ticks = keep_ticks
@@ -1046,7 +1048,7 @@ class TickInbox:
             if sender is None or tick is None:
                 self.dropped += 1
                 return
-            with self.cond:
+            with self.lock:
                 got = self.by_tick.get(tick)
                 if got is None:  # a new tick: the oldest ones go
                     got = self.by_tick[tick] = {}
@@ -1057,7 +1059,9 @@ class TickInbox:
                     got[sender] = body if strip else raw
                 if tick > self.newest_by_sender.get(sender, -1):
                     self.newest_by_sender[sender] = tick
-                self._maybe_wake(tick, len(got))
+                waiting_tick, waiting_count = self._waiting  # as _maybe_wake, inline
+                if tick > waiting_tick or (tick == waiting_tick and len(got) >= waiting_count):
+                    self.cond.notify_all()
 
         return on_sample
 
@@ -1075,7 +1079,7 @@ class TickInbox:
         if tick is None:
             self.dropped += 1
             return
-        with self.cond:
+        with self.lock:
             got = self.by_tick.setdefault(tick, {})
             got[sender] = payload
             self._maybe_wake(tick, len(got))
