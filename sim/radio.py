@@ -95,6 +95,9 @@ class Radio:
         history: dict[int, dict[int, bytes]] = {}  # tick -> sender -> tx payload
         for t, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+            # Who hears whom at t, worked out while the agents make their tx (not after the
+            # last one came, when every agent waits for its bundle).
+            links = None if truth is None else self._links(t, truth)
             waiting_since = time.monotonic()
             history[t] = self.tx.wait_all(
                 t, lambda: self.live.expected(everyone), wait_s / 2, self.stop
@@ -105,7 +108,7 @@ class Radio:
             for old in [k for k in history if k < t - 16]:  # the longest delay a plan may ask
                 del history[old]
             if truth is not None:
-                self._deliver(t, truth, sent)
+                self._deliver(t, truth, sent, links)
 
     def run_realtime(self, ticks: int, wait_s: float, max_age_s: float, period: float) -> None:
         """Realtime: on each new truth, every agent gets a bundle of the freshest tx (at most
@@ -132,12 +135,12 @@ class Radio:
                         return
                 self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=hold_s))
 
-    def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes]) -> None:
-        """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)."""
+    def _links(self, t: int, truth: msg.Truth) -> tuple[np.ndarray, np.ndarray, list]:
+        """(near, heard, heard as lists): who is within R of whom at truth(t), and who hears
+        whom of those (partitions cut, losses drawn), robots i by j."""
         pos = truth.pos
         near = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) < self.radius_m
         np.fill_diagonal(near, False)
-        senders = sorted(j for j in sent if 0 <= j < self.n)
         heard = near.copy()
         cut = self.plan.cut_links(t, self.n)
         if cut is not None:  # a partition: the two sides do not hear each other
@@ -145,12 +148,21 @@ class Radio:
         rates = self.plan.link_loss(t, self.n, self.loss)
         if rates.any():
             heard = radio_loss.drop(heard, rates, self.rng)
+        return near, heard, heard.tolist()
+
+    def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes], links=None) -> None:
+        """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)
+        (`links`: _links of it, if worked out already)."""
+        near, heard, rows = self._links(t, truth) if links is None else links
+        senders = sorted(j for j in sent if 0 <= j < self.n)
         self.lost += int((near & ~heard)[:, senders].sum())
+        if len(senders) < self.n:  # rows as long as the senders
+            rows = heard[:, senders].tolist()
         payloads = [sent[j] for j in senders]
         stamp, signer = truth.header.stamp_s, self.signer
         sizes = set(map(len, payloads))
         size = sizes.pop() if len(sizes) == 1 else None  # every bundle's payloads: one size
-        for i, row in enumerate(heard[:, senders].tolist()):
+        for i, row in enumerate(rows):
             peers = tuple(itertools.compress(payloads, row))
             self.seq += 1
             bundle = msg.encode_rx(msg.RADIO, t, stamp, self.seq, peers, size)
