@@ -26,7 +26,7 @@ from numba import njit, types
 def compiled(dispatcher):
     """The compiled function of one of this module's functions (each has one signature),
     called without numba's dispatch: the dispatcher works out the type of every argument on
-    every call, which for pose_tx's 11 and bundle_cmd's 27 cost an agent 22 µs of its 179 a
+    every call, which for pose_tx's 11 and bundle_cmd's 27 cost an agent 25 µs of its 166 a
     tick with cold caches and 90 peers (`benchmarks.agent_tick`, its `dispatch` rows).
     Without it an array of the wrong dtype is still refused (TypeError), but one of the wrong
     number of dimensions is read as if it had the right one, and a float given for an int is
