@@ -81,8 +81,8 @@ PEER = {
 # taken it yet), the next read allocates a new 64 kB buffer and zeroes it, for a pose of 72
 # bytes as for a bundle. That was 2.3% of a 100-robot swarm's CPU (`perf record -a`, memset
 # in Zenoh's read loop), 1.1% with four; lockstep N = 100 ran 28.2, 29.4 and 30.1 ticks/s
-# against 28.0, 27.1 and 28.6 in turns (a slow hour, session 22). A buffer's pages are touched
-# only as far as batches fill them.
+# against 28.0, 27.1 and 28.6 in turns (a slow hour, session 22). The price: Zenoh makes the
+# buffers zeroed when the link opens, and lockstep PSS at N = 100 rose by 80-100 MB (to 1.0 GB).
 RX_BATCHES = 4
 LOCAL = {
     "transport/shared_memory/enabled": False,
