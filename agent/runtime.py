@@ -1059,9 +1059,7 @@ class TickInbox:
                     got[sender] = body if strip else raw
                 if tick > self.newest_by_sender.get(sender, -1):
                     self.newest_by_sender[sender] = tick
-                waiting_tick, waiting_count = self._waiting  # as _maybe_wake, inline
-                if tick > waiting_tick or (tick == waiting_tick and len(got) >= waiting_count):
-                    self.cond.notify_all()
+                self._maybe_wake(tick, len(got))
 
         return on_sample
 
