@@ -98,7 +98,9 @@ class Radio:
             truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
             # Who hears whom at t, worked out while the agents make their tx (not after the
             # last one came, when every agent waits for its bundle).
-            links = None if truth is None else self._links(t, truth)
+            if truth is not None:
+                near, heard = self._links(t, truth)
+                links = near, heard, heard.tolist()  # the rows, if every agent's tx comes
             waiting_since = time.monotonic()
             history[t] = self.tx.wait_all(
                 t, lambda: self.live.expected(everyone), wait_s / 2, self.stop
@@ -136,9 +138,9 @@ class Radio:
                         return
                 self._deliver(t, truth, self.latest.fresh(max_age_s, hold_s=hold_s))
 
-    def _links(self, t: int, truth: msg.Truth) -> tuple[np.ndarray, np.ndarray, list]:
-        """(near, heard, heard as lists): who is within R of whom at truth(t), and who hears
-        whom of those (partitions cut, losses drawn), robots i by j."""
+    def _links(self, t: int, truth: msg.Truth) -> tuple[np.ndarray, np.ndarray]:
+        """(near, heard): who is within R of whom at truth(t), and who hears whom of those
+        (partitions cut, losses drawn), robots i by j."""
         # ‖r_i − r_j‖ < R as the in-process GNN judges it (dist2 < R², one coordinate at a
         # time): 60 µs at N = 100 where np.linalg.norm over the last axis took 520.
         near = squared_distances(truth.pos[None])[0] < self.radius_m * self.radius_m
@@ -150,15 +152,15 @@ class Radio:
         rates = self.plan.link_loss(t, self.n, self.loss)
         if rates.any():
             heard = radio_loss.drop(heard, rates, self.rng)
-        return near, heard, heard.tolist()
+        return near, heard
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes], links=None) -> None:
         """One bundle per agent: the payloads in `sent` of the peers within R at truth(t)
-        (`links`: _links of it, if worked out already)."""
-        near, heard, rows = self._links(t, truth) if links is None else links
+        (`links`: _links of it and heard's rows as lists, if worked out already)."""
+        near, heard, rows = (*self._links(t, truth), None) if links is None else links
         senders = sorted(j for j in sent if 0 <= j < self.n)
         self.lost += int((near & ~heard)[:, senders].sum())
-        if len(senders) < self.n:  # rows as long as the senders
+        if rows is None or len(senders) < self.n:  # rows as long as the senders
             rows = heard[:, senders].tolist()
         payloads = [sent[j] for j in senders]
         stamp, signer = truth.header.stamp_s, self.signer
