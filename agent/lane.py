@@ -19,7 +19,7 @@ The lane takes a message only when agent.messages would take it whole: a pose wi
 velocity, a bundle all of whose records pass, no sequence number replayed, robots' ids within
 the replay guard's table, no swarm key. For any other the call changes nothing and says no,
 and the agent's general path decodes it, says why it drops what it drops and counts it
-(agent.runtime.LockstepAgent). Tests prove that both paths send the same bytes (but the
+(agent.lockstep.LockstepAgent). Tests prove that both paths send the same bytes (but the
 stamps) and keep the same guard, and that the lane takes no message the decoder would not.
 """
 

@@ -31,8 +31,9 @@ from agent import messages as msg
 from agent import policy as policy_mod
 from agent.core import AgentCore, Peer
 from agent.keys import Keys
+from agent.lockstep import LockstepAgent
+from agent.loop import LoopSettings
 from agent.offline import OfflineSession
-from agent.runtime import LockstepAgent, LoopSettings
 from benchmarks.timing import write_result
 
 EVICT_BYTES = 64 << 20  # twice this machine's L3 cache

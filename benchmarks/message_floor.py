@@ -295,7 +295,7 @@ def _role_main(args: argparse.Namespace) -> int:
         run(args.role, lambda stop: _serve(args.role, args, stop))
         return 0
     if args.agents_load == "runtime":  # what the fork server holds when it forks
-        from agent import core, kernel, policy, runtime  # noqa: F401
+        from agent import core, kernel, lockstep, policy, realtime  # noqa: F401
         from deploy.roles import _warm_up
         from sim.scenario import Scenario
         from sim.spec import RunSpec

@@ -21,8 +21,8 @@ import numpy as np
 import zenoh
 
 from agent import messages as msg
+from agent.inbox import TickInbox, follow_truth
 from agent.keys import Keys
-from agent.runtime import TickInbox, follow_truth
 from agent.transport import round_qos
 from sim.faults import Plan, mocap_noise
 

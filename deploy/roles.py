@@ -233,10 +233,10 @@ def _core(spec: RunSpec, robot: int, group: int, pol):
 
 
 def _warm_up(spec: RunSpec, pol, robot: int = 0, group: int | None = None) -> None:
-    """An agent's code paths run once on made-up messages (agent.runtime.warm_up), so that its
+    """An agent's code paths run once on made-up messages (agent.loop.warm_up), so that its
     first real tick costs what the others do; with the Kalman estimator, filterpy (and scipy)
     is loaded here too, where each child would otherwise load its own copy (2 s of CPU each)."""
-    from agent.runtime import warm_up
+    from agent.loop import warm_up
 
     group = int(spec.scenario.groups[robot]) if group is None else group
     warm_up(_core(spec, robot, group, pol))
@@ -260,7 +260,9 @@ def _agent_loop(
     """The lockstep or realtime loop of one robot's agent, as the spec says. It follows the
     fault plan: silent while frozen, and its loop ends (halted_at) where a kill or restart
     fault takes it down; the loop's `plan` says which."""
-    from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
+    from agent.lockstep import LockstepAgent
+    from agent.loop import LoopSettings
+    from agent.realtime import RealtimeAgent
 
     sc = spec.scenario
     core = _core(spec, robot, group, pol)
@@ -335,7 +337,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     # Everything a child runs is loaded here, once, and shared with every child: a module
     # first imported after the fork is a private copy in each (the numba kernel is compiled or
     # loaded from cache here too).
-    from agent import core, kernel, runtime  # noqa: F401
+    from agent import core, kernel, lockstep, realtime  # noqa: F401
     from agent import policy as policy_mod
     from sim.faults import kill, restart
 

@@ -22,8 +22,8 @@ import zenoh
 
 from agent import messages as msg
 from agent.features import squared_distances
+from agent.inbox import LatestBySender, LiveRobots, TickInbox, follow_truth
 from agent.keys import Keys
-from agent.runtime import LatestBySender, LiveRobots, TickInbox, follow_truth
 from agent.transport import round_qos
 from sim.faults import Plan, radio_loss
 

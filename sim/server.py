@@ -17,8 +17,8 @@ import zenoh
 
 from agent import messages as msg
 from agent.errors import ConfigError
+from agent.inbox import LatestBySender, LiveRobots, TickInbox
 from agent.keys import Keys
-from agent.runtime import LatestBySender, LiveRobots, TickInbox
 from agent.transport import round_qos
 from sim.dynamics import point_mass
 from sim.faults import LivePlan

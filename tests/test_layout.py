@@ -37,7 +37,8 @@ def test_the_run_processes_do_not_load_the_heavy_libraries():
     import sys
 
     code = (
-        "import sys, deploy.cli, deploy.roles, agent.runtime, sim.radio, coordinator.injector;"
+        "import sys, deploy.cli, deploy.roles, agent.lockstep, agent.realtime, sim.radio,"
+        " coordinator.injector;"
         "heavy = {'torch', 'scipy', 'filterpy', 'numba', 'matplotlib'};"
         "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))"
     )

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent import messages as m
-from agent.runtime import _peek_tick
+from agent.inbox import peek_tick as _peek_tick
 
 KINDS = list(m.KINDS)
 

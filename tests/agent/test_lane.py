@@ -12,8 +12,10 @@ from agent import policy as policy_mod
 from agent.core import AgentCore
 from agent.keys import Keys
 from agent.lane import LockstepLane
+from agent.lockstep import LockstepAgent
+from agent.loop import LoopSettings
 from agent.offline import OfflineSession
-from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
+from agent.realtime import RealtimeAgent
 
 
 class _General(LockstepAgent):

@@ -344,7 +344,7 @@ def test_a_realtime_run_misses_no_command_as_it_starts(tmp_path):
     first step used to cost tens of milliseconds where the others cost a fraction of one (the
     first call of the compiled step and the message code in a forked process): at 16 robots on
     2 cores, 10-12 commands were missed at ticks 1-2 in each of 5 runs. The fork server now
-    warms the agent's code up once before it forks (agent.runtime.warm_up): none missed in 5
+    warms the agent's code up once before it forks (agent.loop.warm_up): none missed in 5
     runs. A host that stalls makes robots miss commands at any tick, the first ones too (in CI
     once: 5 at tick 0 and 21 more at ticks 6-12, the sim server's tick 19 ms late); such a run
     says nothing of the start-up, and the run is made again, at most 3 times."""

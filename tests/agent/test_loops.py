@@ -9,13 +9,16 @@ import numpy as np
 import pytest
 import zenoh
 
+from agent import inbox as inbox_mod
+from agent import loop
 from agent import messages as m
 from agent import policy as policy_mod
-from agent import runtime
 from agent.core import AgentCore, Peer
 from agent.errors import ConfigError
 from agent.keys import Keys
-from agent.runtime import LockstepAgent, LoopSettings, RealtimeAgent
+from agent.lockstep import LockstepAgent
+from agent.loop import LoopSettings
+from agent.realtime import RealtimeAgent
 from agent.transport import ZenohSettings, free_tcp_port, open_session
 
 
@@ -180,14 +183,14 @@ def test_the_kalman_filter_coasts_over_the_ticks_a_mocap_dropout_lost(loop):
     ],
 )
 def test_the_tick_peek_drops_garbage(payload):
-    assert runtime._peek_tick(payload) is None
+    assert inbox_mod.peek_tick(payload) is None
 
 
 def test_the_tick_peek_reads_any_message_and_a_big_bundle():
     header = m.Header(m.RADIO, 41, 1.0, 2)
     bundle = m.encode(m.Rx(header, tuple(bytes(800) for _ in range(90))))
-    assert runtime._peek_tick(bundle) == 41
-    assert runtime._peek_tick(m.encode(m.Cmd(header, np.zeros(2)))) == 41
+    assert inbox_mod.peek_tick(bundle) == 41
+    assert inbox_mod.peek_tick(m.encode(m.Cmd(header, np.zeros(2)))) == 41
 
 
 class _Sample:
@@ -205,7 +208,7 @@ class _Sample:
 
 def test_latest_by_sender_wakes_its_loop_once_enough_senders_spoke():
     keys = Keys("t")
-    latest = runtime.LatestBySender(keys, "tx")
+    latest = inbox_mod.LatestBySender(keys, "tx")
     latest.on_sample(_Sample(keys.robot("tx", 0), b"old"))  # before the wait: not counted
     since = time.monotonic()
 
@@ -429,7 +432,7 @@ def test_a_sender_silent_for_a_whole_round_is_not_waited_for_until_it_speaks_aga
     A frozen or pose-less robot costs one deadline, not one per round; one never heard yet
     (a run's start) and one whose late command came in are waited for."""
     keys = Keys("t")
-    inbox = runtime.TickInbox()
+    inbox = inbox_mod.TickInbox()
     assert _round(inbox, keys, 0, [0, 1], 0.3)[1] >= 0.3  # robot 2 never heard: waited for
     assert _round(inbox, keys, 1, [0, 1, 2], 5.0)[0] == {0, 1, 2}
     got, waited = _round(inbox, keys, 2, [0, 1], 0.3)  # robot 2 falls silent
@@ -446,7 +449,7 @@ def test_realtime_waits_only_for_the_senders_heard_lately():
     """The realtime radio waits for the live agents' tx of each pose; one silent for longer
     than silent_s (frozen) is not waited for, one never heard (a run's start) is."""
     keys = Keys("t")
-    latest = runtime.LatestBySender(keys, "tx")
+    latest = inbox_mod.LatestBySender(keys, "tx")
     for robot in (0, 1, 2):
         latest.on_sample(_Sample(keys.robot("tx", robot), b"x"))
     time.sleep(0.3)
@@ -460,7 +463,7 @@ def test_realtime_waits_only_for_the_senders_heard_lately():
 
 def test_a_realtime_delay_hands_on_each_senders_newest_tx_old_enough():
     keys = Keys("t")
-    latest = runtime.LatestBySender(keys, "tx", history=8)
+    latest = inbox_mod.LatestBySender(keys, "tx", history=8)
     latest.on_sample(_Sample(keys.robot("tx", 0), b"first"))
     time.sleep(0.3)
     latest.on_sample(_Sample(keys.robot("tx", 0), b"second"))
@@ -472,7 +475,7 @@ def test_a_realtime_delay_hands_on_each_senders_newest_tx_old_enough():
 
 def test_a_delayed_bundle_waits_for_the_freshest_tx_that_ripen_in_its_window():
     keys = Keys("t")
-    latest = runtime.LatestBySender(keys, "tx", history=8)
+    latest = inbox_mod.LatestBySender(keys, "tx", history=8)
     first = time.monotonic()
     latest.on_sample(_Sample(keys.robot("tx", 0), b"a"))
     time.sleep(0.2)
@@ -492,7 +495,7 @@ def test_the_warm_up_leaves_the_agent_as_it_found_it(dim):
     before their first pose) then steps exactly as one that was not."""
     pol = policy_mod.load(policy_mod.shipped_path(dim), dim=dim)
     warmed, cold = (AgentCore(0, 1, 3, pol, 5.0, 10.0, 12.0) for _ in range(2))
-    assert runtime.warm_up(warmed) > 0.0
+    assert loop.warm_up(warmed) > 0.0
     rng = np.random.default_rng(5)
     for _ in range(10):
         for a, b in zip(warmed.outgoing(), cold.outgoing(), strict=True):  # its broadcast
