@@ -146,19 +146,20 @@ class TickInbox:
         """Payloads of `tick` once all senders have sent, or what came by the deadline (or by
         a stop).
 
-        senders: a set, or a callable giving the current set (e.g. the robots not seen dead):
+        senders: a set, or a callable of the tick giving the set due at it (LiveRobots.due):
         it is asked again every 20 ms, so a robot that dies mid-round is not waited for.
-        Of those, a sender that said nothing for the whole of the last round (frozen, without
-        its pose, restarting) is not waited for either, until it is heard again (late or not):
-        it costs the run one deadline, not one per round, and a host stall during its silence
-        does not take the deadline's margin from the senders that do speak. One never heard
-        yet is waited for (a run's first rounds)."""
-        expected = senders if callable(senders) else (lambda: senders)
+        Of those, a sender that was due at tick − 1 too and said nothing for the whole of that
+        round (a crash outside the plan that left its token, a host stall) is not waited for
+        either, until it is heard again (late or not): it costs the run one deadline, not one
+        per round. One never heard yet is waited for (a run's first rounds), and so is one
+        that was not due at tick − 1 (it comes back from a planned fault)."""
+        due = senders if callable(senders) else (lambda _tick: senders)
         deadline = time.monotonic() + timeout_s
         newest = self.newest_by_sender
+        before = due(tick - 1) if tick > 0 else set()
         with self.cond:
             while True:
-                want = {s for s in expected() if newest.get(s, tick) >= tick - 1}
+                want = {s for s in due(tick) if newest.get(s, tick) >= tick - 1 or s not in before}
                 if want <= self.by_tick.get(tick, {}).keys():
                     break
                 left = deadline - time.monotonic()
@@ -290,12 +291,18 @@ class LiveRobots:
     """Which robots have been seen to die: a liveliness DELETE of `alive/<id>` puts the robot
     in `gone`, a PUT (a restart) takes it out. Waiting for "all but the gone ones" rather than
     "the ones whose token has arrived" has no start-up race: a token that is still on its way
-    never makes a live robot's command look missing."""
+    never makes a live robot's command look missing.
 
-    def __init__(self, session: zenoh.Session, keys: Keys):
-        self.keys = keys
+    With the run's fault plan (`plan`: anything with `silenced(tick, n)` and `taken_down()`,
+    as sim.faults.Plan has), `due` says whom a lockstep round waits for from the plan and the
+    tick: the tokens that planned kills and restarts withdraw do not count, only deaths
+    outside the plan do."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, plan=None):
+        self.keys, self.plan = keys, plan
         self.lock = threading.Lock()
         self.gone: set[int] = set()
+        self.returns: dict[int, int] = {}  # robot -> how often its token came back after a DELETE
         self.sub = session.liveliness().declare_subscriber(
             f"{keys.prefix}/alive/*", self._on_change, history=True
         )
@@ -307,13 +314,30 @@ class LiveRobots:
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.gone.add(robot)
-            else:
+            elif robot in self.gone:
                 self.gone.discard(robot)
+                self.returns[robot] = self.returns.get(robot, 0) + 1
 
     def expected(self, robots: set[int]) -> set[int]:
         """The robots of `robots` that have not been seen to die."""
         with self.lock:
             return robots - self.gone
+
+    def due(self, robots: set[int], tick: int) -> set[int]:
+        """Lockstep: the robots of `robots` that a round of `tick` waits for: those the plan
+        has speak at tick, less those seen to die that no planned fault takes down."""
+        plan = self.plan
+        if plan is None:
+            return self.expected(robots)
+        with self.lock:
+            crashed = self.gone - plan.taken_down() if self.gone else self.gone
+        silenced = plan.silenced(tick, max(robots, default=-1) + 1) if plan.faults else ()
+        return robots - crashed - set(silenced)
+
+    def came_back(self, robot: int) -> int:
+        """How often this robot's token has come back after it went (its restarts)."""
+        with self.lock:
+            return self.returns.get(robot, 0)
 
     def close(self) -> None:
         self.sub.undeclare()

@@ -118,6 +118,7 @@ class LockstepAgent:
         announce: bool = True,
         silent=None,
         halt=None,
+        plan=None,
     ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
         self.signer = signer  # with a swarm key: only authenticated messages are used
@@ -192,7 +193,7 @@ class LockstepAgent:
         else:
             self.heard, on_tx = self._tx_inbox(keys, signer)
             self.subs.append(session.declare_subscriber(keys.all_robots("tx"), on_tx))
-            self.live = LiveRobots(session, keys)
+            self.live = LiveRobots(session, keys, plan)
         self.pub_tx = session.declare_publisher(keys.robot("tx", self.id), **qos)
         self.pub_cmd = session.declare_publisher(keys.robot("cmd", self.id), **qos)
         self.pub_status = session.declare_publisher(keys.robot("status", self.id))
@@ -204,6 +205,7 @@ class LockstepAgent:
         # the process then exits the way the fault asks.
         self.halt = halt or (lambda tick: False)
         self.halted_at: int | None = None
+        self.plan = plan  # the run's fault plan (sim.faults.Plan), where it has one
         self.faultless = halt is None and silent is None  # no fault plan asks the gate
 
     @staticmethod
@@ -553,8 +555,8 @@ class LockstepAgent:
             return False
         return self.faultless or (not self.halt(tick) and not self.silent(tick))
 
-    def _live_peers(self) -> set[int]:
-        return self.live.expected(self.roster)
+    def _live_peers(self, tick: int) -> set[int]:
+        return self.live.due(self.roster, tick)
 
     def _peers(self, payload: bytes | None, tick: int | None) -> msg.TxBatch:
         """The peers of a bundle: the bundle of `tick` with the tx of its last

@@ -248,6 +248,18 @@ def _warm_up(spec: RunSpec, pol, robot: int = 0, group: int | None = None) -> No
             estimator.step(np.zeros(spec.scenario.dim))
 
 
+def lockstep_watchdog_s(spec: RunSpec) -> float:
+    """How long a lockstep agent waits for its next pose before it brakes: longer than the
+    longest round the run may take by its plan (a round that waits out its deadline, then the
+    longest planned clock stall), so that its brake never stands in for a command the round
+    would have had. Sim time stands still between rounds, and the sim server brakes a robot
+    whose command a round misses: this watchdog is for a sim server that is gone."""
+    from sim.faults import FaultKind
+
+    stalls = [f.value for f in spec.plan.of(FaultKind.CLOCK_STALL)]
+    return 2.0 * spec.wait_s + max(stalls, default=0.0)
+
+
 def _agent_loop(
     spec: RunSpec,
     robot: int,
@@ -268,19 +280,17 @@ def _agent_loop(
     core = _core(spec, robot, group, pol)
     realtime = spec.clock == "realtime"
     loop = RealtimeAgent if realtime else LockstepAgent
+    plan = _live_plan(spec, session, Keys(spec.swarm), live)
     settings = LoopSettings(
         dt_s=sc.dt_s,
         a_max=sc.a_max,
         wait_s=spec.wait_s,
-        # Lockstep: sim time stands still between rounds, a pose is stale only once the round's
-        # deadline has passed.
-        watchdog_override_s=None if realtime else spec.wait_s,
+        watchdog_override_s=None if realtime else lockstep_watchdog_s(spec),
         max_peer_age_ticks=spec.max_peer_age_ticks,
         estimator=spec.estimator,
         rate_hz=spec.rate_hz,
     )
     roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
-    plan = _live_plan(spec, session, Keys(spec.swarm), live)
     agent = loop(
         core,
         session,
@@ -288,11 +298,13 @@ def _agent_loop(
         settings,
         direct_roster=roster,
         signer=_signer(spec),
-        announce=start_tick == 0,
+        # Lockstep: a restarted agent announces itself once it listens, and the sim server
+        # holds the round it rejoins at until then. Realtime: with its first pose.
+        announce=start_tick == 0 or not realtime,
         silent=lambda tick: plan.silent(robot, tick),
         halt=lambda tick: plan.halts(robot, tick),
+        plan=plan,
     )
-    agent.plan = plan
     return agent
 
 

@@ -80,7 +80,7 @@ class Radio:
         ]
         qos = round_qos()
         self.pubs = [session.declare_publisher(keys.robot("rx", i), **qos) for i in range(n_robots)]
-        self.live = LiveRobots(session, keys)
+        self.live = LiveRobots(session, keys, self.plan)
         self.token = session.liveliness().declare_token(keys.service_alive("radio"))
         self.stop = threading.Event()
         self.seq = msg.first_seq()
@@ -103,7 +103,7 @@ class Radio:
                 links = near, heard, heard.tolist()  # the rows, if every agent's tx comes
             waiting_since = time.monotonic()
             history[t] = self.tx.wait_all(
-                t, lambda: self.live.expected(everyone), wait_s / 2, self.stop
+                t, lambda tick: self.live.due(everyone, tick), wait_s / 2, self.stop
             )
             self.waited_out += time.monotonic() - waiting_since >= wait_s / 2
             delay = self.plan.delay_ticks(t, self.delay_ticks)

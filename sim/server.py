@@ -29,6 +29,9 @@ from sim.spec import RunSpec
 # start-up of a realtime run (every robot may miss the first tick or two before its first
 # command is in) and some more.
 MISSES_LISTED = 100
+# Lockstep: how long the round of a planned restart's rejoin tick waits for the new agent process
+# to announce itself (fork, Zenoh session, subscriptions) before it goes on without it.
+REJOIN_WAIT_S = 30.0
 WORST_LISTED = 5  # the realtime ticks the sim server stepped latest at, listed in runtime.json
 
 
@@ -71,10 +74,10 @@ class SimServer:
         on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd", signer)
         self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
         self.pub = session.declare_publisher(self.keys.truth, **round_qos())
-        self.live = LiveRobots(session, self.keys)
         # Live fault injection (`zenswarm fault`): the request is checked and placed at the next
         # tick here, then every process follows `fault/active`.
         self.plan = LivePlan(spec.plan.faults, spec.scenario.n_robots)
+        self.live = LiveRobots(session, self.keys, self.plan)
         self.tick = 0
         self.all_linked = False  # every robot not seen dead has commanded once
         self.pub_faults = session.declare_publisher(self.keys.fault_active)
@@ -107,12 +110,15 @@ class SimServer:
             stall = self.plan.stall_s(t)
             if stall > 0 and self.stop.wait(stall):  # a clock stall: the sim pauses
                 break
+            if not self._await_rejoining(t):
+                break
             started = time.monotonic()
             self._publish_truth(t, started, state)
-            # The robots not seen dead are waited for (asked again while waiting, so a robot that
-            # dies mid-round is dropped at once). A missing command makes the robot brake.
+            # The robots the plan has speak at t, less those seen to die outside it, are waited
+            # for (asked again while waiting, so a robot that dies mid-round is dropped at once).
+            # A missing command makes the robot brake.
             got = self.cmds.wait_all(
-                t, lambda: self.live.expected(self.ids), spec.wait_s, self.stop
+                t, lambda tick: self.live.due(self.ids, tick), spec.wait_s, self.stop
             )
             u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
             self._apply_commands(got, u, tick=t)
@@ -135,6 +141,18 @@ class SimServer:
             "round_ms_p50": float(np.percentile(rounds, 50) * 1e3),
             "round_ms_p99": float(np.percentile(rounds, 99) * 1e3),
         }
+
+    def _await_rejoining(self, t: int) -> bool:
+        """Before the truth of t: the restarted agents the plan has rejoin at t are waited
+        for until their tokens are back (their subscriptions are up, so they hear the pose of
+        t), at most REJOIN_WAIT_S. False: a stop came."""
+        robots = self.plan.rejoining(t)
+        deadline = time.monotonic() + REJOIN_WAIT_S
+        while robots and time.monotonic() < deadline:
+            robots = [r for r in robots if self.live.came_back(r) < self.plan.restarts_by(r, t)]
+            if robots and self.stop.wait(0.005):
+                return False
+        return not self.stop.is_set()
 
     def _alive(self) -> int:
         """How many robots have not been seen to die."""

@@ -158,6 +158,40 @@ class Plan:
             return False
         return freeze.silent(self.of(FaultKind.FREEZE), robot, tick)
 
+    def silenced(self, tick: int, n: int) -> frozenset[int]:
+        """The robots 0..n−1 whose agents the plan has send nothing at tick (killed, between
+        restarts, frozen, without a pose): a lockstep round does not wait for them. Decided by
+        the plan and the tick alone, so a planned fault never leaves it to the wall clock
+        whether a round waited for a robot."""
+        out: set[int] = set()
+        for f in self.faults:
+            silences = RULES[f.kind].silences
+            if silences is not None and silences(f, tick):
+                out.update(f.robots or range(n))
+        return frozenset(out)
+
+    def taken_down(self) -> frozenset[int]:
+        """The robots whose agent processes a planned fault ends (kill, restart): their
+        liveliness tokens go by plan, not by a crash."""
+        return frozenset(r for f in self.faults if RULES[f.kind].takes_down for r in f.robots)
+
+    def restarts_by(self, robot: int, tick: int) -> int:
+        """How many restarts of this robot have rejoined by tick (at or before it)."""
+        return sum(
+            f.hits(robot) and restart.rejoin_at(f) <= tick for f in self.of(FaultKind.RESTART)
+        )
+
+    def rejoining(self, tick: int) -> list[int]:
+        """The robots whose restarted agents rejoin at tick."""
+        return sorted(
+            {
+                r
+                for f in self.of(FaultKind.RESTART)
+                if restart.rejoin_at(f) == tick
+                for r in f.robots
+            }
+        )
+
     # Radio
     def link_loss(self, tick: int, n: int, base: float) -> np.ndarray:
         return radio_loss.link_rates(self.of(FaultKind.RADIO_LOSS), tick, n, base)

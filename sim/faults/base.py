@@ -37,6 +37,10 @@ class Rule:
     needs_robots: bool = False
     param: Param | None = None
     event: bool = False  # happens once, at at_tick (until_tick only where the module says)
+    # Whether a fault of this kind makes the robots it hits send nothing (no tx, no command) at
+    # a tick: the lockstep rounds do not wait for them then (Plan.silenced).
+    silences: Callable[[Fault, int], bool] | None = None
+    takes_down: bool = False  # it ends the robot's agent process (its liveliness token goes)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,12 @@ from collections.abc import Iterable
 
 from sim.faults.base import Fault, FaultKind, Rule, hitting
 
-RULE = Rule(FaultKind.FREEZE, applied_by="agent", needs_robots=True)
+RULE = Rule(
+    FaultKind.FREEZE,
+    applied_by="agent",
+    needs_robots=True,
+    silences=lambda f, tick: f.active(tick),
+)
 
 
 def silent(faults: Iterable[Fault], robot: int, tick: int) -> bool:

@@ -12,7 +12,14 @@ from collections.abc import Iterable
 
 from sim.faults.base import Fault, FaultKind, Rule
 
-RULE = Rule(FaultKind.KILL, applied_by="agent", needs_robots=True, event=True)
+RULE = Rule(
+    FaultKind.KILL,
+    applied_by="agent",
+    needs_robots=True,
+    event=True,
+    silences=lambda f, tick: f.at_tick <= tick,  # for good
+    takes_down=True,
+)
 EXIT_CODE = 9  # what a killed agent's process exits with
 
 

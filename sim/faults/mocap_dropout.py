@@ -11,7 +11,10 @@ from collections.abc import Iterable
 
 from sim.faults.base import Fault, FaultKind, Rule, hitting
 
-RULE = Rule(FaultKind.MOCAP_DROPOUT, applied_by="coordinator")
+# Without its pose an agent sends nothing for the tick.
+RULE = Rule(
+    FaultKind.MOCAP_DROPOUT, applied_by="coordinator", silences=lambda f, tick: f.active(tick)
+)
 
 
 def dropped(faults: Iterable[Fault], robot: int, tick: int) -> bool:

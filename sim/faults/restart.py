@@ -12,13 +12,21 @@ from collections.abc import Iterable
 
 from sim.faults.base import Fault, FaultKind, Rule
 
-RULE = Rule(FaultKind.RESTART, applied_by="agent", needs_robots=True)
 EXIT_CODE = 75  # a process that ended for a restart; a new one follows
 
 
 def rejoin_at(f: Fault) -> int:
     """The tick a restart's new process rejoins at: until_tick, defaulting to at_tick + 1."""
     return f.until_tick if f.until_tick is not None else f.at_tick + 1
+
+
+RULE = Rule(
+    FaultKind.RESTART,
+    applied_by="agent",
+    needs_robots=True,
+    silences=lambda f, tick: f.at_tick <= tick < rejoin_at(f),
+    takes_down=True,
+)
 
 
 def rejoin_tick(faults: Iterable[Fault], robot: int, tick: int) -> int | None:
