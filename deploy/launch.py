@@ -237,11 +237,29 @@ def launch(
             f" --connect {faults_at}",
             flush=True,
         )
-    (out / PROGRESS_FILE).unlink(missing_ok=True)  # an earlier run's
+    for stale in (PROGRESS_FILE, "trajectory.npz", "runtime.json", "radio.json", "result.json"):
+        (out / stale).unlink(missing_ok=True)  # an earlier run's
     view = LiveView(spec, out / PROGRESS_FILE) if progress else None
-    cli = [sys.executable, "-m", "deploy.cli"]
     started = time.monotonic()
     budget_s = 90.0 + spec.ticks * spec.wait_s
+    try:
+        code, ok, crashed, exits = _run(spec, out, spec_path, net, view, on_poll, budget_s)
+    except KeyboardInterrupt:
+        _report_interrupted(spec, out, every, started)
+        raise
+    wall_s = time.monotonic() - started
+    if not ok or code != 0 or not (out / "trajectory.npz").is_file():
+        raise ConfigError(_did_not_finish(out / "logs", code, crashed))
+    failed = {name: c for name, c in exits.items() if c != 0}
+    (out / PROGRESS_FILE).unlink(missing_ok=True)  # kept when the run fails: where it stood
+    return _report(spec, out, every, wall_s, started, plots, failed)
+
+
+def _run(spec: RunSpec, out: Path, spec_path: Path, net: dict, view, on_poll, budget_s: float):
+    """Start the run's processes, follow it to its end, stop them all. Returns the sim
+    server's exit code, whether it ended within budget_s, the processes that failed and
+    every exit code."""
+    cli = [sys.executable, "-m", "deploy.cli"]
     with _terminate_as_interrupt(), ProcessGroup(grace_s=5.0, log_dir=out / "logs") as group:
         if net["router"]:
             endpoint = net["router"][0]
@@ -270,7 +288,7 @@ def launch(
             if view is not None:
                 view.close()
         wait_until(lambda: server.poll() is not None, 5.0)
-        crashed = [n for n, p in group.procs.items() if p.poll() not in (None, 0)]
+        crashed = {n: p.poll() for n, p in group.procs.items() if p.poll() not in (None, 0)}
         code = server.poll()
         # The others follow the last tick and end on their own: they are given the time to
         # close their sessions while the router (if any) still runs (a client whose router is
@@ -280,17 +298,37 @@ def launch(
         clients = [p for name, p in group.procs.items() if name != "router"]
         wait_until(lambda: all(p.poll() is not None for p in clients), 5.0)
         exits = group.stop_all()
+    return code, ok, crashed, exits
+
+
+def _report_interrupted(spec: RunSpec, out: Path, every: int, started: float) -> None:
+    """An interrupted run (Ctrl-C, SIGTERM) writes result.json from what its sim server saved
+    as it stopped, marked as interrupted, or says that it wrote none."""
+    if not ((out / "trajectory.npz").is_file() and (out / "runtime.json").is_file()):
+        print("interrupted before the sim server saved its trajectory: no result.json", flush=True)
+        return
     wall_s = time.monotonic() - started
-    if not ok or code != 0 or not (out / "trajectory.npz").is_file():
-        logs = out / "logs"
-        raise ConfigError(
-            f"launch: the run did not finish (sim server exit {code}, "
-            f"crashed: {crashed or 'none'});"
-            f" see {logs}"
-        )
-    failed = {name: c for name, c in exits.items() if c != 0}
-    (out / PROGRESS_FILE).unlink(missing_ok=True)  # kept when the run fails: where it stood
-    return _report(spec, out, every, wall_s, started, plots, failed)
+    try:
+        res = _report(spec, out, every, wall_s, started, plots=False, interrupted=True)
+    except Exception as exc:  # what the sim server left is unreadable: say so, keep the cause
+        print(f"interrupted: no result.json ({type(exc).__name__}: {exc})", flush=True)
+        return
+    ticks = res["runtime"].get("ticks", 0)
+    print(f"interrupted after {ticks} ticks: {out / 'result.json'} holds them", flush=True)
+
+
+def _did_not_finish(logs: Path, code: int | None, crashed: dict[str, int]) -> str:
+    """Why a run did not finish: each process that failed, how it ended and the last lines
+    of its log."""
+    from deploy.roles import how_it_ended
+
+    lines = [f"launch: the run did not finish (sim server exit {code}); logs in {logs}"]
+    for name, exit_code in crashed.items():
+        lines.append(f"  {name}: {how_it_ended(exit_code)}")
+        with contextlib.suppress(OSError):
+            tail = (logs / f"{name}.log").read_text(errors="replace").strip().splitlines()[-3:]
+            lines += [f"    {line}" for line in tail]
+    return "\n".join(lines)
 
 
 def _report(
@@ -301,6 +339,7 @@ def _report(
     started: float,
     plots: bool,
     failed: dict | None = None,
+    interrupted: bool = False,
 ) -> dict:
     data = np.load(out / "trajectory.npz")
     traj = data["trajectory"]  # (T + 1, N, D)
@@ -356,6 +395,7 @@ def _report(
         "network": spec.network,
         "faults": spec.plan.records() + stats.get("live_faults", []),
         "wall_s": round(wall_s, 2),
+        "interrupted": interrupted,  # stopped by Ctrl-C or SIGTERM before its last tick
         "runtime": stats,
     }
     path = write_result(run, "gnn", config, out)

@@ -2,18 +2,46 @@
 
 `ProcessGroup` is a context manager: every process it started is stopped when the block ends,
 normally, by an exception or by Ctrl-C, first with SIGTERM (clean shutdown: agents command a stop
-and close Zenoh), then after a grace period with SIGKILL. Every wait has a timeout.
+and close Zenoh), then after a grace period with SIGKILL. A group is signalled by its id (the
+leader's PID) also when its leader has died: the processes it forked (the agents of a fork
+server) are stopped with it. Every child also gets SIGTERM from the kernel when the process
+that started it dies (`die_with_parent`), so a launcher killed with SIGKILL leaves no process
+behind. Every wait has a timeout.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import signal
 import subprocess
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_libc = ctypes.CDLL(None, use_errno=True)
+
+
+def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> None:
+    """Have the kernel send this process `sig` when its parent dies (PR_SET_PDEATHSIG); a
+    parent that died before the call ends this process at once."""
+    if _libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent_pid:
+        os._exit(128 + int(sig))
+
+
+def group_exists(pgid: int) -> bool:
+    """Whether any process of the group is left (a zombie leader counts until reaped)."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class ProcessGroup:
@@ -31,6 +59,7 @@ class ProcessGroup:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in stop)
+        parent = os.getpid()
         proc = subprocess.Popen(
             list(argv),
             stdin=subprocess.DEVNULL,
@@ -38,6 +67,7 @@ class ProcessGroup:
             stderr=subprocess.STDOUT,
             env=env,
             start_new_session=True,  # its own process group: its children are stopped with it
+            preexec_fn=lambda: die_with_parent(parent),
         )
         self.procs[name] = proc
         return proc
@@ -48,10 +78,10 @@ class ProcessGroup:
     def stop(self, name: str) -> int | None:
         """SIGTERM the process group, wait up to grace_s, then SIGKILL. Returns the exit code."""
         proc = self.procs[name]
-        if proc.poll() is None:
-            self._signal(proc, signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(timeout=self.grace_s)
+        self._signal(proc, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=self.grace_s)
+        wait_until(lambda: not self._running(name), self.grace_s)
         return self._kill(name)
 
     def stop_all(self) -> dict[str, int | None]:
@@ -60,29 +90,36 @@ class ProcessGroup:
         after the other would add up the grace periods."""
         names = list(reversed(list(self.procs)))
         for name in names:
-            if self.procs[name].poll() is None:
-                self._signal(self.procs[name], signal.SIGTERM)
+            self._signal(self.procs[name], signal.SIGTERM)
         deadline = time.monotonic() + self.grace_s
-        while time.monotonic() < deadline and any(self.procs[n].poll() is None for n in names):
+        while time.monotonic() < deadline and any(self._running(n) for n in names):
             time.sleep(0.02)
         return {name: self._kill(name) for name in names}
 
+    def _running(self, name: str) -> bool:
+        """Whether the process, or any process of its group, still runs."""
+        proc = self.procs[name]
+        return proc.poll() is None or group_exists(proc.pid)
+
     def _kill(self, name: str) -> int | None:
-        """SIGKILL the process group if the process still runs, wait for it, close its log."""
-        proc = self.procs.pop(name)
+        """SIGKILL what is left of the process group (the leader, and what it forked, even
+        when the leader has died), wait for it, close its log."""
+        proc = self.procs[name]
         try:
-            if proc.poll() is None:
+            if self._running(name):
                 self._signal(proc, signal.SIGKILL)
                 proc.wait(timeout=self.grace_s)
+                wait_until(lambda: not group_exists(proc.pid), self.grace_s)
             return proc.returncode
         finally:
+            del self.procs[name]
             if proc.stdout not in (None, subprocess.DEVNULL):
                 proc.stdout.close()
 
     @staticmethod
     def _signal(proc: subprocess.Popen, sig: int) -> None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, sig)  # the group the child leads, by its PID
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, sig)  # the group the child leads (or led), by its id
 
     def __enter__(self) -> ProcessGroup:
         return self

@@ -19,6 +19,7 @@ import numpy as np
 
 from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
+from deploy.processes import die_with_parent
 from sim.spec import RunSpec
 
 _STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -357,6 +358,8 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     pol = policy_mod.load(spec.policy, dim=sc.dim)
     _warm_up(spec, pol)  # once, for every child
 
+    server = os.getpid()
+
     def spawn(robot: int, start: int, live: list[dict]) -> tuple[int, int]:
         read_fd, write_fd = os.pipe()
         pid = os.fork()
@@ -366,6 +369,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
         os.close(read_fd)
         code = 1  # the agent of one robot, in the child
         try:
+            die_with_parent(server)  # a fork server that dies takes its agents with it
             stop = stop_event()
             with open_session(zenoh) as session:
                 agent = _agent_loop(spec, robot, int(sc.groups[robot]), pol, session, start, live)
@@ -414,7 +418,16 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
                 children[new_pid] = (robot, new_fd)
         elif code != kill.EXIT_CODE:
             worst = max(worst, code != 0)
+            if code != 0:
+                print(f"agents: robot {robot}'s agent (pid {pid}) {how_it_ended(code)}", flush=True)
     return int(worst)
+
+
+def how_it_ended(code: int) -> str:
+    """An exit code as waitstatus_to_exitcode gives it, in words."""
+    if code < 0:
+        return f"was killed by {signal.Signals(-code).name}"
+    return f"exited with code {code}"
 
 
 def _read_note(fd: int) -> dict | None:
