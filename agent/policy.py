@@ -218,6 +218,8 @@ class Policy:
 def load(path: str | Path, dim: int | None = None, exchanges: int | None = None) -> Policy:
     """Load a policy artifact; with dim given, refuse one trained on other features."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"policy: {str(path)!r} is a directory, not a TorchScript file")
     if not path.is_file():
         raise ConfigError(f"policy: no such file {str(path)!r}")
     extra = {MANIFEST_FILE: ""}

@@ -34,14 +34,25 @@ def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> None:
 
 
 def group_exists(pgid: int) -> bool:
-    """Whether any process of the group is left (a zombie leader counts until reaped)."""
+    """Whether any process of the group is left that is not a zombie (a zombie has ended; its
+    parent, or in a container no one, has yet to reap it)."""
     try:
         os.killpg(pgid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()  # after "pid (comm)"
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":  # state, ppid, pgrp
+            return True
+    return False
 
 
 class ProcessGroup:

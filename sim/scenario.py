@@ -21,6 +21,11 @@ class Task(StrEnum):
 DEFAULT_DISTANCES_M = {Task.SEGREGATION: (5.0, 10.0), Task.AGGREGATION: (10.0, 5.0)}
 DEFAULT_RADIUS_M = 12.0
 MIN_INIT_SEPARATION_M = 0.1
+# The largest swarm a scenario takes: the batched simulator keeps (B, N, N) pair arrays, which
+# at N = 5000 take 200 MB a trial.
+MAX_ROBOTS = 5000
+# Distances [m] lie in this range: below it a float's rounding is the scale of the geometry.
+DISTANCE_RANGE_M = (0.01, 1e4)
 
 
 @dataclass(frozen=True)
@@ -47,14 +52,18 @@ class Scenario:
         _check(self.dim in (2, 3), "dim", self.dim, "must be 2 or 3")
         _check(self.n_groups >= 1, "groups", self.n_groups, "must be at least 1")
         _check(
-            self.n_robots >= max(2, self.n_groups),
+            _integer(self.n_robots) and max(2, self.n_groups) <= self.n_robots <= MAX_ROBOTS,
             "robots",
             self.n_robots,
-            f"must be at least 2 and at least the number of groups ({self.n_groups})",
+            f"must be an integer from 2 and the number of groups ({self.n_groups}) to {MAX_ROBOTS}",
         )
         for name in ("d_same_m", "d_diff_m", "radius_m", "alpha", "a_max", "dt_s"):
             value = getattr(self, name)
             _check(math.isfinite(value) and value > 0, name, value, "must be a positive number")
+        low, high = DISTANCE_RANGE_M
+        for name in ("d_same_m", "d_diff_m", "radius_m"):
+            value = getattr(self, name)
+            _check(low <= value <= high, name, value, f"must lie in [{low:g}, {high:g}] m")
         # Santos et al.: the pair potential is convex only for d > sqrt(3)/9.
         for name in ("d_same_m", "d_diff_m"):
             value = getattr(self, name)
@@ -96,6 +105,10 @@ def _parse_task(value: object) -> Task:
     except ValueError:
         choices = ", ".join(t.value for t in Task)
         raise ConfigError(f"task: unknown value {value!r} (choose from {choices})") from None
+
+
+def _integer(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 def _check(ok: bool, field: str, value: object, why: str) -> None:

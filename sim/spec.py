@@ -11,7 +11,8 @@ import numpy as np
 
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
-from sim.faults import Plan, parse
+from agent.keys import Keys
+from sim.faults import Plan, mocap_noise, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
 SPEC_SCHEMA = 1
@@ -22,6 +23,22 @@ CLOCKS = ("lockstep", "realtime")
 # nothing else, and every message takes one hop; "router": every process a client of one
 # router, two hops. Direct mode needs the router: its agents hear each other.
 NETWORKS = ("hubs", "router")
+# One agent process per robot: at most this many on one host (each takes ~15 MB of memory).
+MAX_AGENTS = 1000
+# A lockstep round's deadline [s]: below the lower bound no command makes it over loopback
+# Zenoh, above the upper one a silent robot stalls the run for minutes a round.
+WAIT_RANGE_S = (0.01, 60.0)
+# The trajectory a run keeps in memory (ticks + 1, N, D) float64: at most this many bytes.
+MAX_TRAJECTORY_BYTES = 4 << 30
+MAX_SEED = 2**63 - 1
+
+
+def _integer(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -62,10 +79,31 @@ class RunSpec:
     network: str | None = None
 
     def __post_init__(self) -> None:
-        if not isinstance(self.ticks, int) or self.ticks < 1:
-            raise ConfigError(f"clock: ticks {self.ticks!r} must be at least 1")
-        if not self.wait_s > 0:
-            raise ConfigError(f"clock: wait_s {self.wait_s!r} must be positive")
+        Keys(self.swarm)  # a name that makes valid key expressions, or an error naming it
+        n = self.scenario.n_robots
+        if n > MAX_AGENTS:
+            raise ConfigError(
+                f"swarm: robots {n} is more than one host runs ({MAX_AGENTS} agent processes)"
+            )
+        if not _integer(self.ticks) or self.ticks < 1:
+            raise ConfigError(f"clock: ticks {self.ticks!r} must be an integer of at least 1")
+        size = (self.ticks + 1) * n * self.scenario.dim * 8
+        if size > MAX_TRAJECTORY_BYTES:
+            raise ConfigError(
+                f"clock: ticks {self.ticks} of {n} robots make a trajectory of"
+                f" {size / 2**30:.1f} GiB (at most {MAX_TRAJECTORY_BYTES / 2**30:g})"
+            )
+        low, high = WAIT_RANGE_S
+        if not _number(self.wait_s) or not low <= self.wait_s <= high:
+            raise ConfigError(f"clock: wait_s {self.wait_s!r} must lie in [{low:g}, {high:g}] s")
+        for name, value in (("swarm: seed", self.seed), ("radio: seed", self.radio_seed)):
+            if not _integer(value) or not 0 <= value <= MAX_SEED:
+                raise ConfigError(f"{name} {value!r} must be an integer in 0..2^63-1")
+        if not _integer(self.trial) or self.trial < 0:
+            raise ConfigError(f"swarm: trial {self.trial!r} must be an integer ≥ 0")
+        age = self.max_peer_age_ticks
+        if not _integer(age) or not 1 <= age <= 1000:
+            raise ConfigError(f"radio: max_peer_age_ticks {age!r} must be an integer in 1..1000")
         if self.clock not in CLOCKS:
             raise ConfigError(f"clock: mode {self.clock!r} (choose from {', '.join(CLOCKS)})")
         if not 0 < self.rate_hz <= 1000:
@@ -111,8 +149,11 @@ class RunSpec:
             raise ConfigError(
                 f"estimator: {self.estimator!r} (choose from {', '.join(ESTIMATORS)})"
             )
-        if not self.mocap_noise_m >= 0.0:
-            raise ConfigError(f"mocap: noise_m {self.mocap_noise_m!r} must be ≥ 0")
+        noise = self.mocap_noise_m
+        if not _number(noise) or not 0.0 <= noise <= mocap_noise.MAX_NOISE_M:
+            raise ConfigError(
+                f"mocap: noise_m {noise!r} must lie in [0, {mocap_noise.MAX_NOISE_M:g}] m"
+            )
         rt = self.rt_priority
         if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 98:
             # 99 is the kernel's top; the sim server's loop runs one above the rest

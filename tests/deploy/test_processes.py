@@ -84,3 +84,24 @@ def test_the_run_s_processes_get_one_malloc_arena_unless_told_otherwise(monkeypa
     assert child_env()["MALLOC_ARENA_MAX"] == "1"
     monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
     assert child_env()["MALLOC_ARENA_MAX"] == "4"
+
+
+def test_the_children_of_a_leader_that_died_are_stopped_with_its_group():
+    """A fork server killed with SIGKILL leaves its children in its group: stop reaches them
+    by the group's id although its leader is gone."""
+    import signal
+
+    forker = [
+        sys.executable,
+        "-c",
+        "import subprocess, sys, time;"
+        "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)']); time.sleep(60)",
+    ]
+    with ProcessGroup(grace_s=2.0) as group:
+        proc = group.start("forker", forker)
+        assert wait_until(lambda: len(group_members(proc.pid)) == 2, 10.0)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        (orphan,) = group_members(proc.pid)
+        assert group.stop("forker") == -signal.SIGKILL
+        assert wait_until(lambda: gone(orphan), 5.0)

@@ -284,3 +284,51 @@ def test_the_swarm_file_reference_names_every_field_and_fault_kind():
     for kind, rule in RULES.items():
         row = next(line for line in doc.splitlines() if line.startswith(f"| `{kind.value}` |"))
         assert (rule.param is None) or f"`{rule.param.name}`" in row
+
+
+# Values that passed the swarm-file check and then failed or misbehaved once the processes had
+# started: each is refused before anything starts, naming its field and value.
+HOSTILE = [
+    ("swarm", "robots = 1000000000", r"robots: 1000000000 must be an integer .* to 5000"),
+    ("swarm", "robots = 2000", r"swarm: robots 2000 is more than one host runs"),
+    ("clock", "wait_s = inf", r"clock: wait_s inf must lie in \[0\.01, 60\] s"),
+    ("clock", "wait_s = 1e-9", r"clock: wait_s 1e-09 must lie in \[0\.01, 60\] s"),
+    ("clock", "ticks = 100000000", r"clock: ticks 100000000 of 20 robots make a trajectory"),
+    ("mocap", "noise_m = inf", r"mocap: noise_m inf must lie in \[0, 10\] m"),
+    ("mocap", "noise_m = 11.0", r"mocap: noise_m 11\.0 must lie in \[0, 10\] m"),
+    ("swarm", "seed = -1", r"swarm: seed -1 must be an integer in 0\.\.2\^63-1"),
+    ("radio", "seed = -5", r"radio: seed -5 must be an integer in 0\.\.2\^63-1"),
+    ("swarm", 'name = ""', r"swarm: '' must be 1-64 letters"),
+    ("swarm", 'name = "a/**/b"', r"swarm: 'a/\*\*/b' must be 1-64 letters"),
+    ("params", "radius_m = 1e-300", r"radius_m: 1e-300 must lie in \[0\.01, 10000\] m"),
+    ("params", "d_same_m = 1e9", r"d_same_m: 1000000000\.0 must lie in \[0\.01, 10000\] m"),
+    ("radio", "max_peer_age_ticks = -1", r"radio: max_peer_age_ticks -1 must be an integer"),
+]
+
+
+@pytest.mark.parametrize(("section", "line", "message"), HOSTILE, ids=[h[1] for h in HOSTILE])
+def test_a_value_no_run_can_hold_is_refused_before_anything_starts(
+    tmp_path, section, line, message
+):
+    body = {"swarm": "robots = 20\n", "clock": "", "mocap": "", "radio": "", "params": ""}
+    if section == "swarm" and line.startswith("robots"):
+        body["swarm"] = ""
+    body[section] += line + "\n"
+    text = "schema = 1\n" + "".join(f"[{name}]\n{lines}" for name, lines in body.items())
+    with pytest.raises(ConfigError, match=message):
+        load_spec(write(tmp_path, text))
+
+
+def test_the_live_fault_and_the_file_bound_mocap_noise_alike():
+    from sim.faults import LivePlan
+
+    plan = LivePlan((), 4)
+    plan.add({"kind": "mocap_noise", "noise_m": 10.0}, 1)
+    with pytest.raises(ConfigError, match=r"noise_m 10\.5 must be in \[0, 10\] m"):
+        plan.add({"kind": "mocap_noise", "noise_m": 10.5}, 1)
+
+
+def test_a_directory_given_as_the_policy_file_says_so(tmp_path):
+    text = f'schema = 1\n[swarm]\nrobots = 8\n[policy]\nfile = "{tmp_path}"\n'
+    with pytest.raises(ConfigError, match="is a directory, not a TorchScript file"):
+        load_spec(write(tmp_path, text))
