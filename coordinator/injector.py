@@ -25,6 +25,7 @@ from agent.inbox import TickInbox, follow_truth
 from agent.keys import Keys
 from agent.transport import round_qos
 from sim.faults import Plan, mocap_noise
+from sim.faults.base import tick_rng
 
 
 class Coordinator:
@@ -43,7 +44,7 @@ class Coordinator:
         self.signer, self.plan, self.at_once = signer, plan or Plan(), at_once
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
         self.truth = TickInbox()  # run() follows it to the run's end
         self.lock, self.last_tick = threading.Lock(), -1
         handler = self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
@@ -84,7 +85,9 @@ class Coordinator:
                 return
             t = self.last_tick = truth.header.tick
             sigmas, dropped = self.plan.mocap_at(t, self.n, self.noise_m)
-            pos = mocap_noise.perturb(truth.pos, sigmas, self.rng)
+            pos = truth.pos
+            if sigmas.any():
+                pos = mocap_noise.perturb(pos, sigmas, tick_rng(self.seed, t))
             sent = np.flatnonzero(~dropped)  # a lost marker: no pose for that robot
             self.dropped_poses += self.n - len(sent)
             header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq + 1)

@@ -69,69 +69,8 @@ def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
     src.add_argument("--inits", type=Path, help="paper-format .npy of shape (S, D, N)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="zenswarm", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
-    p.add_argument("--controller", choices=["centralized", "local", "gnn"], default="centralized")
-    p.add_argument("--policy", type=Path, help="policy file for gnn (default: the shipped one)")
-    p.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
-    _add_scenario_flags(p)
-    p.add_argument(
-        "--trials",
-        type=_positive_int,
-        help="B, number of trials (default: 10; with --inits the file's first 40 or all it has)",
-    )
-    p.add_argument("--steps", type=_positive_int, default=1000, help="T, control steps of 0.05 s")
-    p.add_argument("--every", type=_positive_int, default=10, help="metrics every K steps")
-    p.add_argument("--out", type=Path, help="run directory (default runs/sim-<time>)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-    t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
-    t.add_argument("--dim", type=int, choices=[2, 3], help="default: the recipe's (2 without one)")
-    t.add_argument("--recipe", help="a recipe of sim.train.RECIPES (default: the shipped one's)")
-    t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
-    t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", type=Path, help="run directory (default runs/train-<time>)")
-    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
-    t.add_argument(
-        "--export-only",
-        action="store_true",
-        help="export the best validated state of DIR/checkpoint.pt and stop",
-    )
-    t.add_argument("--quiet", action="store_true")
-
-    e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
-    e.add_argument("--suite", choices=["paper"], default="paper")
-    e.add_argument("--out", type=Path, default=Path("runs/eval"))
-    e.add_argument("--trials", type=_positive_int, default=40)
-    e.add_argument("--steps-2d", type=_positive_int, default=6000)
-    e.add_argument("--steps-3d", type=_positive_int, default=3000)
-    e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
-    e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
-    e.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
-    e.add_argument(
-        "--controllers",
-        nargs="+",
-        default=["centralized", "local", "gnn"],
-        choices=["centralized", "local", "gnn"],
-    )
-    e.add_argument("--only", help="run only experiments whose name contains this text")
-    e.add_argument("--inits", type=Path, help="folder of the paper's init files")
-    e.add_argument(
-        "--merge",
-        type=Path,
-        nargs="+",
-        metavar="DIR",
-        help="only render one report from finished eval directories into --out",
-    )
-
-    la = sub.add_parser("launch", help="a swarm of agent processes over loopback Zenoh")
-    la.add_argument(
-        "--config", type=Path, help="a swarm file (TOML); the run flags below then stay unset"
-    )
+def _add_launch_flags(la: argparse.ArgumentParser) -> None:
+    """The run flags of `zenswarm launch` (and of `zenswarm demo`, with its own defaults)."""
     _add_scenario_flags(la)
     la.add_argument(
         "--ticks", type=_positive_int, default=600, help="control steps to run (default: 600)"
@@ -196,6 +135,73 @@ def build_parser() -> argparse.ArgumentParser:
     )
     la.add_argument("--out", type=Path, help="run directory (default runs/launch-<time>)")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
+    la.set_defaults(swarm_name="default")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="zenswarm", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
+    p.add_argument("--controller", choices=["centralized", "local", "gnn"], default="centralized")
+    p.add_argument("--policy", type=Path, help="policy file for gnn (default: the shipped one)")
+    p.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
+    _add_scenario_flags(p)
+    p.add_argument(
+        "--trials",
+        type=_positive_int,
+        help="B, number of trials (default: 10; with --inits the file's first 40 or all it has)",
+    )
+    p.add_argument("--steps", type=_positive_int, default=1000, help="T, control steps of 0.05 s")
+    p.add_argument("--every", type=_positive_int, default=10, help="metrics every K steps")
+    p.add_argument("--out", type=Path, help="run directory (default runs/sim-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
+    t.add_argument("--dim", type=int, choices=[2, 3], help="default: the recipe's (2 without one)")
+    t.add_argument("--recipe", help="a recipe of sim.train.RECIPES (default: the shipped one's)")
+    t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
+    t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", type=Path, help="run directory (default runs/train-<time>)")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    t.add_argument(
+        "--export-only",
+        action="store_true",
+        help="export the best validated state of DIR/checkpoint.pt and stop",
+    )
+    t.add_argument("--quiet", action="store_true")
+
+    e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
+    e.add_argument("--suite", choices=["paper"], default="paper")
+    e.add_argument("--out", type=Path, default=Path("runs/eval"))
+    e.add_argument("--trials", type=_positive_int, default=40)
+    e.add_argument("--steps-2d", type=_positive_int, default=6000)
+    e.add_argument("--steps-3d", type=_positive_int, default=3000)
+    e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
+    e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
+    e.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
+    e.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["centralized", "local", "gnn"],
+        choices=["centralized", "local", "gnn"],
+    )
+    e.add_argument("--only", help="run only experiments whose name contains this text")
+    e.add_argument("--inits", type=Path, help="folder of the paper's init files")
+    e.add_argument(
+        "--merge",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="only render one report from finished eval directories into --out",
+    )
+
+    la = sub.add_parser("launch", help="a swarm of agent processes over loopback Zenoh")
+    la.add_argument(
+        "--config", type=Path, help="a swarm file (TOML); the run flags below then stay unset"
+    )
+    _add_launch_flags(la)
 
     ag = sub.add_parser("agent", help="one robot's onboard agent (what runs on a robot's computer)")
     ag.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
@@ -235,9 +241,13 @@ def build_parser() -> argparse.ArgumentParser:
         if role in ("sim-server", "radio", "agents"):
             rp.add_argument("--out", type=Path, required=True)
 
-    d = sub.add_parser("demo", help="the quick start: 20 agent processes, 4 groups, 2D segregation")
-    d.add_argument("--out", type=Path, default=Path("runs/demo"))
-    d.add_argument("--quiet", action="store_true")
+    d = sub.add_parser(
+        "demo",
+        help="the quick start: 20 agent processes, 4 groups, 2D segregation (takes the flags of"
+        " launch, with the demo's values as defaults)",
+    )
+    _add_launch_flags(d)
+    d.set_defaults(**DEMO, config=None)
     return parser
 
 
@@ -395,6 +405,16 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+# What `zenswarm demo` runs unless told otherwise (deploy/swarms/demo.toml says the same).
+DEMO = {
+    "robots": 20,
+    "groups": 4,
+    "seed": 1,
+    "ticks": 600,
+    "out": Path("runs/demo"),
+    "swarm_name": "demo",
+}
+
 # Flags of `launch` that a swarm file replaces; they cannot be given with --config.
 RUN_FLAGS = [
     *("task", "dim", "robots", "groups", "radius", "d_same", "d_diff", "seed", "inits"),
@@ -436,6 +456,7 @@ def launch_spec(args: argparse.Namespace):
         scenario,
         args.ticks,
         str(path),
+        swarm=args.swarm_name,
         seed=args.seed,
         inits=str(args.inits) if args.inits else None,
         wait_s=args.wait,
@@ -597,12 +618,9 @@ def _print_summary(run, path: Path, wall_s: float) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """20 robots in 4 groups, 2D segregation with the shipped GNN: one process per robot."""
-    from importlib import resources
-
-    swarm = Path(str(resources.files("deploy") / "swarms" / "demo.toml"))
-    argv = ["launch", "--config", str(swarm), "--out", str(args.out)]
-    return run_launch(build_parser().parse_args(argv + (["--quiet"] if args.quiet else [])))
+    """20 robots in 4 groups, 2D segregation with the shipped GNN: one process per robot (the
+    run deploy/swarms/demo.toml describes, unless flags change it)."""
+    return run_launch(args)
 
 
 COMMANDS = {

@@ -10,8 +10,8 @@ from pathlib import Path
 from agent.errors import ConfigError
 
 ENV_VAR = "ZENSWARM_PAPER_INITS"
-# In a checkout, the project's shared folder sits beside the repository.
-DEFAULT_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "paper_inits"
+# The published files ship inside the package (their README says where they come from).
+DEFAULT_DIR = Path(__file__).resolve().parent / "data" / "paper_inits"
 _NAME = re.compile(r"Testsegregate(3D)?_initPos_Agent(\d+)_GR(\d+)_CR(\d+)_Samples(\d+)\.npy")
 
 
@@ -32,7 +32,7 @@ class PaperConfig:
 
 
 def inits_dir(path: str | Path | None = None) -> Path:
-    """The folder of init files: `path`, else $ZENSWARM_PAPER_INITS, else the checkout's shared/."""
+    """The folder of init files: `path`, else $ZENSWARM_PAPER_INITS, else the shipped ones."""
     folder = Path(path or os.environ.get(ENV_VAR) or DEFAULT_DIR)
     if not folder.is_dir():
         raise ConfigError(f"paper inits: no folder {str(folder)!r}; pass its path or set {ENV_VAR}")

@@ -4,7 +4,7 @@ Lockstep: once it holds truth(t) and every agent's tx(t) (or the deadline passed
 agent i one bundle `rx/<i>` with the raw tx payloads of the peers j with ‖r_i − r_j‖ < R at t.
 With a delay of d ticks the bundle of tick t carries the tx of tick t − d (range still judged
 at t, when the message arrives); with a loss rate p each delivery j -> i is dropped with
-probability p, independently (seeded).
+probability p, independently (drawn from the seed and the tick).
 
 Realtime: on each truth, a bundle per agent of its in-range peers' newest tx; with a delay of
 d ms (or a radio_delay fault of k ticks: k periods), each peer's newest tx that arrived at
@@ -26,6 +26,7 @@ from agent.inbox import LatestBySender, LiveRobots, TickInbox, follow_truth
 from agent.keys import Keys
 from agent.transport import round_qos
 from sim.faults import Plan, radio_loss
+from sim.faults.base import tick_rng
 
 # Realtime: how long after a truth the radio waits for the live agents' tx before it delivers
 # (a fraction of the period; it delivers at once when all have come). Agents broadcast a quarter
@@ -64,7 +65,7 @@ class Radio:
         self.keys, self.n, self.radius_m = keys, n_robots, radius_m
         self.delay_ticks, self.loss = delay_ticks, loss
         self.delay_s = delay_s  # realtime: each tx held this long before a bundle carries it
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
         self.tx = TickInbox()  # lockstep: tx by tick
         # realtime: the newest tx of each sender, and its last REALTIME_HISTORY for a delay
         # (delay_s, or a radio_delay fault). Both keep each tx as its sender signed it.
@@ -151,7 +152,7 @@ class Radio:
             heard &= ~cut
         rates = self.plan.link_loss(t, self.n, self.loss)
         if rates.any():
-            heard = radio_loss.drop(heard, rates, self.rng)
+            heard = radio_loss.drop(heard, rates, tick_rng(self.seed, t))
         return near, heard
 
     def _deliver(self, t: int, truth: msg.Truth, sent: dict[int, bytes], links=None) -> None:

@@ -1,18 +1,13 @@
-"""Shared fixtures: where the paper's published initial conditions live."""
+"""Shared fixtures: the paper's published initial conditions, as the package ships them."""
 
-import os
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-PAPER_INITS = Path(
-    os.environ.get("ZENSWARM_PAPER_INITS", REPO.parent / "shared" / "data" / "paper_inits")
-)
+from sim.paper import DEFAULT_DIR
 
 
 @pytest.fixture
 def paper_inits() -> Path:
-    if not PAPER_INITS.is_dir():
-        pytest.skip(f"paper inits not found at {PAPER_INITS} (set ZENSWARM_PAPER_INITS)")
-    return PAPER_INITS
+    assert DEFAULT_DIR.is_dir(), f"the package ships the paper's inits in {DEFAULT_DIR}"
+    return DEFAULT_DIR

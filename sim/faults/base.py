@@ -7,6 +7,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import StrEnum
 
+import numpy as np
+
 
 class FaultKind(StrEnum):
     KILL = "kill"
@@ -61,3 +63,10 @@ class Fault:
 def hitting(faults: Iterable[Fault], robot: int, tick: int) -> list[Fault]:
     """The faults active at tick that hit robot."""
     return [f for f in faults if f.active(tick) and f.hits(robot)]
+
+
+def tick_rng(seed: int, tick: int) -> np.random.Generator:
+    """The random draws of one tick (radio losses, mocap noise), from the run's seed and the
+    tick alone: a process that skips a tick (truths that came in a burst while no robot was
+    due) draws the same for the ticks after it, so a seeded run repeats."""
+    return np.random.default_rng((seed, tick))

@@ -170,3 +170,18 @@ def test_the_network_follows_the_radio_unless_named(radio, network):
 
     assert RunSpec(Scenario(4, 2), 10, "p.pt", radio=radio).network == network
     assert RunSpec(Scenario(4, 2), 10, "p.pt", network="router").network == "router"
+
+
+def test_the_demo_runs_its_swarm_file_and_takes_the_launch_flags():
+    """`zenswarm demo` is deploy/swarms/demo.toml's run; launch's flags change it."""
+    from pathlib import Path
+
+    from deploy.cli import build_parser, launch_spec
+    from deploy.swarmfile import load_spec
+
+    demo = Path(__file__).parents[2] / "deploy" / "swarms" / "demo.toml"
+    args = build_parser().parse_args(["demo"])
+    assert launch_spec(args) == load_spec(demo) and args.out == Path("runs/demo")
+    args = build_parser().parse_args(["demo", "--robots", "8", "--ticks", "5", "--seed", "2"])
+    spec = launch_spec(args)
+    assert (spec.scenario.n_robots, spec.scenario.n_groups, spec.ticks, spec.seed) == (8, 4, 5, 2)

@@ -26,21 +26,22 @@ EVERY_KIND = (
 
 
 def test_a_planned_fault_of_every_kind_reproduces_to_the_bit(tmp_path):
-    spec = spec12(130, wait_s=0.5, faults=EVERY_KIND)
+    # A deadline far above any round's time: only the plan decides who is waited for.
+    spec = spec12(130, wait_s=2.0, faults=EVERY_KIND)
     first = launch(spec, tmp_path / "first", progress=False, plots=False)
     # Again from the swarm file the first run wrote, as a user would.
     again = load_spec(tmp_path / "first" / "swarm.toml")
     second = launch(again, tmp_path / "second", progress=False, plots=False)
-    a = np.load(tmp_path / "first" / "trajectory.npz")["trajectory"]
-    b = np.load(tmp_path / "second" / "trajectory.npz")["trajectory"]
-    assert a.shape == b.shape == (131, 12, 2)
-    apart = np.abs(a - b).max(axis=(1, 2))
-    assert not apart.any(), f"apart by {apart.max():.3g} m from tick {np.flatnonzero(apart)[0]}"
     for res in (first, second):
         rt = res["runtime"]
         # The plan decides whom a round waits for: none waits out its deadline.
         assert rt["rounds_at_deadline"] == 0 and rt["radio"]["waited_out"] == 0
         assert rt["missed_by_robot"][5] == 12 + 4 and rt["missed_by_robot"][2] == 10 + 4
         assert rt["missed_by_robot"][4] == 6 + 4 and rt["missed_by_robot"][11] == 20
+    a = np.load(tmp_path / "first" / "trajectory.npz")["trajectory"]
+    b = np.load(tmp_path / "second" / "trajectory.npz")["trajectory"]
+    assert a.shape == b.shape == (131, 12, 2)
+    apart = np.abs(a - b).max(axis=(1, 2))
+    assert not apart.any(), f"apart by {apart.max():.3g} m from tick {np.flatnonzero(apart)[0]}"
     assert first["runtime"]["missed_by_robot"] == second["runtime"]["missed_by_robot"]
     assert processes_mentioning(str(tmp_path)) == []
