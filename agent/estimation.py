@@ -4,13 +4,12 @@ Real mocap gives positions only; the simulator also gives velocity. With `measur
 agent uses what the source sends. With `kalman`, a frame with a position is a predict + update,
 and a missing frame is a predict alone (the estimate coasts and its uncertainty grows).
 
-The filter is filterpy's `KalmanFilter`, set up here (F, H, Q, R, the initial P). Each period
-runs its predict and update equations compiled (`agent.kernel.kalman_step`, on the filter's own
-x and P) rather than through filterpy's methods: those are some fifteen small numpy calls, 60 µs
-hot but 400 µs in an agent process that wakes once a period with cold caches, more than the
-rest of its control step; in a 100-robot swarm on two cores that cost a third more CPU per
-tick. `compiled=False` runs filterpy's own `predict` and `update`, and a test proves that both
-give the same estimates.
+The filter is filterpy's `KalmanFilter`, set up here (F, H, Q, R, the initial P). Each period runs
+its predict and update equations compiled (`agent.kernel.kalman_step`, on the filter's own x and P)
+rather than through filterpy's methods: those are some fifteen small numpy calls, which in an agent
+process that wakes once a period with cold caches cost more than the rest of its control step.
+`compiled=False` runs filterpy's own `predict` and `update`, and a test proves that both give the
+same estimates.
 """
 
 from __future__ import annotations

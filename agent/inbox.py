@@ -18,7 +18,7 @@ from agent.keys import Keys
 
 def peek_tick(payload: bytes) -> int | None:
     """The tick of a payload without decoding it all (the loop validates it): the header keys
-    come first, so a bundle of 90 peers is not unpacked on Zenoh's thread (3 µs instead of 14)."""
+    come first, so a bundle of many peers is not unpacked on Zenoh's thread."""
     offset = msg.TICK_OFFSETS.get(payload[:4])
     if offset is not None:  # a binary record: tx, mocap, rx or cmd
         if len(payload) < offset + 8:

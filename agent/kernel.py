@@ -1,11 +1,10 @@
 """One agent's control step compiled: features, relays, group relay and forward pass in one call.
 
-`AgentCore.step` spends most of its time in numpy's machinery, not in arithmetic: some forty
-small array operations per tick. On a robot that is 40 µs; in a swarm of agent processes
-sharing two cores each process wakes with cold caches and the same operations cost 150 µs
-(benchmarks/cold_wake.py). This module does the same arithmetic in one compiled function
-(numba), whose code and data fit in a few cache lines. `agent.features` stays the reference:
-a test proves both give the same blocks and commands.
+`AgentCore.step` in numpy spends most of its time in numpy's machinery, not in arithmetic: some
+forty small array operations per tick, which cost several times more in a process that wakes with
+cold caches (benchmarks/cold_wake.py). This module does the same arithmetic in one compiled function
+(numba), whose code and data fit in a few cache lines. `agent.features` stays the reference: a test
+proves both give the same blocks and commands.
 
 The function has one signature and is compiled when this module is first imported (about 4 s),
 then loaded from numba's cache on disk (__pycache__); agent processes forked from the fork
@@ -26,12 +25,12 @@ from numba import njit, types
 def compiled(dispatcher):
     """The compiled function of one of this module's functions (each has one signature),
     called without numba's dispatch: the dispatcher works out the type of every argument on
-    every call, which for pose_tx's 11 and bundle_cmd's 27 cost an agent 25 µs of its 166 a
-    tick with cold caches and 90 peers (`benchmarks.agent_tick`, its `dispatch` rows).
-    Without it an array of the wrong dtype is still refused (TypeError), but one of the wrong
-    number of dimensions is read as if it had the right one, and a float given for an int is
-    cut to it: a caller passes only arguments whose types it fixed once (agent.lane: its own
-    buffers, Python ints and floats, a payload's bytes)."""
+    every call, a sizeable part of a cold agent's tick for pose_tx's 11 and bundle_cmd's 27
+    arguments (`benchmarks.agent_tick`, its `dispatch` rows). Without it an array of the wrong
+    dtype is still refused (TypeError), but one of the wrong number of dimensions is read as if
+    it had the right one, and a float given for an int is cut to it: a caller passes only
+    arguments whose types it fixed once (agent.lane: its own buffers, Python ints and floats, a
+    payload's bytes)."""
     (signature,) = dispatcher.signatures
     return dispatcher.overloads[signature].entry_point
 
@@ -389,8 +388,7 @@ def kalman_step(x, p, f, q, h, r, z, measured):
 
 
 # A payload as numba takes it straight from Python: the bytes Zenoh hands a callback (no numpy
-# array to make first: 17 µs instead of 33 in a process waking with cold caches), and the
-# bytearray an agent writes its next message into.
+# array to make first), and the bytearray an agent writes its next message into.
 _BYTES = types.Bytes(types.uint8, 1, "C", readonly=True)
 _BYTEARRAY = types.ByteArray(types.uint8, 1, "C")
 

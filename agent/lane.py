@@ -1,16 +1,12 @@
 """The lockstep round's common case in two compiled calls: a pose to its tx, a bundle to its
 command.
 
-In a swarm of agent processes sharing two cores, each process wakes to each message with cold
+In a swarm of agent processes sharing a few cores, each process wakes to each message with cold
 caches, and then what costs is not the arithmetic but how much code and data a message's path
-touches: each Python call, each numpy array made, each struct. Through the general path a
-lockstep agent's two callbacks took 101 µs a tick hot but 384 µs with its caches emptied
-before each (17 peers, benchmarks/agent_tick.py), and the real swarm's agents spent 0.65-0.8
-ms of CPU a tick where the same messages alone cost 0.19 (benchmarks/message_floor.py). Here
-each message takes one compiled call that checks it, keeps the replay guard, steps and writes
-the next message's record in place (agent.kernel.pose_tx and bundle_cmd): 22.5 µs hot, 167
-cold. Side by side over real processes on SCHED_FIFO, lockstep ran 1.46 times the ticks per
-second at N = 20 and 1.45 at N = 100 (benchmarks/results/runtime_compare_lane.json).
+touches: each Python call, each numpy array made, each struct. Here each message takes one
+compiled call that checks it, keeps the replay guard, steps and writes the next message's
+record in place (agent.kernel.pose_tx and bundle_cmd). `benchmarks.agent_tick` times both paths
+with hot and cold caches; docs/runtime_performance.md gives the figures.
 
 A realtime agent takes its poses through the lane too (`pose`: the check and the tx record of
 the tick, ready for its broadcast), and steps on the peers it heard as before.

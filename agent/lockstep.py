@@ -315,49 +315,37 @@ class LockstepAgent:
         self.round.phase, self.round.failed = "done", exc
         self.wake.set()
 
-    # The lane's two callbacks below do inline what _lane_tx, _await_bundle and _lane_cmd do
-    # for the general path: an agent of a swarm runs them with its caches cold, where each
-    # Python call more costs it 1-3 µs. Inlined (with the gate's fault checks skipped when no
-    # fault plan asks), they took 10-18 µs off its 150-180 a tick (90 peers, three runs of two
-    # agents in turns, each callback after 64 MiB written over, as benchmarks.agent_tick does).
+    # The callbacks that drive a round through the lane, straight from Zenoh's callback (the
+    # lock held). Each takes the same steps as the general path (_advance), through the same
+    # pieces: _lane_tx and _await_bundle for a pose, _lane_cmd and _next_round for a bundle.
 
     def _lane_pose(self, payload: bytes) -> bool:
-        """A pose's common case, all of it in one go (the lock held): the pose of the round,
-        taken by the lane, and its tx sent. False: nothing done, the general path files it."""
+        """A pose's common case: the pose of the round, taken by the lane, and its tx sent.
+        False: nothing done, the general path files it."""
         r = self.round
         tick = r.tick
         if r.phase != "pose" or self.stop.is_set() or not self._gate_open(tick):
             return False
         if r.max_ticks is not None and tick >= r.max_ticks:
             return False
-        lane, now = self.lane, time.monotonic()
-        if not lane.pose(payload, tick, now, self.seq + 1):
+        pose = self._lane_tx(tick, payload)
+        if pose is None:
             return False
-        self.seq += 1
-        self.pub_tx.put(lane.tx)  # as _lane_tx
-        self.last_pose_tick, self.vel_est = tick, lane.vel
-        r.last_pose_at, r.braking = now, False  # as _await_bundle
-        r.pose, r.phase = (lane.pos, lane.vel), "bundle"
-        r.bundle_due = now + self.settings.wait_s
+        self._await_bundle(pose)
         if self.rx.newest >= tick:  # its bundle came first, and waits in its box
             self._advance()
         return True
 
     def _lane_bundle(self, payload: bytes) -> bool:
-        """A bundle's common case in one go (the lock held): the bundle of the round, taken by
-        the lane, and the command sent. False: nothing done, the general path files it."""
+        """A bundle's common case: the bundle of the round, taken by the lane, and the command
+        sent. False: nothing done, the general path files it."""
         r = self.round
         tick = r.tick
         if r.phase != "bundle" or self.stop.is_set():
             return False
-        lane, oldest = self.lane, tick - self.settings.max_peer_age_ticks
-        if not lane.bundle(payload, tick, oldest, *r.pose, time.monotonic(), self.seq + 1):
+        if not self._lane_cmd(tick, payload, *r.pose):
             return False
-        self.seq += 1
-        self.pub_cmd.put(lane.cmd)  # as _lane_cmd
-        self.last_accel = lane.accel
-        self._round_done(tick)
-        r.tick, r.phase = tick + 1, "pose"
+        self._next_round(tick)
         if (r.max_ticks is not None and r.tick >= r.max_ticks) or self.mocap.newest > tick:
             self._advance()  # the loop's end, or the next pose already here
         return True
@@ -369,6 +357,11 @@ class LockstepAgent:
         r.braking = False
         r.pose, r.phase = pose, "bundle"
         r.bundle_due = r.last_pose_at + self.settings.wait_s
+
+    def _next_round(self, tick: int) -> None:
+        """The round of `tick` has sent its command: count it, and wait for the next pose."""
+        self._round_done(tick)
+        self.round.tick, self.round.phase = tick + 1, "pose"
 
     def _advance(self) -> None:
         """Take the round as far as the messages that are here let it go (the lock held)."""
@@ -409,8 +402,8 @@ class LockstepAgent:
                         continue
                     if time.monotonic() < r.bundle_due:
                         return
-                self._finish_round(tick, *r.pose, bundle)
-                r.tick, r.phase = tick + 1, "pose"
+                self._command(tick, *r.pose, bundle)
+                self._next_round(tick)
 
     def _take_pose(self, tick: int, payload: bytes):
         """The pose of the round: decoded, checked, through the fault gate and the estimator,
@@ -475,14 +468,13 @@ class LockstepAgent:
         self.last_accel = lane.accel
         return True
 
-    def _finish_round(self, tick: int, pos, vel, peers: bytes | msg.TxBatch | None) -> None:
+    def _command(self, tick: int, pos, vel, peers: bytes | msg.TxBatch | None) -> None:
         """The step from the round's peers (its bundle, None for none, or the peers decoded),
         and its command (a round with a pose is never one of braking: the pose ended that)."""
         if isinstance(peers, msg.TxBatch):
             self._send_cmd(tick, self.core.step(pos, vel, peers))
         elif not self._lane_cmd(tick, peers, pos, vel):
             self._send_cmd(tick, self.core.step(pos, vel, self._peers(peers, tick)))
-        self._round_done(tick)
 
     def _round_done(self, tick: int) -> None:
         """The round of `tick` has sent its command: count it (and say so now and then)."""
@@ -532,7 +524,8 @@ class LockstepAgent:
             heard = self.heard.wait_all(tick, self._live_peers, s.wait_s, self.stop)
             heard.pop(self.id, None)
             peers = self._decode_peers(list(heard.values()), tick, list(heard))
-            self._finish_round(tick, *taken, peers)
+            self._command(tick, *taken, peers)
+            self._round_done(tick)
             tick += 1
 
     def _gate(self, tick: int) -> str | None:

@@ -31,7 +31,7 @@ SIM_SERVER, RADIO, COORDINATOR = -1, -2, -3
 
 class Header(NamedTuple):
     """What every message carries. A named tuple, not a frozen dataclass: an agent makes four
-    a tick, and a frozen dataclass costs five times as much to make (2 µs here)."""
+    a tick, and a frozen dataclass is several times dearer to make."""
 
     sender: int  # robot id, or SIM_SERVER / RADIO / COORDINATOR
     tick: int  # control step the content belongs to
@@ -212,8 +212,7 @@ class SeqGuard:
 
     Robots' ids (0 ≤ id < TABLE_IDS) keep their last number in an array, so that a bundle's
     peers are judged by one compiled pass (agent.kernel.accept_seqs) instead of a Python loop
-    over them (an agent's two callbacks with 90 peers: 101 µs a tick hot, against 116 with the
-    loop; lockstep CPU per tick 0.89 at N = 100, README, Benchmarks). The services' ids (−1 to
+    over them. The services' ids (−1 to
     −SERVICE_IDS) have an array of their own, services[−id − 1], which agent.lane's compiled
     calls read and write as well; any other sender is kept in a dict."""
 
@@ -332,7 +331,7 @@ def _array(obj: Any, name: str, ndim: int) -> np.ndarray:
 
 def _all_finite(a: np.ndarray) -> bool:
     """Whether every number of a is finite: for the few numbers of a pose or a command, in
-    Python (numpy's isfinite and its reduction cost 4 µs here, ten times as much)."""
+    Python (numpy's isfinite and its reduction cost several times as much on so few)."""
     if a.size <= 16:
         return all(map(math.isfinite, a.ravel().tolist()))
     return bool(np.isfinite(a).all())
@@ -440,7 +439,7 @@ def decode(
 
 # The tx message is a fixed binary record, not msgpack: an agent decodes up to ~100 of them per
 # tick, and a bundle of records of one shape decodes in one numpy call (a msgpack map per peer
-# cost 4–6 µs each). Little-endian: a 48-byte header whose fields are all aligned to their
+# is a Python call tree each). Little-endian: a 48-byte header whose fields are all aligned to their
 # size (the compiled check, agent.kernel.tx_records_ok, reads it as six 8-byte words), then
 # float64 pos (D), vel (D), blocks (K·F) and group blocks (K·W·(D+1), W = 0 without the group
 # relay).

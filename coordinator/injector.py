@@ -4,13 +4,9 @@ Each robot gets its own `mocap/<id>` (position, and velocity, which the simulato
 optionally with Gaussian position noise. No control and no global state reach an agent here.
 
 In realtime (`at_once`) the poses go out from the truth's Zenoh callback, on Zenoh's own
-thread, so that no Python thread of this process has to wake before the robots' poses leave.
-Measured side by side on SCHED_FIFO (benchmarks/results/runtime_compare_coordinator_at_once.json,
-4 rounds, each better): 20 robots at 20 Hz, mocap-to-command p99 6.26 -> 5.62 ms and 9% less CPU
-per tick; 100 robots at 20 Hz, p99 104 -> 59 ms and the sim server's lateness p99 49 -> 13 ms.
-Lockstep keeps its loop on a thread of its own: publishing from the callback there ran it at
-0.29 of the ticks per second, with 2.7 times the CPU per tick
-(runtime_compare_coordinator_callback_lockstep.json).
+thread, so that no Python thread of this process has to wake before the robots' poses leave
+(the mocap-to-command latency). Lockstep keeps its loop on a thread of its own: there the
+truths come in bursts, and a callback that publishes N poses would hold up Zenoh's thread.
 """
 
 from __future__ import annotations

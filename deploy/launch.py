@@ -47,8 +47,7 @@ def network_args(spec: RunSpec) -> dict[str, list[str]]:
     "hubs": the sim server, the coordinator and the radio listen, in peer mode; the coordinator
     and the radio link to the sim server (truth, faults), each agent to the three of them. Zenoh
     peers deliver to the peers they are linked to and route nothing further (no gossip), so a
-    message takes one hop, where a router takes two and forwards every one of them: measured at
-    N = 20, a sixth more ticks per second, a fifth more on SCHED_FIFO (README, Benchmarks)."""
+    message takes one hop, where a router takes two and forwards every one of them."""
     roles = [r for r in ROLES if r != "radio" or spec.radio == "radio"]
     ports: set[int] = set()
     while len(ports) < len(HUBS):  # distinct: the OS may hand out a port it just freed again
@@ -108,10 +107,9 @@ def _terminate_as_interrupt():
 
 # Zenoh's runtimes in an agent's process (RON, zenoh-runtime's ZENOH_RUNTIME): one worker
 # thread, on which the receiving, sending, accepting and networking tasks run too ("handover").
-# An agent's traffic is two messages in and two out per tick: one thread carries it, and 100
-# agents sharing 2 cores then wake 100 threads per message round instead of about 500. Measured
-# side by side (README, Benchmarks): lockstep N = 100 15-25% more ticks per second. The hubs
-# keep Zenoh's default runtimes: each carries the traffic of every agent.
+# An agent's traffic is two messages in and two out per tick: one thread carries it, and N
+# agents sharing a few cores then wake N threads per message round instead of about 5 N. The
+# hubs keep Zenoh's default runtimes: each carries the traffic of every agent.
 AGENT_ZENOH_RUNTIME = (
     "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app),"
     " net: (handover: app), acc: (handover: app))"
@@ -120,8 +118,7 @@ AGENT_ZENOH_RUNTIME = (
 
 def child_env(role: str = "") -> dict:
     """Every process of the run gets one malloc arena: the Zenoh and Python threads of a process
-    would otherwise each fill an arena of their own (measured on a 50-agent run: 1175 against
-    1295 MB PSS in all, the same ticks per second). And no OpenBLAS worker thread: numpy's
+    would otherwise each fill an arena of their own. And no OpenBLAS worker thread: numpy's
     import starts one per spare core, idle in a run whose arrays are small, one more thread per
     process for the scheduler (and one that rt_priority, set after the import, would miss).
     The agents' processes get one Zenoh runtime thread (AGENT_ZENOH_RUNTIME). A variable the

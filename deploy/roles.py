@@ -58,8 +58,8 @@ def stop_event() -> threading.Event:
 # How a peer of a run connects. It retries an endpoint that does not listen yet every 50-200 ms
 # (Zenoh's default starts at a second): the launcher starts every process at once, and the
 # hubs are up within one. And its session opens at once: Zenoh's scouting delay (500 ms) would
-# otherwise hold the open of one peer in six that links to three hubs (measured: 5 of 30 opens
-# took 0.50 s, the rest 3 ms; a restarted agent then missed 85 more rounds than its fault's).
+# otherwise hold up the open of some of the peers that link to three hubs, and a restarted
+# agent would miss rounds beyond its fault's.
 PEER = {
     "connect/retry": {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 1.5},
     "scouting/delay": 0,
@@ -68,22 +68,14 @@ PEER = {
 
 # Every process of a run on one machine leaves Zenoh's shared memory off. Zenoh turns it on by
 # default, and a message of more than 3 kB (a bundle) then goes through a 16 MiB pool of the
-# sender's. Measured in session 21 (docs/runtime_performance.md), against it on:
-# - realtime 100 @ 20 Hz missed 0, 0 and 6 commands of 30 000 where it missed 237-798, and
-#   the floor swarm's lost messages came with it (3 of 10 runs against none);
-# - each agent's first bundle cost it 4 ms of CPU (mapping the pool): the first lockstep
-#   round of 100 agents took 370-430 ms, 120-320 ms without (the rounds after it, 23);
-# - PSS at N = 100 fell from 1.2-1.5 GB to 1.0-1.2; lockstep, the medians of 7 runs each:
-#   N = 20 291 against 255 ticks/s, N = 100 41.8 against 39.2;
-# - but realtime 20 @ 20 Hz and 20 @ 50 Hz commanded 7% and 13% later at p99.
+# sender's: each agent maps that pool at its first bundle, and large realtime swarms lost
+# commands with it (docs/runtime_performance.md gives the figures, side by side).
 #
 # And each link keeps RX_BATCHES receive buffers of a batch (64 kB) for reuse. Zenoh's default
 # keeps one: while a sample still holds the last batch read (an agent's callback thread has not
 # taken it yet), the next read allocates a new 64 kB buffer and zeroes it, for a pose of 72
-# bytes as for a bundle. That was 2.3% of a 100-robot swarm's CPU (`perf record -a`, memset
-# in Zenoh's read loop), 1.1% with four; lockstep N = 100 ran 28.2, 29.4 and 30.1 ticks/s
-# against 28.0, 27.1 and 28.6 in turns (a slow hour, session 22). The price: Zenoh makes the
-# buffers zeroed when the link opens, and lockstep PSS at N = 100 rose by 80-100 MB (to 1.0 GB).
+# bytes as for a bundle. The price: the buffers are made when the link opens, some memory per
+# link.
 RX_BATCHES = 4
 LOCAL = {
     "transport/shared_memory/enabled": False,

@@ -143,7 +143,7 @@ class Radio:
         """(near, heard): who is within R of whom at truth(t), and who hears whom of those
         (partitions cut, losses drawn), robots i by j."""
         # ‖r_i − r_j‖ < R as the in-process GNN judges it (dist2 < R², one coordinate at a
-        # time): 60 µs at N = 100 where np.linalg.norm over the last axis took 520.
+        # time), so both see the same neighbours to the last bit.
         near = squared_distances(truth.pos[None])[0] < self.radius_m * self.radius_m
         np.fill_diagonal(near, False)
         heard = near.copy()

@@ -327,8 +327,7 @@ def _comparable(config: dict) -> dict:
 def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool = True) -> Path:
     """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    # The network is tiny: a second thread only adds overhead (measured 2.3 vs 9.6 ms per Adam
-    # step of 500 samples on this 2-core machine).
+    # The network is tiny: a second thread only adds synchronization to each Adam step.
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg)
