@@ -25,6 +25,13 @@ if TYPE_CHECKING:  # the policy module imports torch; processes without a policy
     from agent.policy import Policy
 
 
+def braking(vel: np.ndarray, dt_s: float, a_max: float) -> np.ndarray:
+    """The acceleration [m/s²] that stops a point mass moving at vel [m/s] within one period
+    dt_s [s], or as far as a_max allows (element-wise): what a robot's firmware watchdog does
+    when its commands stop, and what an agent commands when its pose goes stale. Any shape."""
+    return np.clip(-vel / dt_s, -a_max, a_max)
+
+
 @dataclass(frozen=True)
 class Peer:
     """What one peer's tx message says: its group, state at tick t and blocks from t − 1."""

@@ -17,6 +17,7 @@ import numpy as np
 import zenoh
 
 from agent import messages as msg
+from agent.core import braking
 from agent.estimation import VelocityEstimator
 from agent.inbox import LiveRobots, TickInbox, peek_tick
 from agent.keys import Keys
@@ -237,7 +238,7 @@ class LockstepAgent:
         the last velocity measured, it was pushed on past it, faster and faster (realtime, a
         60-tick mocap dropout: from 1.5 m/s down to 0.5, then up to 2.7 m/s)."""
         s = self.settings
-        accel = np.clip(-self.vel_est / s.dt_s, -s.a_max, s.a_max)
+        accel = braking(self.vel_est, s.dt_s, s.a_max)
         self.vel_est = self.vel_est + accel * s.dt_s
         return accel
 

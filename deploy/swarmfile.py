@@ -4,7 +4,7 @@ directory holds the swarm file of its own run (`swarm.toml`, written by `dump_sp
 launched from flags can be run again, or changed and shared, as a file.
 
     schema = 1
-    [swarm]   name, robots, groups, dim, task, seed, inits, trial
+    [swarm]   name, robots, groups, dim, task, seed, inits, trial, dynamics
     [params]  d_same_m, d_diff_m, radius_m
     [policy]  file                      (default: the shipped policy of the dimension)
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
@@ -46,6 +46,7 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "seed": (int,),
         "inits": (str,),
         "trial": (int,),
+        "dynamics": (str,),
     },
     "params": {"d_same_m": _NUMBER, "d_diff_m": _NUMBER, "radius_m": _NUMBER},
     "policy": {"file": (str,)},
@@ -145,6 +146,7 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         d_same_m=float(params.get("d_same_m", d_same)),
         d_diff_m=float(params.get("d_diff_m", d_diff)),
         radius_m=float(params.get("radius_m", 12.0)),
+        dynamics=swarm.get("dynamics", "point_mass"),
     )
     policy_file = _relative(doc.get("policy", {}).get("file"), base)
     policy_file = policy_file or str(policy_mod.shipped_path(dim))
@@ -199,6 +201,7 @@ def dump_spec(spec, note: str = "") -> str:
             "seed": spec.seed,
             **({"inits": spec.inits} if spec.inits else {}),
             "trial": spec.trial,
+            "dynamics": sc.dynamics,
         },
         "params": {"d_same_m": sc.d_same_m, "d_diff_m": sc.d_diff_m, "radius_m": sc.radius_m},
         "policy": {"file": spec.policy},

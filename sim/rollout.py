@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from sim.dynamics import point_mass
+from sim.dynamics import model
 from sim.metrics import METRIC_NAMES, evaluate
 from sim.scenario import Scenario
 
@@ -61,23 +61,25 @@ def rollout(
         raise ValueError(f"n_steps must be at least 1, got {n_steps}")
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
-    params = point_mass.Params(a_max=scenario.a_max)
-    state = point_mass.State(pos=pos0.copy(), vel=np.zeros_like(pos0) if vel0 is None else vel0)
+    dynamics = model(scenario.dynamics)
+    params = dynamics.params(scenario)
+    state = dynamics.initial(pos0, vel0)
     samples: dict[str, list[np.ndarray]] = {k: [] for k in (*METRIC_NAMES, "success")}
     steps, frames = [], []
 
     def record(t: int) -> None:
-        m = evaluate(state.pos, scenario)
+        pos, _ = dynamics.observe(state)
+        m = evaluate(pos, scenario)
         for k, v in m.items():
             samples[k].append(v)
         steps.append(t)
-        frames.append(state.pos[0].copy())
+        frames.append(pos[0].copy())
 
     record(0)
     with tqdm(total=n_steps, desc=desc, unit="step", disable=not progress, leave=False) as bar:
         for t in range(1, n_steps + 1):
-            u = controller(state.pos, state.vel)
-            state = point_mass.step(state, u, params, scenario.dt_s)
+            u = controller(*dynamics.observe(state))
+            state = dynamics.step(state, u, params, scenario.dt_s)
             if t % every == 0 or t == n_steps:
                 record(t)
                 if progress:
@@ -88,7 +90,7 @@ def rollout(
         steps=np.array(steps),
         metrics={k: np.stack(v) for k, v in samples.items()},
         frames=np.stack(frames),
-        final_pos=state.pos,
-        final_vel=state.vel,
+        final_pos=dynamics.observe(state)[0],
+        final_vel=dynamics.observe(state)[1],
         horizon=n_steps,
     )

@@ -46,9 +46,13 @@ class Scenario:
     a_max: float = 1.0
     dt_s: float = 0.05
     goal: tuple[float, ...] | None = None  # goal position r_g [m], or None for no goal term
+    dynamics: str = "point_mass"  # the robots' model, a name of sim.dynamics.MODELS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", _parse_task(self.task))
+        from sim.dynamics import model
+
+        model(self.dynamics)  # a name of the registry, or an error naming the choices
         _check(self.dim in (2, 3), "dim", self.dim, "must be 2 or 3")
         _check(self.n_groups >= 1, "groups", self.n_groups, "must be at least 1")
         _check(

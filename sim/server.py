@@ -20,7 +20,7 @@ from agent.errors import ConfigError
 from agent.inbox import LatestBySender, LiveRobots, TickInbox
 from agent.keys import Keys
 from agent.transport import round_qos
-from sim.dynamics import point_mass
+from sim.dynamics import model
 from sim.faults import LivePlan
 from sim.progress import ProgressWriter
 from sim.spec import RunSpec
@@ -94,13 +94,24 @@ class SimServer:
         self.missed_by_robot = [0] * spec.scenario.n_robots
         self.last_cmd_tick = {r: -1 for r in range(spec.scenario.n_robots)}
         self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
+        self.dynamics = model(sc.dynamics)
+        self.params = self.dynamics.params(sc)
+
+    def _start(self):
+        """The robots' state at the run's initial positions, at rest."""
+        return self.dynamics.initial(self.spec.initial_positions()[None])
+
+    def _step(self, state, got: dict[int, bytes], tick: int | None):
+        """One period: each robot's command in `got` (of `tick`, unless None), the robots
+        without one braking (their firmware watchdog). Returns the new state."""
+        u = self.dynamics.brake(state, self.params, self.spec.scenario.dt_s)[0]
+        self._apply_commands(got, u, tick=tick)
+        return self.dynamics.step(state, u[None], self.params, self.spec.scenario.dt_s)
 
     def run(self) -> dict:
-        sc, spec = self.spec.scenario, self.spec
-        pos = spec.initial_positions()
-        state = point_mass.State(pos[None].copy(), np.zeros((1, *pos.shape)))
-        params = point_mass.Params(sc.a_max)
-        traj = [state.pos[0].copy()]
+        spec = self.spec
+        state = self._start()
+        traj = [self.dynamics.observe(state)[0][0].copy()]
         first_round_at = time.monotonic()
         rounds_at_deadline = 0  # rounds that waited out their deadline for a missing command
         for t in range(spec.ticks):
@@ -120,19 +131,18 @@ class SimServer:
             got = self.cmds.wait_all(
                 t, lambda tick: self.live.due(self.ids, tick), spec.wait_s, self.stop
             )
-            u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)  # brake unless commanded
-            self._apply_commands(got, u, tick=t)
+            state = self._step(state, got, tick=t)
             self._count_misses(t, got.keys())
             self._say_faults_once_linked(got.keys())
-            state = point_mass.step(state, u[None], params, sc.dt_s)
-            traj.append(state.pos[0].copy())
+            pos = self.dynamics.observe(state)[0][0]
+            traj.append(pos.copy())
             self.round_s.append(time.monotonic() - started)
             rounds_at_deadline += self.round_s[-1] >= spec.wait_s
-            self.progress.maybe(t, spec.ticks, state.pos[0], self._alive, len(got), self.misses)
+            self.progress.maybe(t, spec.ticks, pos, self._alive, len(got), self.misses)
         rounds = np.array(self.round_s) if self.round_s else np.zeros(1)
         return {
             "trajectory": np.stack(traj),  # (T + 1, N, D)
-            "final_vel": state.vel[0],
+            "final_vel": self.dynamics.observe(state)[1][0],
             **self._stats(),
             "ticks": len(self.round_s),
             "rounds_at_deadline": rounds_at_deadline,
@@ -158,9 +168,10 @@ class SimServer:
         """How many robots have not been seen to die."""
         return len(self.live.expected(self.ids))
 
-    def _publish_truth(self, t: int, stamp_s: float, state: point_mass.State) -> None:
+    def _publish_truth(self, t: int, stamp_s: float, state) -> None:
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
-        truth = msg.Truth(header, state.pos[0], state.vel[0])
+        pos, vel = self.dynamics.observe(state)
+        truth = msg.Truth(header, pos[0], vel[0])
         self.pub.put(msg.seal(msg.encode(truth), self.signer))
 
     def _count_misses(self, t: int, commanded) -> None:
@@ -250,13 +261,10 @@ class SimServer:
         """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
         (one older than 3 periods counts as missing: the robot brakes), publish truth. `ticks`
         steps, and truth_ticks poses published (the last one after the last step)."""
-        sc, spec = self.spec.scenario, self.spec
+        spec = self.spec
         period = 1.0 / spec.rate_hz
-        state = point_mass.State(
-            spec.initial_positions()[None].copy(), np.zeros((1, sc.n_robots, sc.dim))
-        )
-        params = point_mass.Params(sc.a_max)
-        traj, late = [state.pos[0].copy()], []
+        state = self._start()
+        traj, late = [self.dynamics.observe(state)[0][0].copy()], []
         start = first_round_at = time.monotonic()
         for t in range(spec.truth_ticks):
             stall = self.plan.stall_s(t)
@@ -268,22 +276,21 @@ class SimServer:
             late.append(time.monotonic() - scheduled)
             self.tick = t
             if t > 0:  # the step from pose t − 1, which the commands answer, to pose t
-                u = np.clip(-state.vel[0] / sc.dt_s, -sc.a_max, sc.a_max)
                 fresh = self.latest.fresh(3 * period)
-                self._apply_commands(fresh, u)
+                state = self._step(state, fresh, tick=None)
                 self._count_misses(t - 1, fresh.keys())  # by the pose's tick, as in lockstep
                 self._say_faults_once_linked(fresh.keys())
-                state = point_mass.step(state, u[None], params, sc.dt_s)
-                traj.append(state.pos[0].copy())
+                traj.append(self.dynamics.observe(state)[0][0].copy())
             self._publish_truth(t, time.monotonic(), state)
             if t > 0:
-                steps = t - 1, spec.ticks, state.pos[0], self._alive, len(fresh), self.misses
+                pos = self.dynamics.observe(state)[0][0]
+                steps = t - 1, spec.ticks, pos, self._alive, len(fresh), self.misses
                 self.progress.maybe(*steps)
         late_ms = np.array(late or [0.0]) * 1e3
         wall = max(time.monotonic() - start, 1e-9)  # the steps' periods
         return {
             "trajectory": np.stack(traj),
-            "final_vel": state.vel[0],
+            "final_vel": self.dynamics.observe(state)[1][0],
             **self._stats(),
             "ticks": len(traj) - 1,
             "first_round_at": first_round_at,

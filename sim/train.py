@@ -23,7 +23,7 @@ from agent import policy as policy_mod
 from agent.features import DEFAULT_EXCHANGES, FEATURE_VERSION
 from agent.features import n_features as feature_count
 from sim import controllers
-from sim.dynamics import point_mass
+from sim.dynamics import model
 from sim.gnn import BatchObserver, GNNController
 from sim.rollout import rollout
 from sim.scenario import Scenario, draw_initial_positions
@@ -261,7 +261,9 @@ def collect(
     n_in = policy_mod.n_inputs(cfg.dim, cfg.exchanges, cfg.group_relay)
     zs = np.empty((cfg.episode_steps, b, sc.n_robots, n_in), dtype=np.float32)
     us = np.empty((cfg.episode_steps, b, sc.n_robots, cfg.dim), dtype=np.float32)
-    params = point_mass.Params(sc.a_max)
+    dynamics = model(sc.dynamics)
+    params = dynamics.params(sc)
+    state = dynamics.initial(pos, vel)
     pull = controllers.goal_pull
     for t in range(cfg.episode_steps):
         u_star = controllers.potential_control(pos, vel, sc, None)
@@ -273,8 +275,8 @@ def collect(
         u = u_star
         if learner is not None and not expert_driven.all():
             u = np.where(expert_driven[:, None, None], u_star, learner.act(z))
-        state = point_mass.step(point_mass.State(pos, vel), u, params, sc.dt_s)
-        pos, vel = state.pos, state.vel
+        state = dynamics.step(state, u, params, sc.dt_s)
+        pos, vel = dynamics.observe(state)
     zs, us = zs.reshape(-1, n_in), us.reshape(-1, cfg.dim)
     if len(zs) > cfg.max_samples_per_round:
         keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)

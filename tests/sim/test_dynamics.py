@@ -29,3 +29,32 @@ def test_registry_matches_modules_on_disk():
     folder = Path(point_mass.__file__).parent
     on_disk = {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
     assert set(MODELS) == on_disk
+
+
+def test_every_model_keeps_the_registry_s_contract():
+    """What every simulation path calls of a model: params, initial, observe, step, brake."""
+    from sim.scenario import Scenario
+
+    sc = Scenario(4, 2)
+    for name, dyn in MODELS.items():
+        pos = np.random.default_rng(0).normal(size=(2, 4, 2))
+        state = dyn.initial(pos)
+        seen, vel = dyn.observe(state)
+        np.testing.assert_array_equal(seen, pos)
+        assert not vel.any(), f"{name}: not at rest"
+        params = dyn.params(sc)
+        moving = dyn.step(state, np.full((2, 4, 2), 0.5), params, sc.dt_s)
+        assert dyn.observe(moving)[1].any(), f"{name}: an acceleration moved nothing"
+        stopped = dyn.step(moving, dyn.brake(moving, params, sc.dt_s), params, sc.dt_s)
+        assert np.abs(dyn.observe(stopped)[1]).max() < 1e-12, f"{name}: braking did not stop it"
+
+
+def test_a_scenario_names_a_model_of_the_registry():
+    import pytest
+
+    from agent.errors import ConfigError
+    from sim.scenario import Scenario
+
+    assert Scenario(4, 2).dynamics == "point_mass"
+    with pytest.raises(ConfigError, match="dynamics: 'hovercraft' is not a model"):
+        Scenario(4, 2, dynamics="hovercraft")
