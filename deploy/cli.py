@@ -17,9 +17,11 @@ import time
 from pathlib import Path
 
 from agent.errors import ConfigError
+from agent.estimation import ESTIMATORS
+from sim.choices import CLOCKS, CONTROLLERS, DIMS, NETWORKS, PRECISIONS, RADIO_MODES, ZENOH_MODES
 from sim.faults.base import FaultKind
+from sim.scenario import Task
 
-PRECISIONS = ("float64", "float32")  # sim.gnn.PRECISIONS (without importing the policy stack)
 PRECISION_HELP = (
     "arithmetic of the batched GNN: float64 (the reference the runtime reproduces) or float32"
     " (about twice as fast)"
@@ -48,11 +50,11 @@ def _positive_int(text: str) -> int:
 def _add_scenario_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--task",
-        choices=["segregation", "aggregation"],
+        choices=[t.value for t in Task],
         default="segregation",
         help="sort into one cluster per type, or mix the types evenly (default: segregation)",
     )
-    p.add_argument("--dim", type=int, choices=[2, 3], default=2, help="2D or 3D (default: 2)")
+    p.add_argument("--dim", type=int, choices=DIMS, default=2, help="2D or 3D (default: 2)")
     p.add_argument("--robots", type=_positive_int, help="N (default: from --inits, else 20)")
     p.add_argument(
         "--groups", type=_positive_int, default=5, help="W, number of robot types (default: 5)"
@@ -81,7 +83,7 @@ def _add_launch_flags(la: argparse.ArgumentParser) -> None:
     )
     la.add_argument(
         "--clock",
-        choices=["lockstep", "realtime"],
+        choices=CLOCKS,
         default="lockstep",
         help="lockstep: each tick waits for every robot's command (reproducible); realtime:"
         " every process on the wall clock at --rate (default: lockstep)",
@@ -98,14 +100,14 @@ def _add_launch_flags(la: argparse.ArgumentParser) -> None:
     )
     la.add_argument(
         "--radio",
-        choices=["radio", "direct"],
+        choices=RADIO_MODES,
         default="radio",
         help="radio: a radio process delivers each tx within R; direct: each agent hears every"
         " tx and keeps the peers within R, as on a real network (default: radio)",
     )
     la.add_argument(
         "--network",
-        choices=["hubs", "router"],
+        choices=NETWORKS,
         help="how the processes link over loopback Zenoh: hubs (the sim server, coordinator and"
         " radio listen, each agent links to them: one hop a message; the default with the"
         " radio) or router (every process a client of one router: two hops; direct mode);"
@@ -121,7 +123,7 @@ def _add_launch_flags(la: argparse.ArgumentParser) -> None:
     la.add_argument("--radio-loss", type=float, default=0.0, help="radio loss rate in [0, 1)")
     la.add_argument(
         "--estimator",
-        choices=["measured", "kalman"],
+        choices=ESTIMATORS,
         default="measured",
         help="a robot's velocity: as mocap measures it, or from its positions by a Kalman"
         " filter (default: measured)",
@@ -143,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("sim", help="batched in-process simulation with metrics and plots")
-    p.add_argument("--controller", choices=["centralized", "local", "gnn"], default="centralized")
+    p.add_argument("--controller", choices=CONTROLLERS, default="centralized")
     p.add_argument("--policy", type=Path, help="policy file for gnn (default: the shipped one)")
     p.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
     _add_scenario_flags(p)
@@ -158,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
-    t.add_argument("--dim", type=int, choices=[2, 3], help="default: the recipe's (2 without one)")
+    t.add_argument("--dim", type=int, choices=DIMS, help="default: the recipe's (2 without one)")
     t.add_argument("--recipe", help="a recipe of sim.train.RECIPES (default: the shipped one's)")
     t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
     t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
@@ -184,8 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--controllers",
         nargs="+",
-        default=["centralized", "local", "gnn"],
-        choices=["centralized", "local", "gnn"],
+        default=list(CONTROLLERS),
+        choices=CONTROLLERS,
     )
     e.add_argument("--only", help="run only experiments whose name contains this text")
     e.add_argument("--inits", type=Path, help="folder of the paper's init files")
@@ -210,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
     ag.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
     ag.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
-    ag.add_argument("--mode", choices=["client", "peer"], help="Zenoh mode (default: client)")
+    ag.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
 
     fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
     fa.add_argument("kind", choices=[k.value for k in FaultKind])
@@ -237,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
         rp.add_argument("--spec", type=Path, required=True)
         rp.add_argument("--connect", action="append", default=[])
         rp.add_argument("--listen", action="append", default=[])
-        rp.add_argument("--mode", choices=["client", "peer"], default="client")
+        rp.add_argument("--mode", choices=ZENOH_MODES, default="client")
         if role in ("sim-server", "radio", "agents"):
             rp.add_argument("--out", type=Path, required=True)
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.errors import ConfigError
+from sim.choices import CLOCKS
 
 SWARM_SCHEMA = 1
 LOCKSTEP_DT_S = 0.05  # the lockstep control period; realtime's is 1 / rate_hz
@@ -69,7 +70,6 @@ FIELDS: dict[str, dict[str, tuple]] = {
     "security": {"key_file": (str,)},
     "network": {"mode": (str,)},
 }
-CLOCK_MODES = ("lockstep", "realtime")
 
 
 def _check(doc: dict, where: str) -> None:
@@ -116,8 +116,8 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
     _check(doc, where)
     swarm, params = doc.get("swarm", {}), doc.get("params", {})
     clock, radio, mocap = doc.get("clock", {}), doc.get("radio", {}), doc.get("mocap", {})
-    if clock.get("mode", "lockstep") not in CLOCK_MODES:
-        raise ConfigError(f"{where}: clock.mode = {clock['mode']!r} (choose from {CLOCK_MODES})")
+    if clock.get("mode", "lockstep") not in CLOCKS:
+        raise ConfigError(f"{where}: clock.mode = {clock['mode']!r} (choose from {CLOCKS})")
     try:
         task = Task(swarm.get("task", "segregation"))
     except ValueError:

@@ -19,12 +19,13 @@ from tqdm import tqdm
 
 from agent import policy as policy_mod
 from sim import controllers, paper
+from sim.choices import CONTROLLERS
 from sim.gnn import GNNController
 from sim.report import plot_metrics, summarize
 from sim.rollout import Rollout, rollout
 from sim.scenario import Scenario, Task, draw_initial_positions, load_initial_positions
 
-CONTROLLER_NAMES = ("centralized", "local", "gnn")
+CONTROLLER_NAMES = CONTROLLERS
 
 # The paper's numbers to print beside ours (SPEC j).
 PAPER_AGGREGATION = {"2D (100,5)": (4.29, 4.13), "3D (30,5)": (5.81, 5.11)}

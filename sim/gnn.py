@@ -8,9 +8,8 @@ import numpy as np
 
 from agent.features import BatchFeatures, n_features, n_group_inputs
 from agent.policy import Policy
+from sim.choices import PRECISIONS
 from sim.scenario import Scenario
-
-PRECISIONS = ("float64", "float32")
 
 
 class BatchObserver:

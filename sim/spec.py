@@ -12,17 +12,11 @@ import numpy as np
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
 from agent.keys import Keys
+from sim.choices import CLOCKS, NETWORKS, RADIO_MODES
 from sim.faults import Plan, mocap_noise, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
 SPEC_SCHEMA = 1
-RADIO_MODES = ("radio", "direct")
-CLOCKS = ("lockstep", "realtime")
-# How the launcher links the processes of a run over loopback Zenoh (deploy/launch.py):
-# "hubs": the sim server, coordinator and radio listen, each agent links to those three and
-# nothing else, and every message takes one hop; "router": every process a client of one
-# router, two hops. Direct mode needs the router: its agents hear each other.
-NETWORKS = ("hubs", "router")
 # One agent process per robot: at most this many on one host (each takes ~15 MB of memory).
 MAX_AGENTS = 1000
 # A lockstep round's deadline [s]: below the lower bound no command makes it over loopback

@@ -99,13 +99,6 @@ def test_sim_runs_the_gnn_in_float32_and_says_so(tmp_path, policy_2d):
     assert json.loads((out / "result.json").read_text())["config"]["precision"] == "float32"
 
 
-def test_the_cli_knows_the_precisions_of_the_simulator():
-    from deploy import cli
-    from sim import gnn
-
-    assert cli.PRECISIONS == gnn.PRECISIONS
-
-
 def test_policy_of_the_wrong_dimension_is_refused_in_one_line(policy_2d, capsys):
     argv = ["sim", "--controller", "gnn", "--policy", str(policy_2d), "--dim", "3", "--quiet"]
     assert main(argv) == 2

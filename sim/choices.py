@@ -1,0 +1,14 @@
+"""The values a user chooses from, each list defined here once: the run spec, the swarm file,
+the CLI and the simulator all take theirs from this module (it imports nothing, so the CLI can
+offer the choices without loading torch)."""
+
+CLOCKS = ("lockstep", "realtime")  # one message round per tick (reproducible), or wall clock
+RADIO_MODES = ("radio", "direct")  # a radio process enforces R, or agents keep peers within R
+# How the launcher links a run's processes over loopback Zenoh: "hubs" (the sim server,
+# coordinator and radio listen, each agent links to those three: one hop a message) or "router"
+# (every process a client of one router: two hops). Direct mode needs the router.
+NETWORKS = ("hubs", "router")
+CONTROLLERS = ("centralized", "local", "gnn")  # the expert, the paper's local law, the policy
+PRECISIONS = ("float64", "float32")  # arithmetic of the batched GNN
+DIMS = (2, 3)
+ZENOH_MODES = ("client", "peer")  # a standalone agent's Zenoh session
