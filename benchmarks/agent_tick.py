@@ -4,7 +4,7 @@ dispatch against without (agent.kernel.compiled).
 
     python -m benchmarks.agent_tick [--peers 17 90] [--ticks 400] [--out FILE]
 
-The agent runs on an OfflineSession (agent.offline): its callbacks are called as Zenoh's thread
+The agent runs on an OfflineSession (tests.offline): its callbacks are called as Zenoh's thread
 calls them, with a pose and then a bundle of `peers` in-range robots' tx each tick, and what it
 publishes is kept; no transport is in the figures. Each callback is timed by its thread's CPU
 clock. Hot: the ticks back to back. Cold: before each callback a 64 MiB buffer is written over
@@ -33,8 +33,8 @@ from agent.core import AgentCore, Peer
 from agent.keys import Keys
 from agent.lockstep import LockstepAgent
 from agent.loop import LoopSettings
-from agent.offline import OfflineSession
 from benchmarks.timing import write_result
+from tests.offline import OfflineSession
 
 EVICT_BYTES = 64 << 20  # twice this machine's L3 cache
 N_GROUPS = 4

@@ -14,8 +14,8 @@ from agent.keys import Keys
 from agent.lane import LockstepLane
 from agent.lockstep import LockstepAgent
 from agent.loop import LoopSettings
-from agent.offline import OfflineSession
 from agent.realtime import RealtimeAgent
+from tests.offline import OfflineSession
 
 
 class _General(LockstepAgent):
