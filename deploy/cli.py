@@ -19,7 +19,7 @@ from pathlib import Path
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
 from sim.choices import CLOCKS, CONTROLLERS, DIMS, NETWORKS, PRECISIONS, RADIO_MODES, ZENOH_MODES
-from sim.faults.base import FaultKind
+from sim.faults import RULES, FaultKind
 from sim.scenario import Task
 
 PRECISION_HELP = (
@@ -222,10 +222,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         help="default: to the end of the run (restart: down for this many ticks, default 1)",
     )
-    fa.add_argument("--rate", type=float, help="radio_loss: loss rate in [0, 1)")
-    fa.add_argument("--ticks", type=int, help="radio_delay: delay [ticks]")
-    fa.add_argument("--noise-m", type=float, help="mocap_noise: one sigma [m]")
-    fa.add_argument("--stall-s", type=float, help="clock_stall: how long [s]")
+    for kind, rule in RULES.items():  # each kind's parameter, as its module declares it
+        if rule.param is not None:
+            param = rule.param
+            fa.add_argument(
+                "--" + param.name.replace("_", "-"),
+                type=int if param.integer else float,
+                help=f"{kind.value}: {param.help}, {param.what}",
+            )
     fa.add_argument("--swarm", default="default", help="the swarm's name")
     fa.add_argument("--connect", required=True, help="a Zenoh endpoint of the swarm's network")
     fa.add_argument("--key-file", type=Path, help="the swarm key file, if the swarm has one")
@@ -559,11 +563,9 @@ def run_fault(args: argparse.Namespace) -> int:
     request: dict = {"kind": args.kind, "robots": args.robots}
     if args.for_ticks:
         request["for_ticks"] = args.for_ticks
-    for flag, name in (("rate", "rate"), ("ticks", "ticks"), ("noise_m", "noise_m")):
-        if getattr(args, flag) is not None:
-            request[name] = getattr(args, flag)
-    if args.stall_s is not None:
-        request["stall_s"] = args.stall_s
+    for rule in RULES.values():
+        if rule.param is not None and getattr(args, rule.param.name) is not None:
+            request[rule.param.name] = getattr(args, rule.param.name)
     signer = messages.Signer.from_environment(str(args.key_file) if args.key_file else None)
     payload = messages.seal(json.dumps(request).encode(), signer)
     keys = Keys(args.swarm)

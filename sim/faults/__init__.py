@@ -22,6 +22,7 @@ of a radio loss or mocap fault mean all robots.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -37,8 +38,10 @@ from sim.faults import (
     radio_partition,
     restart,
 )
-from sim.faults.base import Fault, FaultKind, Rule
+from sim.faults.base import Fault, Rule
 
+# The taxonomy: one module per kind (its rule, its effect). A new kind is a module and an entry
+# here; the enum, the swarm file's checks, `zenswarm fault`'s flags and the docs' table follow.
 MODULES = (
     kill,
     restart,
@@ -50,10 +53,30 @@ MODULES = (
     mocap_noise,
     clock_stall,
 )
-RULES: dict[FaultKind, Rule] = {m.RULE.kind: m.RULE for m in MODULES}
-assert set(RULES) == set(FaultKind), "every fault kind has its module"
+FaultKind = StrEnum("FaultKind", [(m.RULE.kind.upper(), m.RULE.kind) for m in MODULES])
+RULES: dict[FaultKind, Rule] = {FaultKind(m.RULE.kind): m.RULE for m in MODULES}
 
-__all__ = ["RULES", "ConfigError", "Fault", "FaultKind", "LivePlan", "Plan", "parse", "record"]
+__all__ = [
+    "RULES",
+    "ConfigError",
+    "Fault",
+    "FaultKind",
+    "LivePlan",
+    "Plan",
+    "parse",
+    "record",
+    "table",
+]
+
+
+def table() -> str:
+    """The fault kinds as docs/swarm_file.md shows them (a test keeps the two the same)."""
+    rows = ["| kind | its parameter | needs `robots` | what happens |", "|---|---|---|---|"]
+    for kind, rule in RULES.items():
+        param = f"`{rule.param.name}`, {rule.param.what}" if rule.param else "—"
+        needs = "yes" if rule.needs_robots else "no"
+        rows.append(f"| `{kind.value}` | {param} | {needs} | {rule.summary} |")
+    return "\n".join(rows)
 
 
 def record(fault: Fault) -> dict:

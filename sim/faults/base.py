@@ -1,40 +1,29 @@
-"""What every fault kind shares: the taxonomy, one validated fault, and the rule a kind's module
-declares (its parameter, whether it needs robots, whether it is an event, who applies it)."""
+"""What every fault kind shares: one validated fault, and the rule a kind's module declares (its
+parameter and its validation, whether it needs robots, whether it is an event, which process
+applies it, what it does). The kinds themselves are the modules of sim.faults."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
-
-
-class FaultKind(StrEnum):
-    KILL = "kill"
-    RESTART = "restart"
-    FREEZE = "freeze"
-    RADIO_LOSS = "radio_loss"
-    RADIO_DELAY = "radio_delay"
-    RADIO_PARTITION = "radio_partition"
-    MOCAP_DROPOUT = "mocap_dropout"
-    MOCAP_NOISE = "mocap_noise"
-    CLOCK_STALL = "clock_stall"
 
 
 @dataclass(frozen=True)
 class Param:
     """The one parameter a kind takes beyond its window and robots."""
 
-    name: str
+    name: str  # its key in a swarm file's [[faults]] table; `zenswarm fault --<name>`
     check: Callable[[float], bool]
-    what: str  # for the error line: "must be <what>"
+    what: str  # its range, for the error line ("must be <what>") and the docs
     integer: bool = False  # a count (ticks): recorded as an int
+    help: str = ""  # what it is, for `zenswarm fault --help`
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: FaultKind
+    kind: str  # its name in a swarm file and on the command line: its module's name
     applied_by: str  # the process that makes it happen
     needs_robots: bool = False
     param: Param | None = None
@@ -43,11 +32,12 @@ class Rule:
     # a tick: the lockstep rounds do not wait for them then (Plan.silenced).
     silences: Callable[[Fault, int], bool] | None = None
     takes_down: bool = False  # it ends the robot's agent process (its liveliness token goes)
+    summary: str = ""  # what happens, one sentence: docs/swarm_file.md's table (a test checks)
 
 
 @dataclass(frozen=True)
 class Fault:
-    kind: FaultKind
+    kind: str  # a sim.faults.FaultKind
     at_tick: int
     until_tick: int | None = None
     robots: tuple[int, ...] = ()

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Param, Rule
+from sim.faults.base import Fault, Param, Rule
 
 RULE = Rule(
-    FaultKind.CLOCK_STALL,
+    "clock_stall",
     applied_by="sim-server",
-    param=Param("stall_s", lambda v: 0.0 < v <= 60.0, "in (0, 60] s"),
+    param=Param("stall_s", lambda v: 0.0 < v <= 60.0, "in (0, 60] s", help="how long [s]"),
     event=True,
+    summary="the sim server pauses this long before tick `at_tick` (an event), as a loaded"
+    " simulator or a paused mocap feed does",
 )
 
 

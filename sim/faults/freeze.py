@@ -10,13 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Rule, hitting
+from sim.faults.base import Fault, Rule, hitting
 
 RULE = Rule(
-    FaultKind.FREEZE,
+    "freeze",
     applied_by="agent",
     needs_robots=True,
     silences=lambda f, tick: f.active(tick),
+    summary="the agents stay alive but send nothing in the window",
 )
 
 

@@ -10,15 +10,17 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Rule
+from sim.faults.base import Fault, Rule
 
 RULE = Rule(
-    FaultKind.KILL,
+    "kill",
     applied_by="agent",
     needs_robots=True,
     event=True,
     silences=lambda f, tick: f.at_tick <= tick,  # for good
     takes_down=True,
+    summary="the agents' processes exit at `at_tick` (an event: no `until_tick`); the sim server"
+    " brakes their robots",
 )
 EXIT_CODE = 9  # what a killed agent's process exits with
 

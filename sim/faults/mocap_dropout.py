@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Rule, hitting
+from sim.faults.base import Fault, Rule, hitting
 
 # Without its pose an agent sends nothing for the tick.
 RULE = Rule(
-    FaultKind.MOCAP_DROPOUT, applied_by="coordinator", silences=lambda f, tick: f.active(tick)
+    "mocap_dropout",
+    applied_by="coordinator",
+    silences=lambda f, tick: f.active(tick),
+    summary="the coordinator publishes no pose of these robots: their watchdog brakes them to a"
+    " standstill",
 )
 
 

@@ -10,15 +10,21 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from sim.faults.base import Fault, FaultKind, Param, Rule, hitting
+from sim.faults.base import Fault, Param, Rule, hitting
 
 # The most noise a pose may get [m, 1 sigma], planned, live or as the run's base noise
 # (RunSpec.mocap_noise_m): beyond it the positions say nothing of where the robots are.
 MAX_NOISE_M = 10.0
 RULE = Rule(
-    FaultKind.MOCAP_NOISE,
+    "mocap_noise",
     applied_by="coordinator",
-    param=Param("noise_m", lambda v: 0.0 <= v <= MAX_NOISE_M, f"in [0, {MAX_NOISE_M:g}] m"),
+    param=Param(
+        "noise_m",
+        lambda v: 0.0 <= v <= MAX_NOISE_M,
+        f"in [0, {MAX_NOISE_M:g}] m",
+        help="one sigma [m]",
+    ),
+    summary="the coordinator adds this much noise (1 σ per axis) to their poses",
 )
 
 

@@ -9,15 +9,21 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Param, Rule
+from sim.faults.base import Fault, Param, Rule
 
 MAX_TICKS = 16  # the radio keeps this many ticks of tx
 RULE = Rule(
-    FaultKind.RADIO_DELAY,
+    "radio_delay",
     applied_by="radio",
     param=Param(
-        "ticks", lambda v: isinstance(v, int) and 0 <= v <= MAX_TICKS, f"0..{MAX_TICKS}", True
+        "ticks",
+        lambda v: isinstance(v, int) and 0 <= v <= MAX_TICKS,
+        f"0..{MAX_TICKS}",
+        integer=True,
+        help="the delay [ticks]",
     ),
+    summary="the radio holds each tx this many ticks more (past `radio.max_peer_age_ticks` the"
+    " agents drop it as too old)",
 )
 
 

@@ -11,12 +11,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from sim.faults.base import Fault, FaultKind, Param, Rule
+from sim.faults.base import Fault, Param, Rule
 
 RULE = Rule(
-    FaultKind.RADIO_LOSS,
+    "radio_loss",
     applied_by="radio",
-    param=Param("rate", lambda v: 0.0 <= v < 1.0, "a rate in [0, 1)"),
+    param=Param(
+        "rate", lambda v: 0.0 <= v < 1.0, "a rate in [0, 1)", help="the loss rate of each delivery"
+    ),
+    summary="the radio loses each delivery with this rate in the window",
 )
 
 

@@ -10,9 +10,14 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from sim.faults.base import Fault, FaultKind, Rule
+from sim.faults.base import Fault, Rule
 
-RULE = Rule(FaultKind.RADIO_PARTITION, applied_by="radio", needs_robots=True)
+RULE = Rule(
+    "radio_partition",
+    applied_by="radio",
+    needs_robots=True,
+    summary="the robots named hear none of the others, nor the others them",
+)
 
 
 def cut_links(faults: Iterable[Fault], tick: int, n: int) -> np.ndarray | None:

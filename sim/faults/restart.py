@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sim.faults.base import Fault, FaultKind, Rule
+from sim.faults.base import Fault, Rule
 
 EXIT_CODE = 75  # a process that ended for a restart; a new one follows
 
@@ -21,11 +21,13 @@ def rejoin_at(f: Fault) -> int:
 
 
 RULE = Rule(
-    FaultKind.RESTART,
+    "restart",
     applied_by="agent",
     needs_robots=True,
     silences=lambda f, tick: f.at_tick <= tick < rejoin_at(f),
     takes_down=True,
+    summary="the agents' processes exit at `at_tick`; new ones rejoin at `until_tick` (default the"
+    " next tick) with their blocks rebuilt from empty, as a rebooted onboard computer would",
 )
 
 

@@ -276,14 +276,13 @@ def test_the_swarm_file_reference_names_every_field_and_fault_kind():
     """docs/swarm_file.md documents every key the schema takes and every fault kind with its
     parameter, so the reference cannot fall behind the code."""
     from deploy.swarmfile import FIELDS
-    from sim.faults import RULES
+    from sim.faults import RULES, table
 
     doc = (DEMO.parents[2] / "docs" / "swarm_file.md").read_text()
     rows = {line.split("|")[1].strip() for line in doc.splitlines() if line.startswith("| `")}
     assert {f"`{s}.{k}`" for s, keys in FIELDS.items() for k in keys} <= rows
-    for kind, rule in RULES.items():
-        row = next(line for line in doc.splitlines() if line.startswith(f"| `{kind.value}` |"))
-        assert (rule.param is None) or f"`{rule.param.name}`" in row
+    assert table() in doc  # the fault kinds' table, as their modules declare them
+    assert {f"`{kind.value}`" for kind in RULES} <= rows
 
 
 # Values that passed the swarm-file check and then failed or misbehaved once the processes had

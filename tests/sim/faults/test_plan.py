@@ -19,10 +19,15 @@ EVERY_KIND = [
 ]
 
 
-def test_every_kind_has_its_own_module():
+def test_every_kind_has_its_own_module_and_the_registry_holds_every_module():
+    from pathlib import Path
+
     assert [m.RULE.kind for m in MODULES] == list(FaultKind)
     for module in MODULES:
-        assert module.__name__ == f"sim.faults.{module.RULE.kind.value}"
+        assert module.__name__ == f"sim.faults.{module.RULE.kind}"
+    folder = Path(MODULES[0].__file__).parent
+    on_disk = {p.stem for p in folder.glob("*.py")} - {"__init__", "base"}
+    assert on_disk == {m.RULE.kind for m in MODULES}
     assert {r.applied_by for r in RULES.values()} == {
         "agent",
         "radio",
