@@ -21,6 +21,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 
+from agent.wire import RECORD_WORD, RECORD_WORDS, TX_WORD, TX_WORDS
+
+# The binary records' words (agent.wire's layout tables), as the compiled checks index them.
+# Module constants: numba compiles them into the code.
+_W_SENDER = RECORD_WORD["sender"]  # sender (low half), then size (high half)
+_W_TICK, _W_STAMP, _W_SEQ = RECORD_WORD["tick"], RECORD_WORD["stamp"], RECORD_WORD["seq"]
+_HEAD_WORDS = RECORD_WORDS  # mocap, rx and cmd: then their numbers, or rx's lengths
+_TX_SENDER = TX_WORD["sender"]  # sender (low half), then group (high half)
+_TX_TICK, _TX_STAMP, _TX_SEQ = TX_WORD["tick"], TX_WORD["stamp"], TX_WORD["seq"]
+_TX_SHAPE = TX_WORD["dim"]  # D, K, F, W as four uint16
+_TX_WORDS = TX_WORDS  # then pos, vel, blocks and group blocks
+assert (_W_SENDER, _W_TICK, _W_STAMP, _W_SEQ) == (_TX_SENDER, _TX_TICK, _TX_STAMP, _TX_SEQ)
+
 
 def compiled(dispatcher):
     """The compiled function of one of this module's functions (each has one signature),
@@ -225,21 +238,21 @@ def tx_records_ok(words, floats, base, m, width, first_word, shape_word, tick, o
     sender, group, tick window, seq, finite numbers, no sender twice); on the way, the senders,
     groups and sequence numbers into ints (3, M). The M records of `width` 8-byte words each
     start at word `base` of words and floats, two views of the same bytes: the 48-byte header
-    is six 8-byte words (agent.messages)."""
+    is _TX_WORDS 8-byte words (agent.wire)."""
     for r in range(m):
         at = base + r * width
-        if words[at] != first_word or words[at + 5] != shape_word:
+        if words[at] != first_word or words[at + _TX_SHAPE] != shape_word:
             return False
-        sender = words[at + 1] & 0xFFFFFFFF  # the low half; a negative int32 comes out > 2^31
-        group = words[at + 1] >> 32
-        t, seq = words[at + 2], words[at + 4]
+        sender = words[at + _TX_SENDER] & 0xFFFFFFFF  # low half; a negative int32: > 2^31
+        group = words[at + _TX_SENDER] >> 32
+        t, seq = words[at + _TX_TICK], words[at + _TX_SEQ]
         if sender > 1 << 20 or group < 0 or group > 1023 or seq < 0:
             return False
         if t < 0 or t < oldest or t > tick:
             return False
-        if not np.isfinite(floats[at + 3]):  # the stamp
+        if not np.isfinite(floats[at + _TX_STAMP]):
             return False
-        for c in range(at + 6, at + width):  # pos, vel and blocks
+        for c in range(at + _TX_WORDS, at + width):  # pos, vel and blocks
             if not np.isfinite(floats[c]):
                 return False
         for q in range(r):
@@ -258,26 +271,27 @@ def rx_bundle_ok(
     words, floats, first_word, sender, width, tx_first_word, shape_word, tick, oldest, ints
 ):
     """Whether an rx bundle, read as 8-byte words, is one that agent.messages would take
-    whole: its 40-byte header (first word: magic, schema, flags 0; then `sender`, the count
+    whole: its header (first word: magic, schema, flags 0; then `sender`, the count
     M = ints.shape[1] > 0, a tick and seq in [0, 2^53], a finite stamp), M lengths of `width`
     words each adding up to the bundle's size, and M tx records that pass tx_records_ok
     (whose ints it fills). False sends the caller to the checks that say what is wrong."""
     m = ints.shape[1]
-    if words.shape[0] < 5 or words[0] != first_word:
+    if words.shape[0] < _HEAD_WORDS or words[0] != first_word:
         return False
-    who = words[1] & 0xFFFFFFFF
+    who = words[_W_SENDER] & 0xFFFFFFFF
     if who >= 1 << 31:
         who -= 1 << 32
-    if who != sender or (words[1] >> 32) & 0xFFFFFFFF != m or m == 0:
+    if who != sender or (words[_W_SENDER] >> 32) & 0xFFFFFFFF != m or m == 0:
         return False
     limit = 1 << 53
-    if not (0 <= words[2] <= limit and 0 <= words[4] <= limit and np.isfinite(floats[3])):
+    tick_ok, seq_ok = 0 <= words[_W_TICK] <= limit, 0 <= words[_W_SEQ] <= limit
+    if not (tick_ok and seq_ok and np.isfinite(floats[_W_STAMP])):
         return False
-    base = 5 + (m + m % 2) // 2  # the header's 5 words, then M uint32 lengths padded to 8 bytes
+    base = _HEAD_WORDS + (m + m % 2) // 2  # the header, then M uint32 lengths padded to 8 bytes
     if words.shape[0] != base + m * width:
         return False
     for j in range(m):
-        if (words[5 + j // 2] >> (32 * (j % 2))) & 0xFFFFFFFF != 8 * width:
+        if (words[_HEAD_WORDS + j // 2] >> (32 * (j % 2))) & 0xFFFFFFFF != 8 * width:
             return False
     return tx_records_ok(
         words, floats, base, m, width, tx_first_word, shape_word, tick, oldest, ints
@@ -408,32 +422,32 @@ def pose_tx(pose, first_word, who_dim, tick, services, state, blocks, group_bloc
     from its sender (services[−sender − 1], SeqGuard's) and at most 2^53, finite numbers. If it
     is: its sequence number accepted, position and velocity into state (2D,), and the tx record
     of the tick into tx: stamp, seq, state, blocks[:-1] and group_blocks[:-1] (the caller wrote
-    its constant words 0, 1 and 5 once). False: not such a record, nothing changed (the
+    its constant words (magic, sender, shape) once). False: not such a record, nothing changed (the
     caller's decode then says why)."""
     d = state.shape[0] // 2
-    if len(pose) != 8 * (5 + 2 * d):
+    if len(pose) != 8 * (_HEAD_WORDS + 2 * d):
         return False
     words = np.frombuffer(pose, np.int64)
     floats = words.view(np.float64)
-    if words[0] != first_word or words[1] != who_dim or words[2] != tick:
+    if words[0] != first_word or words[_W_SENDER] != who_dim or words[_W_TICK] != tick:
         return False
-    who = np.int64(np.int32(words[1] & 0xFFFFFFFF))
+    who = np.int64(np.int32(words[_W_SENDER] & 0xFFFFFFFF))
     slot = -who - 1
     if not 0 <= slot < services.shape[0]:
         return False
-    if not (services[slot] < words[4] <= 1 << 53) or not np.isfinite(floats[3]):
+    if not (services[slot] < words[_W_SEQ] <= 1 << 53) or not np.isfinite(floats[_W_STAMP]):
         return False
     for c in range(2 * d):
-        if not np.isfinite(floats[5 + c]):
+        if not np.isfinite(floats[_HEAD_WORDS + c]):
             return False
-    services[slot] = words[4]
+    services[slot] = words[_W_SEQ]
     out = np.frombuffer(tx, np.int64)
     out_f = out.view(np.float64)
-    out[2], out_f[3], out[4] = tick, stamp, seq
+    out[_TX_TICK], out_f[_TX_STAMP], out[_TX_SEQ] = tick, stamp, seq
     for c in range(2 * d):
-        state[c] = floats[5 + c]
-        out_f[6 + c] = floats[5 + c]
-    at = 6 + 2 * d
+        state[c] = floats[_HEAD_WORDS + c]
+        out_f[_TX_WORDS + c] = floats[_HEAD_WORDS + c]
+    at = _TX_WORDS + 2 * d
     for b in range(blocks.shape[0] - 1):
         for i in range(blocks.shape[1]):
             out_f[at] = blocks[b, i]
@@ -513,15 +527,15 @@ def bundle_cmd(
     (table, SeqGuard's: the same message forwarded again passes). If it is: every sequence
     number accepted, the step of `step` from the pose (pos, vel) and the peers, in place on
     blocks and group_blocks, and the command into u and into the cmd record `cmd` (stamp,
-    seq; the caller wrote its words 0 and 1 once). False: nothing changed (the caller's
+    seq; the caller wrote its constant words once). False: nothing changed (the caller's
     decode then says why). layout: the rx record's first word, the radio's id, the tx
     record's first word, its shape word and width in words, the most peers of a bundle."""
-    if len(bundle) % 8 or len(bundle) < 40:
+    if len(bundle) % 8 or len(bundle) < 8 * _HEAD_WORDS:
         return False
     words = np.frombuffer(bundle, np.int64)
     floats = words.view(np.float64)
-    m = (words[1] >> 32) & 0xFFFFFFFF
-    if not 0 < m <= layout[5] or words[2] != tick:
+    m = (words[_W_SENDER] >> 32) & 0xFFFFFFFF
+    if not 0 < m <= layout[5] or words[_W_TICK] != tick:
         return False
     width = layout[4]
     ints = np.empty((3, m), np.int64)  # sender, group, seq
@@ -530,20 +544,20 @@ def bundle_cmd(
     ):
         return False
     slot = -layout[1] - 1
-    if not 0 <= slot < services.shape[0] or words[4] <= services[slot]:
+    if not 0 <= slot < services.shape[0] or words[_W_SEQ] <= services[slot]:
         return False
     for j in range(m):
         sender = ints[0, j]
         if sender >= table.shape[0] or ints[2, j] < table[sender]:
             return False
-    services[slot] = words[4]
+    services[slot] = words[_W_SEQ]
     for j in range(m):
         table[ints[0, j]] = ints[2, j]
     d, k, f = pos.shape[0], blocks.shape[0] - 1, blocks.shape[1]
     w = group_blocks.shape[1]
-    base = 5 + (m + m % 2) // 2
+    base = _HEAD_WORDS + (m + m % 2) // 2
     rows = floats[base : base + m * width].reshape((m, width))
-    x = rows[:, 6:]
+    x = rows[:, _TX_WORDS:]
     # The peers' blocks as views of their records where they lie (copied, with 90 peers they
     # were 56 kB more to write and read each tick, in a process waking with cold caches).
     row, item = x.strides
@@ -582,7 +596,7 @@ def bundle_cmd(
     )
     out = np.frombuffer(cmd, np.int64)
     out_f = out.view(np.float64)
-    out[2], out_f[3], out[4] = tick, stamp, seq
+    out[_W_TICK], out_f[_W_STAMP], out[_W_SEQ] = tick, stamp, seq
     for c in range(d):
-        out_f[5 + c] = u[c]
+        out_f[_HEAD_WORDS + c] = u[c]
     return True

@@ -7,6 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent import messages as m
+from agent import records as records_mod
 from agent.inbox import peek_tick as _peek_tick
 
 KINDS = list(m.KINDS)
@@ -100,7 +101,7 @@ def test_truncated_and_bit_flipped_messages_never_raise(data):
 def _piece_by_piece(payload, *args, **kwargs):
     """decode_rx_batch without its whole-bundle path: the checks that say what is wrong."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(m, "_rx_batch_whole", lambda *a: None)
+        patch.setattr(records_mod, "_rx_batch_whole", lambda *a: None)
         return m.decode_rx_batch(payload, *args, **kwargs)
 
 
@@ -145,6 +146,6 @@ def test_the_whole_bundle_path_gives_what_the_checks_piece_by_piece_give(data):
     got = m.decode_rx_batch(payload, 7, 2, 3, 14, groups, oldest_tick=oldest)
     ref = _piece_by_piece(payload, 7, 2, 3, 14, groups, oldest_tick=oldest)
     assert all(_same(a, b) for a, b in zip(got, ref, strict=True))
-    whole = m._rx_batch_whole(payload, 7, shape, 7 if oldest is None else oldest)
+    whole = records_mod._rx_batch_whole(payload, 7, shape, 7 if oldest is None else oldest)
     if not flips:  # a bundle with every record good is read whole (the radio's, every tick)
         assert (whole is not None) == (len(ref[1]) == count and not ref[2])

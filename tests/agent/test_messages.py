@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from agent import messages as m
+from agent import records
 
 H = m.Header(sender=3, tick=41, stamp_s=12.5, seq=7)
 RNG = np.random.default_rng(0)
@@ -364,7 +365,7 @@ def test_a_binary_record_whose_header_integer_is_out_of_range_is_dropped_naming_
 
 
 def _corrupt(raw: bytes, field: str, value) -> bytes:
-    row = np.frombuffer(raw, m._tx_dtype(2, 3, 14, 5)).copy()
+    row = np.frombuffer(raw, records._tx_dtype(2, 3, 14, 5)).copy()
     row[field] = value
     return row.tobytes()
 
