@@ -1,5 +1,6 @@
 """One robot's control step with no I/O: from its own pose and the tx messages its in-range
-peers sent at this tick, to its command and its next broadcast (DESIGN.md, agent steps 1-4).
+peers sent at this tick, to its command and its next broadcast (ARCHITECTURE.md, "One lockstep
+tick").
 
 Clock and transport are the caller's (a Zenoh loop on a robot, a test, a simulation), so the
 same code runs everywhere, and it sees nothing but its own pose and its peers' messages.

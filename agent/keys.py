@@ -1,4 +1,4 @@
-"""Zenoh key expressions of a swarm, built here and nowhere else (DESIGN.md "Key expressions").
+"""Zenoh key expressions of a swarm, built here and nowhere else (ARCHITECTURE.md, "Messages").
 
 All keys live under `zenswarm/<swarm>/`: `truth`, `mocap/<id>`, `tx/<id>`, `rx/<id>`, `cmd/<id>`,
 `status/<id>`, `fault/**` and the liveliness token `alive/<id>`.

@@ -95,14 +95,13 @@ class LockstepAgent:
     """The lockstep loop. With a radio it is driven by its messages: the pose's callback sends
     the tx and the bundle's sends the command (`_advance`, on the Zenoh callback's thread), and
     the thread that calls `run` only keeps the deadlines (the round's, the watchdog's) and the
-    stop. A message then wakes one thread of this process instead of two (lockstep 4-21% more
-    ticks per second, measured side by side: README, Benchmarks). A message's common case takes
-    the lane (agent.lane: `_lane_pose`, `_lane_bundle`), one compiled call from the callback to
-    the next message sent; any other message, and a swarm key or the Kalman filter, takes the
-    general path (`_advance`), which says and counts what it drops. With `direct_roster` (the ids
-    of the swarm) there is no radio: the agent subscribes to every `tx/*` itself, waits in `run`
-    for the live robots' tx of the tick and keeps the peers within R by its own view (AgentCore
-    does that)."""
+    stop. A message then wakes one thread of this process instead of two. A message's common
+    case takes the lane (agent.lane: `_lane_pose`, `_lane_bundle`), one compiled call from the
+    callback to the next message sent; any other message, and a swarm key or the Kalman filter,
+    takes the general path (`_advance`), which says and counts what it drops. With
+    `direct_roster` (the ids of the swarm) there is no radio: the agent subscribes to every
+    `tx/*` itself, waits in `run` for the live robots' tx of the tick and keeps the peers within
+    R by its own view (AgentCore does that)."""
 
     event_driven = True  # with a radio; False (direct mode): the loop waits for each message
     uses_lane = True  # the compiled path of a round's common case (agent.lane), where it fits

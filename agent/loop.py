@@ -63,12 +63,11 @@ def warm_up(core: AgentCore) -> float:
     encoded, a bundle of it decoded, the step taken (with one peer and with none), a command
     encoded; then the core is reset. Returns the seconds it took.
 
-    The first call of each costs milliseconds where the steady state costs microseconds (the
-    compiled step: 4 ms against 0.1 in a forked agent). A fork server that warms up once before
-    it forks gives its children warm code (their first step 0.5 ms); on a robot the agent warms
-    up before it announces itself. Without it, in realtime at 12-20 robots on 2 cores, 4-32 of
-    the first commands came after the next tick (a first step of 25-65 ms each, 12 alone); with
-    it none did (docs/runtime_performance.md, session 13)."""
+    The first call of each costs milliseconds where the steady state costs microseconds, and
+    in realtime a swarm's first commands would then come after the next tick. A fork server
+    that warms up once before it forks gives its children warm code; on a robot the agent warms
+    up before it announces itself. A test checks that a realtime run misses no command as it
+    starts."""
     started = time.monotonic()
     dim, zero = core.dim, np.zeros(core.dim)
     mocap = msg.Mocap(msg.Header(msg.COORDINATOR, 0, 0.0, 1), zero, np.full(dim, 0.1))

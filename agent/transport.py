@@ -25,8 +25,8 @@ MODES = ("client", "peer", "router")
 def round_qos() -> dict:
     """The publishers' QoS of the messages a tick's round waits for (pose, tx, bundle, command,
     truth): never dropped. Zenoh's default, DROP, loses messages in a burst even on loopback,
-    and a lost one holds a lockstep round to its deadline. Sending them as express messages
-    (never held for a batch) was tried and not kept: README, Benchmarks."""
+    and a lost one holds a lockstep round to its deadline. They are not sent as express
+    messages: Zenoh then never batches them, and a swarm's bursts cost more."""
     return {"congestion_control": zenoh.CongestionControl.BLOCK}
 
 

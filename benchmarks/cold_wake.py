@@ -6,8 +6,8 @@ The agent's per-tick work (decoding a 19-peer bundle, features, relays, forward 
 is timed by the thread's CPU clock right after the previous tick (back to back) and after a
 sleep of 1, 10 and 50 ms, as a realtime agent at 20 Hz sleeps between poses. A pure Python
 loop that touches almost no memory is timed the same way: its slow-down is what the CPU's wake
-costs, the rest of the agent's is cold caches. The runtime's figures (README, Benchmarks) follow
-from these: each agent process sleeps between its rounds.
+costs, the rest of the agent's is cold caches. The runtime's figures
+(docs/runtime_performance.md) follow from these: each agent process sleeps between its rounds.
 """
 
 from __future__ import annotations

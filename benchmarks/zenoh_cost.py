@@ -12,7 +12,7 @@ AGENT_ZENOH_RUNTIME). Zenoh's shared memory is on, as in a run: a message of 307
 is handed over through it. Messages come 10 ms apart (an agent's wait between
 two messages of a lockstep round at N = 20) or 0.5 ms apart (back to back). The subscriber takes
 them with a Python callback (zenoh-python runs it on a thread of its own) that wakes the main
-loop (`callback`, as the agents did before session 8) or that does all there is to do
+loop (`callback`: a loop that waits for its messages) or that does all there is to do
 (`callback_alone`, as the message-driven agents do now: the main thread sleeps), or from a FIFO
 channel read by the main thread (`fifo`).
 

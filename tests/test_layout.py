@@ -1,4 +1,5 @@
-"""Package boundaries of DESIGN.md: agent/ imports nothing from sim/, coordinator/ or deploy/."""
+"""Package boundaries of ARCHITECTURE.md: agent/ imports nothing from sim/, coordinator/ or
+deploy/; and the repository's text narrates no work history."""
 
 import ast
 from pathlib import Path
@@ -70,3 +71,43 @@ def test_the_fork_server_loads_the_kalman_filter_once_for_its_agents(estimator):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(estimator == "kalman")
+
+
+def _tracked_text_files() -> list[Path]:
+    import subprocess
+
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True, timeout=30
+        ).stdout.split()
+    except (OSError, subprocess.SubprocessError):  # not a git checkout: the tree as it is
+        listed = [str(p.relative_to(REPO)) for p in REPO.rglob("*") if ".venv" not in p.parts]
+    text = {".py", ".md", ".toml", ".json", ".jsonl", ".txt", ".cfg", ".ini", ".yml", ".yaml"}
+    return [
+        REPO / name
+        for name in listed
+        if (Path(name).suffix in text or Path(name).name in ("Makefile", "run"))
+        and (REPO / name).is_file()
+    ]
+
+
+def test_no_text_narrates_the_project_s_work_history_or_points_outside_the_repository():
+    """Docs and comments describe the present; the history is in git. And the product needs
+    nothing beside its own checkout (the paper's inits ship in sim/data)."""
+    import re
+
+    history = re.compile(r"\bsession\s+[0-9]+", re.IGNORECASE)
+    outside = re.compile(re.escape("..") + r"/shared\b")
+    found = []
+    for path in _tracked_text_files():
+        for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if history.search(line) or outside.search(line):
+                found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()[:80]}")
+    assert found == [], "\n".join(found)
+
+
+def test_no_module_of_the_product_exceeds_700_lines():
+    for pkg in ("agent", "coordinator", "sim", "deploy"):
+        for path in (REPO / pkg).rglob("*.py"):
+            lines = len(path.read_text().splitlines())
+            assert lines <= 700, f"{path.relative_to(REPO)} has {lines} lines"

@@ -1,5 +1,5 @@
 """Faults of a run: one small taxonomy, a plan parsed from the swarm file or run spec, and the
-questions each process asks of it at a tick (DESIGN.md "Faults").
+questions each process asks of it at a tick (docs/faults.md).
 
     [[faults]]  kind = "kill",            at_tick = 300, robots = [3, 7]
     [[faults]]  kind = "restart",         at_tick = 200, until_tick = 260, robots = [4]

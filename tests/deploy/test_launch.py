@@ -491,8 +491,8 @@ def test_a_kill_asked_for_while_the_run_starts_is_honoured(tmp_path, clock):
     (kill,) = res["result"]["config"]["faults"]
     # Realtime: a command counts until it is 3 periods old, and a fault placed as the run
     # starts (at tick 1 here) reaches robot 7 once its link to the sim server is up. Its last
-    # counted tick came -2 to 5 ticks after the fault's in 9 runs on this host (2-4 in 4 runs
-    # of the code before session 12; 5 once, in CI). Unhonoured, it is the run's last tick.
+    # counted tick came -2 to 5 ticks after the fault's in 9 runs on this host (5 once, in CI).
+    # Unhonoured, it is the run's last tick.
     assert res["runtime"]["last_command_tick"][7] < kill["at_tick"] + (
         5 if clock == "lockstep" else 9
     )
