@@ -104,6 +104,8 @@ class LockstepAgent:
     R by its own view (AgentCore does that)."""
 
     event_driven = True  # with a radio; False (direct mode): the loop waits for each message
+    driven_without_radio = False  # whether direct mode is message-driven too
+    Round = _Round  # the state of the loop that its callbacks drive
     uses_lane = True  # the compiled path of a round's common case (agent.lane), where it fits
     lane_callbacks = True  # the lane takes a round's messages straight in their callbacks
 
@@ -135,9 +137,11 @@ class LockstepAgent:
         # The round, for the callbacks that drive it (event_driven): its tick, what it waits
         # for ("pose", "bundle"; "done" once the loop has ended), the pose it took, when its
         # wait for the bundle ends. `lock` keeps it; `wake` tells `run` that it changed.
-        self.event_driven = self.event_driven and direct_roster is None
+        self.event_driven = self.event_driven and (
+            direct_roster is None or self.driven_without_radio
+        )
         self.lock, self.wake = threading.Lock(), threading.Event()
-        self.round = _Round()
+        self.round = self.Round()
         self.kalman = (
             VelocityEstimator(core.dim, settings.dt_s) if settings.estimator == "kalman" else None
         )

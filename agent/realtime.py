@@ -63,11 +63,11 @@ class RealtimeAgent(LockstepAgent):
     # The lane checks its poses and writes its tx records (agent.lane); the step and the rest
     # stay in _step_on_pose, which samples their timings.
     lane_callbacks = False
+    driven_without_radio = True  # direct mode too: the pose drives the step
+    Round = _Pace
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.event_driven = True  # direct mode too: the pose drives the step
-        self.round = _Pace()
         self.samples: dict[str, list[float]] = {
             "wake_after_pose_ms": [],  # to the pose's callback
             "period_ms": [],
