@@ -219,56 +219,6 @@ def test_velocity_from_the_kalman_filter_still_reaches_the_task(tmp_path):
     assert res["runtime"]["missed_commands"] == 0
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGINT, inherited ignored"])
-def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
-    """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does) or SIGTERM (a supervisor): it
-    exits 130 and every process it started, agents included, is gone, also when it was started
-    with SIGINT ignored (a background job of a script: Python then installs no handler of its
-    own). Processes are found by PID (descendants), never by name, and whatever a failure
-    leaves behind is killed by PID in the finalizer."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    import psutil
-
-    out = tmp_path / "run"
-    argv = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "8", "--groups", "2"]
-    proc = subprocess.Popen(
-        [*argv, "--ticks", "100000", "--out", str(out), "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-        if "ignored" in sig
-        else None,
-    )
-    seen: set[psutil.Process] = set()
-    try:
-        launcher = psutil.Process(proc.pid)
-        deadline = time.monotonic() + 60
-        # Wait until the run is up: 4 role processes (sim server, coordinator, radio, fork
-        # server; on hubs, no router) and 8 agents forked by the fork server.
-        while time.monotonic() < deadline and len(seen) < 4 + 8:
-            seen |= set(launcher.children(recursive=True))
-            time.sleep(0.2)
-        assert len(seen) >= 12, f"the run did not start: {len(seen)} processes"
-        time.sleep(1.0)
-        seen |= set(launcher.children(recursive=True))
-        proc.send_signal(getattr(signal, sig.split(",")[0]))
-        assert proc.wait(timeout=60) == 130
-        assert b"interrupted" in proc.stderr.read()
-        _, alive = psutil.wait_procs(list(seen), timeout=10)
-        assert alive == [], f"left behind: {[p.pid for p in alive]}"
-    finally:
-        for p in [*seen, psutil.Process(proc.pid) if proc.poll() is None else None]:
-            if p is not None:
-                with contextlib.suppress(psutil.Error):
-                    p.kill()
-        proc.wait(timeout=10)
-
-
 def test_a_run_on_real_time_priorities_reproduces_the_rollout(tmp_path):
     """rt_priority puts every process of the run (each agent too) on SCHED_FIFO, not the
     launcher, and the sim server's loop one above; lockstep gives the same trajectory whatever

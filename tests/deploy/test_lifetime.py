@@ -16,15 +16,16 @@ pytestmark = pytest.mark.slow
 
 
 @contextlib.contextmanager
-def launcher(out, *flags: str, robots: int = 6):
+def launcher(out, *flags: str, robots: int = 6, groups: int = 2, preexec=None):
     """`zenswarm launch` of a long run as a process of its own; yields (its Popen, the set of
     every process of its run, filled in by `wait_up`)."""
-    argv = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots), "--groups", "2"]
+    argv = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots)]
     proc = subprocess.Popen(
-        [*argv, "--out", str(out), "--quiet", *flags],
+        [*argv, "--groups", str(groups), "--out", str(out), "--quiet", *flags],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
+        preexec_fn=preexec,
     )
     seen: set[psutil.Process] = set()
     try:
@@ -111,3 +112,22 @@ def test_an_interrupted_run_writes_its_result_marked_as_interrupted(tmp_path):
     doc = json.loads((out / "result.json").read_text())
     assert doc["config"]["interrupted"] is True
     assert doc["config"]["runtime"]["ticks"] > 10
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGINT, inherited ignored"])
+def test_ctrl_c_stops_every_process_of_the_run(tmp_path, sig):
+    """SIGINT to `zenswarm launch` (as a terminal's Ctrl-C does) or SIGTERM (a supervisor): it
+    exits 130 and every process it started, agents included, is gone, also when it was started
+    with SIGINT ignored (a background job of a script: Python then installs no handler of its
+    own)."""
+    ignored = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if "ignored" in sig else None
+    flags = ("--ticks", "100000")
+    with launcher(tmp_path / "run", *flags, robots=8, preexec=ignored) as (proc, seen):
+        # The run is up: 4 role processes (sim server, coordinator, radio, fork server; on
+        # hubs, no router) and 8 agents forked by the fork server.
+        wait_up(proc, seen, 4 + 8)
+        proc.send_signal(getattr(signal, sig.split(",")[0]))
+        assert proc.wait(timeout=60) == 130
+        assert b"interrupted" in proc.stderr.read()
+        _, alive = psutil.wait_procs(list(seen), timeout=10)
+        assert alive == [], f"left behind: {[p.pid for p in alive]}"
