@@ -361,7 +361,7 @@ def kalman_step(x, p, f, q, h, r, z, measured):
     its `update` with the position z (m,) (y = z − H x, S = H P Hᵀ + R, K = P Hᵀ S⁻¹,
     x += K y, P = (I − K H) P (I − K H)ᵀ + K R Kᵀ, the Joseph form filterpy uses). What
     agent.estimation runs instead of filterpy's numpy calls, some fifteen small array
-    operations that cost 400 µs in a process waking with cold caches; a test proves both give
+    operations that a process waking with cold caches pays dearly for; a test proves both give
     the same estimates."""
     n, m = x.shape[0], z.shape[0]
     fx = _mv(f, x)

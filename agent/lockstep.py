@@ -293,14 +293,24 @@ class LockstepAgent:
                 if r.phase == "done":
                     break
                 self._advance()  # the bundle's deadline may have passed
-                stale = time.monotonic() - r.last_pose_at
-                if r.phase == "pose" and self.last_pose_tick >= 0:
-                    if stale >= watchdog_s and not r.braking:
-                        self.counters["watchdog"] += 1
-                        self.brake(r.tick)
-                        r.braking = True
-                    if stale > s.gone_s:  # no pose for so long that the run is gone: leave
+                if r.phase == "pose":
+                    r.braking, gone = self._watchdog(r.tick, r.last_pose_at, r.braking)
+                    if gone:
                         r.phase = "done"
+
+    def _watchdog(self, tick: int, last_pose_at: float, braking: bool) -> tuple[bool, bool]:
+        """The lockstep loops' watchdog while they wait for the pose of `tick`: with none since
+        last_pose_at (monotonic) for the watchdog's time, the robot brakes, once (counted, and
+        said on status/<id>). Returns (braking, gone): gone once no pose came for gone_s, when
+        the run is over and the loop leaves (bounded)."""
+        if self.last_pose_tick < 0:  # not before the first pose
+            return braking, False
+        stale = time.monotonic() - last_pose_at
+        if stale >= self._watchdog_s() and not braking:
+            self.counters["watchdog"] += 1
+            self.brake(tick)
+            braking = True
+        return braking, stale > self.settings.gone_s
 
     def _watchdog_s(self) -> float:
         """How old the pose may grow before the robot brakes."""
@@ -504,16 +514,9 @@ class LockstepAgent:
                 if self.mocap.newest > tick:  # we fell behind: join the newest tick
                     tick = self.mocap.newest
                     continue
-                if (
-                    self.last_pose_tick >= 0
-                    and time.monotonic() - last_pose_at >= watchdog_s
-                    and not braking
-                ):
-                    self.counters["watchdog"] += 1
-                    self.brake(tick)
-                    braking = True
-                if self.last_pose_tick >= 0 and time.monotonic() - last_pose_at > s.gone_s:
-                    return  # no pose for so long that the run is gone: leave (bounded)
+                braking, gone = self._watchdog(tick, last_pose_at, braking)
+                if gone:
+                    return
                 continue
             taken = self._take_pose(tick, payload)
             if taken is None:

@@ -39,9 +39,8 @@ class LoopSettings:
     # the robots that step last broadcast later than the phase.
     tx_phase: float = 0.25
     # Realtime: the timing samples (latency, ages, periods) start this long after the first
-    # pose. The first poses meet cold routes and caches: at 20 agents the first three took
-    # 20-45 ms from mocap to command against 5 in the steady state, and alone they made the p99
-    # of a 300-tick run.
+    # pose. The first poses meet cold routes and caches, several times slower than the steady
+    # state, and alone they would make the p99 of a short run.
     warmup_s: float = 1.0
 
     def __post_init__(self) -> None:

@@ -416,8 +416,8 @@ def decode_cmd_batch(
     whether decode(payloads[j], "cmd", sender=senders[j], dim=dim) takes payloads[j] and
     (unless tick is None) it is of `tick`; accel (M, D) and seqs (M,) of every record (those
     of the others mean nothing). None when the payloads are not all of a command's size: the
-    caller then decodes them one by one. The sim server's every tick: with 100 robots, one
-    decode each cost it 1.7 ms."""
+    caller then decodes them one by one. The sim server's every tick, where a decode per
+    command would cost a large swarm's round milliseconds."""
     dtype = _vector_dtype(dim, 1)
     blob = b"".join(payloads)
     if len(blob) != dtype.itemsize * len(payloads):

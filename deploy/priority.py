@@ -10,23 +10,20 @@ Zenoh session, so Zenoh's threads inherit it, and a forked agent inherits it fro
 server. PX4 and ArduPilot run their loops on SCHED_FIFO on Linux for the same reason: a woken
 control loop runs at once and is not preempted halfway by other work.
 
-On this 2-core machine (`python -m benchmarks.runtime_speed --rt-priority 0 10 --rounds 3`) a
-task then runs until it blocks instead of being preempted: a fifth to a half less CPU per tick,
-and lockstep runs 40-100% more ticks per second (N = 20: 82.8 against 132; N = 100: 10.4
-against 15.8). A ladder of priorities (sim server over coordinator over router over radio over
-agents) was slower than the normal scheduler: every message preempted its receiver's reader.
-Only the sim server's loop thread runs one above the rest (CLOCK_ABOVE), once its Zenoh session
-is open, so that its threads stay with the others: it is the clock and the physics, which on a
-real swarm no robot's computer can delay. With everything equal its wake-up at 50 Hz waited
-behind the agents' burst (lateness p99 3.4-7.3 ms, a fifth to a third of the period); raised,
-0.2-0.5 ms, and lockstep runs as fast. The kernel's real-time throttling (sched_rt_runtime_us,
-95% by default) still leaves the rest of the machine a share if a run saturates it.
+A task then runs until it blocks instead of being preempted halfway, which on a machine with
+fewer cores than processes takes a fifth to a half less CPU per tick (docs/runtime_performance.md
+gives the figures, `python -m benchmarks.runtime_speed --rt-priority 0 10`). The priorities
+are equal: a ladder (sim server over coordinator over radio over agents) makes every message
+preempt its receiver's reader. Only the sim server's loop thread runs one above the rest
+(CLOCK_ABOVE), once its Zenoh session is open, so that its threads stay with the others: it is
+the clock and the physics, which on a real swarm no robot's computer can delay, and its wake-up
+would otherwise wait behind the agents' burst. The kernel's real-time throttling
+(sched_rt_runtime_us, 95% by default) still leaves the rest of the machine a share if a run
+saturates it.
 
-Tried and not kept: fixing each agent to one CPU as well (robot i on the i-th CPU). Lockstep
-N = 100 ran 13% faster (21.7 against 19.1 ticks/s, medians of 4 side-by-side rounds), but in a
-test the fork server then spun in the kernel at SCHED_FIFO, with SIGKILL pending, while the
-exiting children pinned to its CPU, at the same priority, could not run: a pinned real-time
-task has no other CPU to escape to. Unpinned, the kernel moves it.
+No process is pinned to a CPU: a pinned real-time task has no other CPU to go to when another
+of its priority holds its own, and an exiting child pinned to its fork server's CPU could then
+never run.
 
 It needs the right to: root, CAP_SYS_NICE, or an RLIMIT_RTPRIO (`ulimit -r`) of at least the
 priority. Without it the launcher refuses the run before starting anything.

@@ -33,8 +33,8 @@ def stop_event() -> threading.Event:
     Not set by the Python signal handler itself. That handler runs on the main thread between
     two bytecodes, and the main thread may then be inside `stop.wait()` holding the event's own
     lock: `set()` would wait for that lock forever, and the process would hang until it was
-    killed, with no clean shutdown (a main thread waiting in `stop.wait` and sent SIGTERM
-    300 times hung in 6 of 6 tries). The C handler writes the signal's number to a pipe
+    killed, with no clean shutdown (tests/deploy/test_stop_signals.py sends a storm of SIGTERM
+    to a main thread waiting in `stop.wait`). The C handler writes the signal's number to a pipe
     (signal.set_wakeup_fd) and a thread of its own reads it and sets the event."""
     stop = _stops.get(os.getpid())
     if stop is not None:

@@ -30,8 +30,8 @@ from sim.faults.base import tick_rng
 
 # Realtime: how long after a truth the radio waits for the live agents' tx before it delivers
 # (a fraction of the period; it delivers at once when all have come). Agents broadcast a quarter
-# period after the pose's stamp (LoopSettings.tx_phase); a window of half a period still cut off
-# the robots that stepped last, and 1–3% of peer messages arrived a period old at 50 Hz.
+# period after the pose's stamp (LoopSettings.tx_phase), and the window must also take the tx of
+# the robots that step last.
 REALTIME_WINDOW = 0.7
 # Realtime: an agent whose last tx is older than this many periods (it broadcasts once a period)
 # is not waited for until it is heard again, so a frozen robot does not hold every bundle back to

@@ -242,9 +242,8 @@ def animate(
     """An animated GIF of one trial: frames (T, N, D) at the given steps, one colour per group.
 
     The axes are drawn once; each frame restores them and draws only the robots and the step
-    (Matplotlib's FuncAnimation with PillowWriter redraws the whole figure twice per frame:
-    33 s for 120 frames of 12 robots on a slow host, against 3 s this way;
-    `python -m benchmarks.animation_speed`). Every frame
+    (Matplotlib's FuncAnimation with PillowWriter redraws the whole figure twice per frame,
+    about ten times as long: `python -m benchmarks.animation_speed`). Every frame
     is mapped onto the first frame's palette, in which every robot, and so every group's
     colour, appears (unshaded in 3D, so that depth does not change it)."""
     from PIL import Image
