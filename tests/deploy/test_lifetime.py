@@ -97,7 +97,7 @@ def test_a_launcher_killed_with_sigkill_leaves_no_process(tmp_path, clock):
         _, alive = psutil.wait_procs(list(seen), timeout=10)
         took = time.monotonic() - killed_at
         assert alive == [], f"left behind: {[p.pid for p in alive]}"
-        assert took <= 4.0, f"the run's processes took {took:.1f} s to stop"
+        assert took <= 3.0, f"the run's processes took {took:.1f} s to stop"
 
 
 def test_an_interrupted_run_writes_its_result_marked_as_interrupted(tmp_path):
