@@ -52,6 +52,14 @@ def wait_up(proc, seen: set, count: int, timeout_s: float = 60.0) -> None:
     seen |= set(me.children(recursive=True))
 
 
+def ended(p: psutil.Process) -> bool:
+    """Whether a process has exited (a zombie has, though no one has reaped it yet)."""
+    try:
+        return p.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
 def role(proc, name: str) -> psutil.Process:
     """The launcher's child of a role (told by its command line, signalled by its PID)."""
     children = psutil.Process(proc.pid).children()
@@ -94,10 +102,16 @@ def test_a_launcher_killed_with_sigkill_leaves_no_process(tmp_path, clock):
         proc.kill()
         killed_at = time.monotonic()
         proc.wait(timeout=10)
-        _, alive = psutil.wait_procs(list(seen), timeout=10)
+        running = list(seen)
+        while running and time.monotonic() - killed_at < 10:  # bounded: 10 s
+            running = [p for p in running if not ended(p)]
+            time.sleep(0.01)
         took = time.monotonic() - killed_at
-        assert alive == [], f"left behind: {[p.pid for p in alive]}"
+        assert running == [], f"left behind: {[p.pid for p in running]}"
+        # Ended: exited, even if its new parent has yet to reap it (a zombie runs nothing).
         assert took <= 3.0, f"the run's processes took {took:.1f} s to stop"
+        _, alive = psutil.wait_procs(list(seen), timeout=10)  # and reaped
+        assert alive == [], f"never reaped: {[p.pid for p in alive]}"
 
 
 def test_an_interrupted_run_writes_its_result_marked_as_interrupted(tmp_path):
