@@ -268,8 +268,8 @@ class LockstepAgent:
         """The event-driven loop's deadlines, while the callbacks take the rounds."""
         r, s = self.round, self.settings
         watchdog_s = self._watchdog_s()
-        # The callbacks do not wake this thread when a round moves on (that was the wake per
-        # message saved), so it wakes at least this often to see a new round's deadlines: a
+        # The callbacks do not wake this thread when a round moves on (a message wakes one
+        # thread, not two), so it wakes at least this often to see a new round's deadlines: a
         # deadline is then kept to within this much. And a stop (SIGTERM) is seen within it.
         slice_s = min(0.25, s.wait_s)
         with self.lock:

@@ -85,7 +85,7 @@ def warm_up(core: AgentCore) -> float:
     mine = msg.Tx(msg.Header(core.robot_id, 0, 0.0, 1), core.group, zero, zero, *core.outgoing())
     msg.encode(mine)
     msg.encode(msg.Cmd(msg.Header(core.robot_id, 0, 0.0, 2), u))
-    if core.compiled:  # the lane's two calls too: their first cost realtime 3 ticks' commands
+    if core.compiled:  # the lane's two calls too: their first would delay the first commands
         guard = msg.SeqGuard()
         guard.accept(peer.header.sender, 0)  # the table holds the peer
         lane = LockstepLane(core, guard)

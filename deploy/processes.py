@@ -88,11 +88,8 @@ class ProcessGroup:
 
     def stop(self, name: str) -> int | None:
         """SIGTERM the process group, wait up to grace_s, then SIGKILL. Returns the exit code."""
-        proc = self.procs[name]
-        self._signal(proc, signal.SIGTERM)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=self.grace_s)
-        wait_until(lambda: not self._running(name), self.grace_s)
+        self._signal(self.procs[name], signal.SIGTERM)
+        wait_until(lambda: not self._running(name), self.grace_s)  # one grace period in all
         return self._kill(name)
 
     def stop_all(self) -> dict[str, int | None]:

@@ -12,12 +12,18 @@ from collections.abc import Iterable
 
 from sim.faults.base import Fault, Rule
 
+
+def dead(f: Fault, tick: int) -> bool:
+    """Whether the robots of a kill are dead at tick: from at_tick on, for good."""
+    return f.at_tick <= tick
+
+
 RULE = Rule(
     "kill",
     applied_by="agent",
     needs_robots=True,
     event=True,
-    silences=lambda f, tick: f.at_tick <= tick,  # for good
+    silences=dead,
     takes_down=True,
     summary="the agents' processes exit at `at_tick` (an event: no `until_tick`); the sim server"
     " brakes their robots",
@@ -27,4 +33,4 @@ EXIT_CODE = 9  # what a killed agent's process exits with
 
 def killed(faults: Iterable[Fault], robot: int, tick: int) -> bool:
     """Has a kill fault hit this robot at or before tick (a killed agent stays dead)?"""
-    return any(f.at_tick <= tick and f.hits(robot) for f in faults)
+    return any(dead(f, tick) and f.hits(robot) for f in faults)

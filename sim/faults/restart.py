@@ -20,11 +20,16 @@ def rejoin_at(f: Fault) -> int:
     return f.until_tick if f.until_tick is not None else f.at_tick + 1
 
 
+def down(f: Fault, tick: int) -> bool:
+    """Whether the robots of a restart are down at tick: its window [at_tick, rejoin_at)."""
+    return f.at_tick <= tick < rejoin_at(f)
+
+
 RULE = Rule(
     "restart",
     applied_by="agent",
     needs_robots=True,
-    silences=lambda f, tick: f.at_tick <= tick < rejoin_at(f),
+    silences=down,
     takes_down=True,
     summary="the agents' processes exit at `at_tick`; new ones rejoin at `until_tick` (default the"
     " next tick) with their blocks rebuilt from empty, as a rebooted onboard computer would",
@@ -34,5 +39,5 @@ RULE = Rule(
 def rejoin_tick(faults: Iterable[Fault], robot: int, tick: int) -> int | None:
     """The tick a restarted agent rejoins at, if a restart of this robot is due at tick: its
     window [at_tick, rejoin_at) holds tick."""
-    due = [rejoin_at(f) for f in faults if f.hits(robot) and f.at_tick <= tick < rejoin_at(f)]
+    due = [rejoin_at(f) for f in faults if f.hits(robot) and down(f, tick)]
     return max(due) if due else None
