@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 
-from agent.wire import RECORD_WORD, RECORD_WORDS, TX_WORD, TX_WORDS
+from agent.wire import RECORD_LIMITS, RECORD_WORD, RECORD_WORDS, TX_LIMITS, TX_WORD, TX_WORDS
 
 # The binary records' words (agent.wire's layout tables), as the compiled checks index them.
 # Module constants: numba compiles them into the code.
@@ -33,6 +33,13 @@ _TX_TICK, _TX_STAMP, _TX_SEQ = TX_WORD["tick"], TX_WORD["stamp"], TX_WORD["seq"]
 _TX_SHAPE = TX_WORD["dim"]  # D, K, F, W as four uint16
 _TX_WORDS = TX_WORDS  # then pos, vel, blocks and group blocks
 assert (_W_SENDER, _W_TICK, _W_STAMP, _W_SEQ) == (_TX_SENDER, _TX_TICK, _TX_STAMP, _TX_SEQ)
+# The ranges the checks hold the integer fields to (agent.wire's tables).
+_TX_SENDER_LO, _TX_SENDER_HI = TX_LIMITS["sender"]
+_TX_GROUP_LO, _TX_GROUP_HI = TX_LIMITS["group"]
+_TX_TICK_LO, _TX_TICK_HI = TX_LIMITS["tick"]
+_TX_SEQ_LO, _TX_SEQ_HI = TX_LIMITS["seq"]
+_TICK_LO, _TICK_HI = RECORD_LIMITS["tick"]
+_SEQ_LO, _SEQ_HI = RECORD_LIMITS["seq"]
 
 
 def compiled(dispatcher):
@@ -243,12 +250,14 @@ def tx_records_ok(words, floats, base, m, width, first_word, shape_word, tick, o
         at = base + r * width
         if words[at] != first_word or words[at + _TX_SHAPE] != shape_word:
             return False
-        sender = words[at + _TX_SENDER] & 0xFFFFFFFF  # low half; a negative int32: > 2^31
+        sender = np.int64(np.int32(words[at + _TX_SENDER] & 0xFFFFFFFF))  # the low half
         group = words[at + _TX_SENDER] >> 32
         t, seq = words[at + _TX_TICK], words[at + _TX_SEQ]
-        if sender > 1 << 20 or group < 0 or group > 1023 or seq < 0:
+        if not (_TX_SENDER_LO <= sender <= _TX_SENDER_HI and _TX_GROUP_LO <= group <= _TX_GROUP_HI):
             return False
-        if t < 0 or t < oldest or t > tick:
+        if not (_TX_SEQ_LO <= seq <= _TX_SEQ_HI and _TX_TICK_LO <= t <= _TX_TICK_HI):
+            return False
+        if t < oldest or t > tick:
             return False
         if not np.isfinite(floats[at + _TX_STAMP]):
             return False
@@ -283,8 +292,8 @@ def rx_bundle_ok(
         who -= 1 << 32
     if who != sender or (words[_W_SENDER] >> 32) & 0xFFFFFFFF != m or m == 0:
         return False
-    limit = 1 << 53
-    tick_ok, seq_ok = 0 <= words[_W_TICK] <= limit, 0 <= words[_W_SEQ] <= limit
+    tick_ok = _TICK_LO <= words[_W_TICK] <= _TICK_HI
+    seq_ok = _SEQ_LO <= words[_W_SEQ] <= _SEQ_HI
     if not (tick_ok and seq_ok and np.isfinite(floats[_W_STAMP])):
         return False
     base = _HEAD_WORDS + (m + m % 2) // 2  # the header, then M uint32 lengths padded to 8 bytes
@@ -435,7 +444,7 @@ def pose_tx(pose, first_word, who_dim, tick, services, state, blocks, group_bloc
     slot = -who - 1
     if not 0 <= slot < services.shape[0]:
         return False
-    if not (services[slot] < words[_W_SEQ] <= 1 << 53) or not np.isfinite(floats[_W_STAMP]):
+    if not (services[slot] < words[_W_SEQ] <= _SEQ_HI) or not np.isfinite(floats[_W_STAMP]):
         return False
     for c in range(2 * d):
         if not np.isfinite(floats[_HEAD_WORDS + c]):

@@ -19,14 +19,16 @@ from agent.wire import (
     MAGIC,
     MAX_ARRAY_ELEMENTS,
     MAX_DIM,
-    MAX_INT,
     MAX_PEERS,
     RADIO,
     RECORD_FIELDS,
+    RECORD_HEADER,
+    RECORD_LIMITS,
     RECORD_OFFSET,
     SCHEMA,
     TX_FIELDS,
     TX_HEADER,
+    TX_LIMITS,
     Cmd,
     DropError,
     Header,
@@ -58,7 +60,6 @@ def _first_word(magic: bytes) -> int:
 
 
 _TX_FIRST_WORD = _first_word(TX_MAGIC)
-MAX_TX_SENDER = 1 << 20
 
 
 def _tx_floats(dim: int, k: int, f: int, w: int) -> int:
@@ -91,10 +92,16 @@ def _tx_checks(rows: np.ndarray, shape: tuple[int, int, int, int]) -> list:
             (rows["dim"] != dim) | (rows["k"] != k) | (rows["f"] != f) | (rows["w"] != w),
             f"shapes differ from D={dim} K={k} F={f} W={w}",
         ),
-        ((rows["sender"] < 0) | (rows["sender"] > MAX_TX_SENDER), "bad sender id"),
-        ((rows["tick"] < 0) | (rows["seq"] < 0), "negative tick or seq"),
-        ((rows["group"] < 0) | (rows["group"] > 1023), "bad group"),
+        *_range_checks(rows, TX_LIMITS),
         (~np.isfinite(rows["stamp"]) | ~np.isfinite(rows["x"]).all(axis=1), "not finite"),
+    ]
+
+
+def _range_checks(rows: np.ndarray, ranges: dict[str, tuple[int, int]]) -> list:
+    """(bad mask, reason) of each integer field held to its range (agent.wire's tables)."""
+    return [
+        ((rows[name] < lo) | (rows[name] > hi), f"{name} not in [{lo}, {hi}]")
+        for name, (lo, hi) in ranges.items()
     ]
 
 
@@ -302,6 +309,9 @@ def _tx_batch(
 MOCAP_MAGIC, RX_MAGIC, CMD_MAGIC = MAGIC["mocap"], MAGIC["rx"], MAGIC["cmd"]
 _HEAD = record_struct(RECORD_FIELDS)
 _STAMP = struct.Struct("<d")
+(_SENDER_LO, _SENDER_HI), (_TICK_LO, _TICK_HI), (_SEQ_LO, _SEQ_HI) = (
+    RECORD_LIMITS[name] for name in ("sender", "tick", "seq")
+)
 
 
 def record_stamp(payload: bytes) -> float:
@@ -327,14 +337,18 @@ def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[He
         raise DropError(f"schema {schema}, expected {SCHEMA}")
     if not math.isfinite(stamp):
         raise DropError("stamp: not a finite float")
-    if who >= -16 and 0 <= tick <= MAX_INT and 0 <= seq <= MAX_INT:  # struct gave ints
-        header = Header(who, tick, stamp, seq)
+    if (
+        _SENDER_LO <= who <= _SENDER_HI
+        and _TICK_LO <= tick <= _TICK_HI
+        and _SEQ_LO <= seq <= _SEQ_HI
+    ):
+        header = Header(who, tick, stamp, seq)  # struct gave ints: in range is all to check
     else:  # the field that is out of range, named
         header = Header(
-            checked_int(who, "sender", -16),
-            checked_int(tick, "tick"),
+            checked_int(who, "sender", _SENDER_LO, _SENDER_HI),
+            checked_int(tick, "tick", _TICK_LO, _TICK_HI),
             stamp,
-            checked_int(seq, "seq"),
+            checked_int(seq, "seq", _SEQ_LO, _SEQ_HI),
         )
     if sender is not None and header.sender != sender:
         raise DropError(f"sender {header.sender} does not match its key ({sender})")
@@ -350,7 +364,7 @@ def _encode_mocap(msg: Mocap) -> bytes:
 def _vector_dtype(dim: int, vectors: int) -> np.dtype:
     """A mocap or cmd record as a numpy record: _HEAD's fields, then `vectors` vectors of D
     numbers (mocap: pos, and vel if flagged; cmd: accel)."""
-    return np.dtype([*RECORD_FIELDS, ("x", "<f8", (vectors * dim,))])
+    return np.dtype([*RECORD_HEADER.descr, ("x", "<f8", (vectors * dim,))])
 
 
 def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> list[bytes]:
@@ -423,11 +437,11 @@ def decode_cmd_batch(
     if len(blob) != dtype.itemsize * len(payloads):
         return None
     rows = np.frombuffer(blob, dtype)
-    limit = MAX_INT
     ok = (rows["magic"] == CMD_MAGIC) & (rows["schema"] == SCHEMA) & (rows["flags"] == 0)
     ok &= (rows["sender"] == senders) & (rows["size"] == dim)
-    ok &= (rows["tick"] >= 0) & (rows["tick"] <= limit) & (rows["seq"] >= 0)
-    ok &= (rows["seq"] <= limit) & np.isfinite(rows["stamp"]) & np.isfinite(rows["x"]).all(axis=1)
+    for bad, _ in _range_checks(rows, RECORD_LIMITS):
+        ok &= ~bad
+    ok &= np.isfinite(rows["stamp"]) & np.isfinite(rows["x"]).all(axis=1)
     if tick is not None:
         ok &= rows["tick"] == tick
     return ok, rows["x"], rows["seq"]

@@ -5,9 +5,10 @@ Every message carries its sender id, tick, send time and sequence number (`Heade
 messages of every robot's every tick (mocap, tx, rx, cmd) are fixed little-endian binary records
 (agent.records): a header of 8-byte words, laid out by the tables below, then float64 numbers.
 The others (status, truth) are msgpack maps (agent.messages). Every struct, numpy dtype, byte
-offset and word index of a record is derived from RECORD_FIELDS and TX_FIELDS, here. A change of
-a layout bumps SCHEMA and touches agent/kernel.py too: numba's cache of the compiled checks is
-keyed on that file, and they compile these tables' word indices in.
+offset and word index of a record, and the range every check holds its fields to, is derived
+from RECORD_FIELDS and TX_FIELDS, here. A change of a layout bumps SCHEMA, and a change of a
+layout or a range touches agent/kernel.py too: numba's cache of the compiled checks is keyed on
+that file, and they compile these tables' word indices and ranges in.
 """
 
 from __future__ import annotations
@@ -28,51 +29,69 @@ FLOAT = np.dtype("<f8")
 # Sender ids of the processes that are not robots.
 SIM_SERVER, RADIO, COORDINATOR = -1, -2, -3
 
-# The binary records' headers, (field, numpy type) in wire order, every field aligned to its
-# size and each header a whole number of 8-byte words, so that the compiled checks
+MAX_INT = 2**53  # the largest tick or sequence number a receiver takes (a float64 holds it)
+MAX_TX_SENDER = 1 << 20  # the largest robot id
+MAX_GROUP = 1023  # the largest group id
+FINITE = "finite"
+
+# The binary records' headers, (field, numpy type, check) in wire order, every field aligned to
+# its size and each header a whole number of 8-byte words, so that the compiled checks
 # (agent.kernel) read a record as int64 words: word 0 is magic, schema and flags; the others
-# as the comments say.
+# as the comments say. A check is the inclusive range (lo, hi) a receiver holds an integer
+# field to, FINITE for a float, or None for the fields each decoder compares with what it
+# expects (magic, schema, flags, sizes and shapes). The Python, numpy and compiled checks all
+# read their bounds from here (`limits`, `finite`).
 RECORD_FIELDS = (  # mocap, rx and cmd: 40 bytes, 5 words
-    ("magic", "S4"),
-    ("schema", "<u2"),
-    ("flags", "<u2"),  # mocap: 1 with velocity; rx and cmd: 0
-    ("sender", "<i4"),  # word 1: sender, then size
-    ("size", "<u4"),  # mocap and cmd: D; rx: how many tx records it carries
-    ("tick", "<i8"),  # word 2
-    ("stamp", "<f8"),  # word 3: the send time [s; sender's monotonic clock]
-    ("seq", "<i8"),  # word 4
+    ("magic", "S4", None),
+    ("schema", "<u2", None),
+    ("flags", "<u2", None),  # mocap: 1 with velocity; rx and cmd: 0
+    ("sender", "<i4", (-16, 2**31 - 1)),  # word 1: sender, then size; < 0: not a robot
+    ("size", "<u4", None),  # mocap and cmd: D; rx: how many tx records it carries
+    ("tick", "<i8", (0, MAX_INT)),  # word 2
+    ("stamp", "<f8", FINITE),  # word 3: the send time [s; sender's monotonic clock]
+    ("seq", "<i8", (0, MAX_INT)),  # word 4
 )
 TX_FIELDS = (  # tx: 48 bytes, 6 words
-    ("magic", "S4"),
-    ("schema", "<u2"),
-    ("reserved", "<u2"),  # 0
-    ("sender", "<i4"),  # word 1: sender, then group
-    ("group", "<i4"),
-    ("tick", "<i8"),  # word 2
-    ("stamp", "<f8"),  # word 3
-    ("seq", "<i8"),  # word 4
-    ("dim", "<u2"),  # word 5, the shape: D, K, F, W (W = 0 without the group relay)
-    ("k", "<u2"),
-    ("f", "<u2"),
-    ("w", "<u2"),
+    ("magic", "S4", None),
+    ("schema", "<u2", None),
+    ("reserved", "<u2", None),  # 0
+    ("sender", "<i4", (0, MAX_TX_SENDER)),  # word 1: sender, then group
+    ("group", "<i4", (0, MAX_GROUP)),
+    ("tick", "<i8", (0, MAX_INT)),  # word 2; a bundle also holds it to its tick window
+    ("stamp", "<f8", FINITE),  # word 3
+    ("seq", "<i8", (0, MAX_INT)),  # word 4
+    ("dim", "<u2", None),  # word 5, the shape: D, K, F, W (W = 0 without the group relay)
+    ("k", "<u2", None),
+    ("f", "<u2", None),
+    ("w", "<u2", None),
 )
 MAGIC = {"tx": b"ZSTX", "mocap": b"ZSMC", "rx": b"ZSRX", "cmd": b"ZSCM"}
 _STRUCT_CODES = {"S4": "4s", "<u2": "H", "<i4": "i", "<u4": "I", "<i8": "q", "<f8": "d"}
 
 
 def record_dtype(fields: tuple) -> np.dtype:
-    return np.dtype(list(fields))
+    return np.dtype([(name, kind) for name, kind, _ in fields])
 
 
 def record_struct(fields: tuple, tail: str = "") -> struct.Struct:
     """The header as a struct (then `tail`, struct codes of what follows it)."""
-    return struct.Struct("<" + "".join(_STRUCT_CODES[t] for _, t in fields) + tail)
+    return struct.Struct("<" + "".join(_STRUCT_CODES[t] for _, t, _ in fields) + tail)
 
 
 def offsets(fields: tuple) -> dict[str, int]:
     """Each field's byte offset in its record."""
     dtype = record_dtype(fields)
-    return {name: dtype.fields[name][1] for name, _ in fields}
+    return {name: dtype.fields[name][1] for name, _, _ in fields}
+
+
+def limits(fields: tuple) -> dict[str, tuple[int, int]]:
+    """The integer fields' ranges (lo, hi), inclusive."""
+    return {name: check for name, _, check in fields if isinstance(check, tuple)}
+
+
+def finite(fields: tuple) -> tuple[str, ...]:
+    """The float fields that must be finite."""
+    return tuple(name for name, _, check in fields if check == FINITE)
 
 
 def words(fields: tuple) -> dict[str, int]:
@@ -84,6 +103,7 @@ RECORD_HEADER, TX_HEADER = record_dtype(RECORD_FIELDS), record_dtype(TX_FIELDS)
 RECORD_OFFSET, TX_OFFSET = offsets(RECORD_FIELDS), offsets(TX_FIELDS)
 RECORD_WORD, TX_WORD = words(RECORD_FIELDS), words(TX_FIELDS)
 RECORD_WORDS, TX_WORDS = RECORD_HEADER.itemsize // 8, TX_HEADER.itemsize // 8
+RECORD_LIMITS, TX_LIMITS = limits(RECORD_FIELDS), limits(TX_FIELDS)
 assert RECORD_HEADER.itemsize % 8 == 0 and TX_HEADER.itemsize % 8 == 0
 # Where the tick lies in each binary record, for a peek that decodes nothing else.
 TICK_OFFSETS = {
@@ -218,9 +238,6 @@ def all_finite(a: np.ndarray) -> bool:
     if a.size <= 16:
         return all(map(math.isfinite, a.ravel().tolist()))
     return bool(np.isfinite(a).all())
-
-
-MAX_INT = 2**53
 
 
 def checked_int(obj: Any, name: str, lo: int = 0, hi: int = MAX_INT) -> int:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agent import messages as m
-from agent import records
+from agent import records, wire
 
 H = m.Header(sender=3, tick=41, stamp_s=12.5, seq=7)
 RNG = np.random.default_rng(0)
@@ -373,9 +373,9 @@ def _corrupt(raw: bytes, field: str, value) -> bytes:
 @pytest.mark.parametrize(
     ("field", "value", "reason"),
     [
-        ("sender", -4, "bad sender id"),
-        ("group", 5000, "bad group"),
-        ("seq", -1, "negative tick or seq"),
+        ("sender", -4, "sender not in [0, "),
+        ("group", 5000, "group not in [0, "),
+        ("seq", -1, "seq not in [0, "),
         ("stamp", np.nan, "not finite"),
         ("schema", 1, "wrong schema"),
         ("w", 4, "shapes differ"),
@@ -413,3 +413,68 @@ def test_an_rx_record_of_one_size_of_payloads_is_the_one_encode_makes(count):
     assert m.encode_rx(m.RADIO, 7, 1.5, 3, peers, 24) == m.encode(rx)
     mixed = (*peers, b"odd")
     assert m.decode(m.encode(m.Rx(rx.header, mixed)), "rx")[0].peers == mixed
+
+
+def _edges(lo: int, hi: int, kind: str):
+    """(value, in range) at and just past each end of a range, where the field can hold it."""
+    info = np.iinfo(np.dtype(kind))
+    for value, ok in ((lo, True), (hi, True), (lo - 1, False), (hi + 1, False)):
+        if info.min <= value <= info.max:
+            yield value, ok
+
+
+TX_EDGES = [
+    (name, value, ok)
+    for name, kind, check in wire.TX_FIELDS
+    if isinstance(check, tuple)
+    for value, ok in _edges(*check, kind)
+]
+RECORD_EDGES = [
+    (name, value, ok)
+    for name, kind, check in wire.RECORD_FIELDS
+    if isinstance(check, tuple)
+    for value, ok in _edges(*check, kind)
+]
+
+
+@pytest.mark.parametrize(("field", "value", "ok"), TX_EDGES)
+def test_every_tx_check_holds_a_field_to_the_range_the_layout_table_declares(field, value, ok):
+    payloads = [_tx(s, seq=s + 1) for s in (5, 6, 7)]
+    payloads[1] = _corrupt(payloads[1], field, value)
+    window = {"tick": wire.MAX_INT, "oldest_tick": 0}
+    one, why = m.decode(payloads[1], "tx", dim=2)
+    rows = np.frombuffer(b"".join(payloads), records._tx_dtype(2, 3, 14, 5))
+    compiled = records._tx_batch_all_good(rows, wire.MAX_INT, 0, (2, 3, 14, 5))
+    batch, drops = m.decode_tx_batch(
+        payloads, dim=2, exchanges=3, n_features=14, n_groups=5, **window
+    )
+    bundle = m.encode_rx(m.RADIO, 7, 1.5, 3, tuple(payloads), len(payloads[0]))
+    _, whole, rx_drops = m.decode_rx_batch(
+        bundle, dim=2, exchanges=3, n_features=14, n_groups=5, **window
+    )
+    if ok:  # the single decode, the numpy batch, the compiled batch and the rx bundle take it
+        assert why is None and getattr(one.header, field, None) in (None, value)
+        assert compiled is not None and len(batch) == 3 and drops == []
+        assert len(whole) == 3 and rx_drops == []
+    else:  # and each refuses it, naming the field
+        assert one is None and why.startswith(f"tx: {field} not in "), why
+        assert compiled is None
+        assert list(batch.ids) == [5, 7] and drops[0].startswith(f"tx: {field} not in "), drops
+        assert list(whole.ids) == [5, 7] and rx_drops == drops
+
+
+@pytest.mark.parametrize(("field", "value", "ok"), RECORD_EDGES)
+def test_every_header_check_holds_a_field_to_the_range_the_layout_table_declares(field, value, ok):
+    cmd = m.encode(m.Cmd(H, np.ones(2)))
+    row = np.frombuffer(cmd, records._vector_dtype(2, 1)).copy()
+    row[field] = value
+    got, why = m.decode(row.tobytes(), "cmd", dim=2)
+    batch = m.decode_cmd_batch(
+        [cmd, row.tobytes()], np.array([H.sender, row["sender"][0]]), None, 2
+    )
+    assert batch is not None and batch[0][0]
+    if ok:
+        assert why is None and getattr(got.header, field) == value and batch[0][1]
+    else:
+        assert got is None and why.startswith(f"{field}: {value} is not an integer"), why
+        assert not batch[0][1]
