@@ -60,7 +60,11 @@ class AgentCore:
         goal: np.ndarray | None = None,
         compiled: bool = True,
     ):
+        from agent.policy import Setting
+
         m = policy.manifest
+        # At this run's setting (the fork server's policy is, and then this is the same one).
+        policy = policy.at(Setting(radius_m, d_same_m, d_diff_m))
         self.robot_id, self.group, self.n_groups = robot_id, group, n_groups
         self.policy = policy
         self.d_same_m, self.d_diff_m, self.radius_m = d_same_m, d_diff_m, radius_m

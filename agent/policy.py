@@ -8,6 +8,7 @@ agent computes and refuses a mismatch with one clear line.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import warnings
@@ -81,10 +82,33 @@ class Readout(nn.Module):
 
 
 def n_inputs(dim: int, exchanges: int, group_relay: bool) -> int:
-    """Policy inputs: the K + 1 blocks of F features, plus the group relay's when used."""
+    """Policy inputs a robot computes: the K + 1 blocks of F features, plus the group relay's
+    when used (not counting the setting, SETTING_INPUTS)."""
     return (exchanges + 1) * n_features(dim) + (
         n_group_inputs(dim, exchanges) if group_relay else 0
     )
+
+
+# A policy with setting inputs takes the run's setting after the robot's own inputs, in this
+# order [m]. They are the same for every robot and tick of a run, so `Policy.at` folds them
+# into the first layer's bias and the output's once; what a robot computes is unchanged.
+SETTING_INPUTS = ("radius_m", "d_same_m", "d_diff_m")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What a run sets that a policy may take as input: R, d_AA, d_AB [m]."""
+
+    radius_m: float
+    d_same_m: float
+    d_diff_m: float
+
+    @classmethod
+    def of(cls, scenario) -> Setting:
+        return cls(scenario.radius_m, scenario.d_same_m, scenario.d_diff_m)
+
+    def values(self) -> tuple[float, float, float]:
+        return tuple(getattr(self, name) for name in SETTING_INPUTS)
 
 
 def build(
@@ -94,10 +118,11 @@ def build(
     architecture: str = "mlp",
     hidden: int = HIDDEN,
     group_relay: bool = False,
+    setting_inputs: bool = False,
 ) -> Readout:
     if architecture not in ARCHITECTURES:
         raise ConfigError(f"architecture: unknown {architecture!r} (choose from {ARCHITECTURES})")
-    inputs = n_inputs(dim, exchanges, group_relay)
+    inputs = n_inputs(dim, exchanges, group_relay) + (len(SETTING_INPUTS) if setting_inputs else 0)
     model = Readout(inputs, dim, hidden=hidden, a_max=a_max)
     model.linear.weight.requires_grad_(architecture == "mlp+linear")
     return model.double()
@@ -116,6 +141,33 @@ class Manifest:
     training: dict  # the training configuration
     data_hash: str  # hash of the training-data settings
     metrics: dict  # validation metrics at export
+    setting_inputs: bool = False  # takes the run's setting (SETTING_INPUTS) as inputs
+    # The range of each setting (SETTING_INPUTS) it was trained over: {name: [lo, hi]}.
+    trained_range: dict | None = None
+
+    def outside(self, setting: Setting) -> str | None:
+        """One line saying which of the setting's values lie outside the trained range."""
+        if not self.trained_range:
+            return None
+        off = [
+            f"{name} {value:g} (trained {lo:g}..{hi:g})"
+            for name, value in zip(SETTING_INPUTS, setting.values(), strict=True)
+            if name in self.trained_range
+            for lo, hi in [self.trained_range[name]]
+            if not lo <= value <= hi
+        ]
+        if not off:
+            return None
+        held = "; its setting inputs are held to that range" if self.setting_inputs else ""
+        return f"policy: this run's {', '.join(off)} lies outside what it was trained for{held}"
+
+    def held(self, setting: Setting) -> np.ndarray:
+        """The setting's values (SETTING_INPUTS order) held to the trained range."""
+        values = np.array(setting.values(), dtype=float)
+        for i, name in enumerate(SETTING_INPUTS):
+            if self.trained_range and name in self.trained_range:
+                values[i] = np.clip(values[i], *self.trained_range[name])
+        return values
 
     def check(self, dim: int, exchanges: int | None = None) -> None:
         """Refuse a policy trained on features other than those computed here. K is taken from
@@ -167,6 +219,10 @@ class Policy:
     w2: np.ndarray  # (D, H)
     b2: np.ndarray  # (D,)
     w_lin: np.ndarray  # (D, (K+1)F), zero for the plain "mlp"
+    # With setting inputs: their columns of the first layer and of the linear path, scaled,
+    # (H + D, 3); b1 and b2 then hold the biases at `setting` (None until `at` gives one).
+    w_setting: np.ndarray | None = None
+    setting: Setting | None = None
 
     def __post_init__(self) -> None:
         # The fixed input scale folded into the first layer and the linear path, both applied
@@ -179,8 +235,34 @@ class Policy:
         self._w2_t = np.ascontiguousarray(self.w2.T)  # (H, D)
         self._hidden = self.w1.shape[0]
 
+    def at(self, setting: Setting) -> Policy:
+        """This policy for a run of this setting: itself if it takes no setting inputs or is
+        already at it, else a copy whose biases hold the setting (its weights shared). Warns in
+        one line when the setting lies outside the range the policy was trained for; the
+        setting inputs are then held to that range (the features still use the run's own
+        distances), since tanh units fed values they never saw in training answer anything."""
+        if self.setting == setting:
+            return self
+        why = self.manifest.outside(setting)
+        if why:
+            warnings.warn(why, SettingWarning, stacklevel=2)
+        if self.w_setting is None:
+            return self
+        fed = self.manifest.held(setting)
+        shift = self.w_setting @ fed
+        b1 = self._b1_base + shift[: self._hidden]
+        b2 = self._b2_base + shift[self._hidden :]
+        folded = copy.copy(self)
+        folded.b1, folded.b2, folded.setting, folded._fed = b1, b2, setting, fed
+        return folded
+
+    def _ready(self) -> None:
+        if self.w_setting is not None and self.setting is None:
+            raise ConfigError("policy: it takes the run's setting (R, d_AA, d_AB); call at()")
+
     def act(self, z: np.ndarray) -> np.ndarray:
         """Numpy forward pass, float64: z (..., I) -> clipped u (..., D)."""
+        self._ready()
         y = z @ self._w_in
         h = np.tanh(y[..., : self._hidden] + self.b1)
         u = h @ self._w2_t + self.b2 + y[..., self._hidden :]
@@ -190,6 +272,7 @@ class Policy:
         """The same as `act` for a big batch z (M, I), in reused buffers (`work`, filled on the
         first call): fresh multi-megabyte temporaries page-fault on every call, which made the
         batched simulator's forward pass three times slower. Returns work's own (M, D) array."""
+        self._ready()
         m = len(z)
         if work.get("y") is None or len(work["y"]) != m or work["y"].dtype != z.dtype:
             work["y"] = np.empty((m, self._w_in.shape[1]), z.dtype)
@@ -211,12 +294,27 @@ class Policy:
 
     def act_torch(self, z: np.ndarray) -> np.ndarray:
         """The same through the TorchScript module (the artifact itself)."""
+        self._ready()
+        z = np.ascontiguousarray(z)
+        if self.setting is not None:  # the module takes the setting as its last inputs
+            values = np.broadcast_to(self._fed, (*z.shape[:-1], len(SETTING_INPUTS)))
+            z = np.concatenate([z, values], axis=-1)
         with torch.inference_mode():
-            return self.module(torch.from_numpy(np.ascontiguousarray(z))).numpy()
+            return self.module(torch.from_numpy(z)).numpy()
 
 
-def load(path: str | Path, dim: int | None = None, exchanges: int | None = None) -> Policy:
-    """Load a policy artifact; with dim given, refuse one trained on other features."""
+class SettingWarning(UserWarning):
+    """A run's setting lies outside the range its policy was trained for."""
+
+
+def load(
+    path: str | Path,
+    dim: int | None = None,
+    exchanges: int | None = None,
+    setting: Setting | None = None,
+) -> Policy:
+    """Load a policy artifact; with dim given, refuse one trained on other features; with a
+    setting, the policy at it (`Policy.at`)."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"policy: {str(path)!r} is a directory, not a TorchScript file")
@@ -238,14 +336,17 @@ def load(path: str | Path, dim: int | None = None, exchanges: int | None = None)
         raise ConfigError(f"policy: {str(path)!r} has no valid manifest ({exc})") from None
     if dim is not None:
         manifest.check(dim, exchanges)
-    pol = _policy(module.double(), manifest)
     expected_inputs = n_inputs(manifest.dim, manifest.exchanges, manifest.group_relay)
-    if pol.w1.shape[1] != expected_inputs or pol.w2.shape[0] != manifest.dim:
+    expected_inputs += len(SETTING_INPUTS) if manifest.setting_inputs else 0
+    weights = module.state_dict()["hidden.weight"].shape
+    outputs = module.state_dict()["out.weight"].shape[0]
+    if weights[1] != expected_inputs or outputs != manifest.dim:
         raise ConfigError(
-            f"policy: {str(path)!r} weights take {pol.w1.shape[1]} inputs and give "
-            f"{pol.w2.shape[0]}, its manifest says {expected_inputs} and {manifest.dim}"
+            f"policy: {str(path)!r} weights take {weights[1]} inputs and give "
+            f"{outputs}, its manifest says {expected_inputs} and {manifest.dim}"
         )
-    return pol
+    pol = _policy(module.double(), manifest)
+    return pol if setting is None else pol.at(setting)
 
 
 def shipped_path(dim: int) -> Path:
@@ -255,16 +356,25 @@ def shipped_path(dim: int) -> Path:
 
 def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
     state = {k: v.detach().double().numpy().copy() for k, v in module.state_dict().items()}
-    return Policy(
+    scale, w1, w_lin = state["in_scale"], state["hidden.weight"], state["linear.weight"]
+    w_setting = None
+    if manifest.setting_inputs:  # the setting's columns apart, to fold into the biases
+        s = len(SETTING_INPUTS)
+        w_setting = np.concatenate([w1[:, -s:], w_lin[:, -s:]]) / scale[-s:]
+        scale, w1, w_lin = scale[:-s], w1[:, :-s], w_lin[:, :-s]
+    pol = Policy(
         module,
         manifest,
-        state["in_scale"],
-        state["hidden.weight"],
+        scale,
+        w1,
         state["hidden.bias"],
         state["out.weight"],
         state["out.bias"],
-        state["linear.weight"],
+        w_lin,
+        w_setting,
     )
+    pol._b1_base, pol._b2_base = pol.b1, pol.b2
+    return pol
 
 
 def from_module(model: Readout, manifest: Manifest) -> Policy:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from agent.errors import ConfigError
@@ -175,11 +176,17 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
-    e.add_argument("--suite", choices=["paper"], default="paper")
+    e.add_argument(
+        "--suite",
+        choices=["paper", "settings"],
+        default="paper",
+        help="paper: the paper's experiments on its inits; settings: segregation over every R,"
+        " d_AA/d_AB pair and size a user sets (seeded inits)",
+    )
     e.add_argument("--out", type=Path, default=Path("runs/eval"))
-    e.add_argument("--trials", type=_positive_int, default=40)
-    e.add_argument("--steps-2d", type=_positive_int, default=6000)
-    e.add_argument("--steps-3d", type=_positive_int, default=3000)
+    e.add_argument("--trials", type=_positive_int, help="per experiment (paper 40, settings 20)")
+    e.add_argument("--steps-2d", type=_positive_int, help="2D horizon (paper 6000, settings 3000)")
+    e.add_argument("--steps-3d", type=_positive_int, help="3D horizon (paper 3000, settings 2000)")
     e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
     e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
     e.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)
@@ -390,7 +397,15 @@ def run_eval(args: argparse.Namespace) -> int:
         evaluate.merge(args.merge, args.out)
         print(f"wrote {args.out / 'report.md'} and {args.out / 'results.json'}")
         return 0
-    experiments = evaluate.paper_suite(args.steps_2d, args.steps_3d)
+    defaults = {"paper": (40, 6000, 3000), "settings": (20, 3000, 2000)}[args.suite]
+    trials, steps_2d, steps_3d = (
+        given if given is not None else default
+        for given, default in zip(
+            (args.trials, args.steps_2d, args.steps_3d), defaults, strict=True
+        )
+    )
+    suite = evaluate.paper_suite if args.suite == "paper" else evaluate.settings_suite
+    experiments = suite(steps_2d, steps_3d)
     if args.only:
         experiments = [x for x in experiments if args.only in x.name]
         if not experiments:
@@ -403,7 +418,7 @@ def run_eval(args: argparse.Namespace) -> int:
         experiments,
         policies,
         tuple(args.controllers),
-        args.trials,
+        trials,
         args.inits,
         precision=args.precision,
     )
@@ -457,7 +472,8 @@ def launch_spec(args: argparse.Namespace):
             raise ConfigError(f"rate: {args.rate!r} Hz must lie in (0, 1000]")
         scenario = replace(scenario, dt_s=1.0 / args.rate)
     path = args.policy or policy.shipped_path(scenario.dim)
-    policy.load(path, dim=scenario.dim)  # refuse a bad policy before starting anything
+    # Refuse a bad policy before starting anything; warn if the setting is not its own.
+    policy.load(path, dim=scenario.dim, setting=policy.Setting.of(scenario))
     return RunSpec(
         scenario,
         args.ticks,
@@ -639,8 +655,13 @@ COMMANDS = {
 }
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    return f"warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    warnings.formatwarning = _one_line_warning  # a user reads what, not where in the code
     try:
         return COMMANDS[args.command](args)
     except ConfigError as exc:

@@ -309,7 +309,9 @@ def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -
     from deploy import priority
 
     stop = stop_event()
-    pol = policy_mod.load(spec.policy, dim=spec.scenario.dim)
+    pol = policy_mod.load(
+        spec.policy, dim=spec.scenario.dim, setting=policy_mod.Setting.of(spec.scenario)
+    )
     _warm_up(spec, pol, robot, group)  # before it announces itself
     priority.use_fifo(spec.rt_priority)  # before the session: Zenoh's threads inherit it
     with open_session(zenoh) as session:
@@ -347,7 +349,7 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
     from sim.faults import kill, restart
 
     sc = spec.scenario
-    pol = policy_mod.load(spec.policy, dim=sc.dim)
+    pol = policy_mod.load(spec.policy, dim=sc.dim, setting=policy_mod.Setting.of(sc))
     _warm_up(spec, pol)  # once, for every child
 
     server = os.getpid()

@@ -151,7 +151,8 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
     policy_file = _relative(doc.get("policy", {}).get("file"), base)
     policy_file = policy_file or str(policy_mod.shipped_path(dim))
     if load_policy:
-        policy_mod.load(policy_file, dim=dim)  # refuse a bad policy before anything starts
+        # Refuse a bad policy before anything starts; warn if the setting is not its own.
+        policy_mod.load(policy_file, dim=dim, setting=policy_mod.Setting.of(scenario))
     faults = doc.get("faults", [])
     if not isinstance(faults, list):
         raise ConfigError(f"{where}: faults must be an array of tables ([[faults]])")

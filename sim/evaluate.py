@@ -50,6 +50,43 @@ class Experiment:
     steps: int = 6000
     from_segregated: bool = False  # Table 1: start from the expert's segregated state
     seed: int | None = None  # draw inits from this seed instead of the paper's files
+    d_same_m: float | None = None  # d_AA, d_AB [m]; None: the task's test distances
+    d_diff_m: float | None = None
+
+
+# The settings sweep: every radius a user may set, the three distance pairs of the paper
+# (hardware 2/4, training and PyBullet 3/5, test 5/10), two sizes, 2D and 3D.
+SWEEP_RADII = (4.0, 6.0, 8.0, 10.0, 12.0)
+SWEEP_DISTANCES = ((2.0, 4.0), (3.0, 5.0), (5.0, 10.0))
+SWEEP_SIZES = ((20, 5), (50, 5))
+# Where the paper's GNN succeeds (R ≥ 0.8·d_AB); below it the graph falls apart at the rest
+# distances, and the sweep reports those cells without holding the policy to them.
+CONNECTED_RATIO = 0.8
+
+
+def settings_suite(steps_2d: int = 3000, steps_3d: int = 2000) -> list[Experiment]:
+    """Segregation over the grid of settings, seeded inits (the same seed for every cell of a
+    size, so a row differs only in its setting)."""
+    out = []
+    for dim, steps in ((2, steps_2d), (3, steps_3d)):
+        for n, w in SWEEP_SIZES:
+            for d_same, d_diff in SWEEP_DISTANCES:
+                for r in SWEEP_RADII:
+                    out.append(
+                        Experiment(
+                            f"settings {dim}D ({n},{w}) d={d_same:g}/{d_diff:g} R={r:g}",
+                            "settings",
+                            dim,
+                            n,
+                            w,
+                            radius_m=r,
+                            steps=steps,
+                            seed=3000 + n,
+                            d_same_m=d_same,
+                            d_diff_m=d_diff,
+                        )
+                    )
+    return out
 
 
 def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
@@ -106,6 +143,8 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
 
 def _scenario(e: Experiment) -> Scenario:
     d_same, d_diff = (5.0, 10.0) if e.task is Task.SEGREGATION else (10.0, 5.0)
+    d_same = d_same if e.d_same_m is None else e.d_same_m
+    d_diff = d_diff if e.d_diff_m is None else e.d_diff_m
     return Scenario(
         e.n_robots,
         e.n_groups,
@@ -166,6 +205,7 @@ def run_suite(
         row = _row(e, c, run, time.perf_counter() - t0)
         results.append(row)
         slug = e.name.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "-")
+        slug = slug.replace("/", "-")
         plot_metrics(run, f"{c}, {e.name}", out_dir / "plots" / f"{slug}_{c}.png")
         tqdm.write(
             f"{c:12s} {e.name:30s} success {row['success_rate']:.0%}"
@@ -178,9 +218,19 @@ def run_suite(
         "precision": precision,
         "results": results,
     }
+    _write(out_dir, doc)
+    return doc
+
+
+def _write(out_dir: Path, doc: dict) -> None:
+    """results.json, report.md and, with a settings sweep in it, its heat map."""
     (out_dir / "results.json").write_text(json.dumps(doc, indent=1))
     (out_dir / "report.md").write_text(render(doc))
-    return doc
+    if any(r["group"] == "settings" for r in doc["results"]):
+        from sim.report import plot_settings
+
+        (out_dir / "plots").mkdir(exist_ok=True)
+        plot_settings(doc["results"], out_dir / "plots" / "settings.png")
 
 
 def merge(dirs: list[Path], out_dir: Path) -> dict:
@@ -207,8 +257,7 @@ def merge(dirs: list[Path], out_dir: Path) -> dict:
         ),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "results.json").write_text(json.dumps(merged, indent=1))
-    (out_dir / "report.md").write_text(render(merged))
+    _write(out_dir, merged)
     return merged
 
 
@@ -224,6 +273,8 @@ def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
         "n_groups": e.n_groups,
         "task": e.task.value,
         "radius_m": e.radius_m,
+        "d_same_m": _scenario(e).d_same_m,
+        "d_diff_m": _scenario(e).d_diff_m,
         "steps": e.steps,
         "success_rate": s["success_rate"],
         "median_steps": s["median_steps_to_success"],
@@ -247,7 +298,10 @@ def render(doc: dict) -> str:
     by = {(r["experiment"], r["controller"]): r for r in rows}
     names = list(dict.fromkeys(r["experiment"] for r in rows))
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
-    lines = [f"# Evaluation on the paper's inits ({doc['trials']} trials each)", ""]
+    suites = (
+        "the settings sweep" if all(r["group"] == "settings" for r in rows) else "the paper's inits"
+    )
+    lines = [f"# Evaluation on {suites} ({doc['trials']} trials each)", ""]
     lines += [
         "Success: segregation = W connected components (links ≤ 1.1·d_AA) and hull overlap "
         "< 1e-3 (true volume in 3D) holding to the end; aggregation = r_avgAA > r_avgAB at "
@@ -262,7 +316,54 @@ def render(doc: dict) -> str:
         ("generalization", "## Generalization (seeded, never trained on)"),
     ):
         lines += _success_table(group, title, names, ctrls, by)
+    lines += settings_tables(rows)
     return _render_rest(lines, names, ctrls, by)
+
+
+def settings_tables(rows: list[dict]) -> list[str]:
+    """The settings sweep as one table per dimension and size: a row per distance pair, a
+    column per radius, each cell the success of every controller (GNN first); cells below
+    R = 0.8·d_AB are marked ° (the graph falls apart at the rest distances)."""
+    sweep = [r for r in rows if r["group"] == "settings"]
+    if not sweep:
+        return []
+    ctrls = sorted({r["controller"] for r in sweep}, key=lambda c: (c != "gnn", c))
+    cell = {
+        (
+            r["dim"],
+            r["n_robots"],
+            r["n_groups"],
+            r["d_same_m"],
+            r["d_diff_m"],
+            r["radius_m"],
+            r["controller"],
+        ): r
+        for r in sweep
+    }
+    radii = sorted({r["radius_m"] for r in sweep})
+    lines = [
+        "## Settings sweep (seeded inits, segregation)",
+        "",
+        f"Each cell: success of {' / '.join(ctrls)}. ° marks R < {CONNECTED_RATIO}·d_AB.",
+        "",
+    ]
+    for dim, n, w in sorted({(r["dim"], r["n_robots"], r["n_groups"]) for r in sweep}):
+        steps = next(r["steps"] for r in sweep if (r["dim"], r["n_robots"]) == (dim, n))
+        lines += _table(
+            f"### {dim}D ({n},{w}), {steps} steps",
+            "d_AA / d_AB | " + " | ".join(f"R = {r:g}" for r in radii),
+            len(radii) + 1,
+        )
+        pairs = sorted({(r["d_same_m"], r["d_diff_m"]) for r in sweep if r["dim"] == dim})
+        for d_same, d_diff in pairs:
+            cells = []
+            for radius in radii:
+                got = [cell.get((dim, n, w, d_same, d_diff, radius, c)) for c in ctrls]
+                text = " / ".join("—" if g is None else f"{g['success_rate']:.0%}" for g in got)
+                cells.append(text + ("°" if radius < CONNECTED_RATIO * d_diff else ""))
+            lines.append(f"| {d_same:g} / {d_diff:g} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def _success_table(group, title, names, ctrls, by) -> list[str]:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.features import BatchFeatures, n_features, n_group_inputs
-from agent.policy import Policy
+from agent.policy import Policy, Setting
 from sim.choices import PRECISIONS
 from sim.scenario import Scenario
 
@@ -156,9 +156,9 @@ class GNNController:
         goal: np.ndarray | None = None,
         precision: str = "float64",
     ):
-        self.policy = policy
+        self.policy = policy.at(Setting.of(scenario))
         self.observe = BatchObserver.for_policy(
-            policy, scenario, goal if goal is not None else scenario.goal, precision
+            self.policy, scenario, goal if goal is not None else scenario.goal, precision
         )
         self._work: dict[str, np.ndarray] = {}
 

@@ -288,3 +288,58 @@ def animate(
         path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
     )
     return path
+
+
+def plot_settings(rows: list[dict], path: Path, ratio: float = 0.8) -> Path:
+    """The settings sweep as heat maps of the GNN's success, one panel per dimension and size:
+    a row per distance pair, a column per radius, each cell annotated with the GNN's and the
+    expert's success; hatched where R < ratio·d_AB (the graph falls apart at rest)."""
+    sweep = [r for r in rows if r["group"] == "settings"]
+    panels = sorted({(r["dim"], r["n_robots"], r["n_groups"]) for r in sweep})
+    radii = sorted({r["radius_m"] for r in sweep})
+    pairs = sorted({(r["d_same_m"], r["d_diff_m"]) for r in sweep})
+    rate = {
+        (r["dim"], r["n_robots"], r["d_same_m"], r["d_diff_m"], r["radius_m"], r["controller"]): r[
+            "success_rate"
+        ]
+        for r in sweep
+    }
+    cols = 2 if len(panels) > 1 else 1
+    rows_n = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(
+        rows_n, cols, figsize=(5.2 * cols, 2.8 * rows_n), squeeze=False, layout="constrained"
+    )
+    image = None
+    for k, (ax, (dim, n, w)) in enumerate(zip(axes.flat, panels, strict=False)):
+        grid = np.full((len(pairs), len(radii)), np.nan)
+        for i, (d_same, d_diff) in enumerate(pairs):
+            for j, radius in enumerate(radii):
+                key = (dim, n, d_same, d_diff, radius)
+                gnn, expert = rate.get((*key, "gnn")), rate.get((*key, "centralized"))
+                if gnn is not None:
+                    grid[i, j] = gnn
+                text = "\n".join(
+                    f"{label} {v:.0%}"
+                    for label, v in (("GNN", gnn), ("exp", expert))
+                    if v is not None
+                )
+                ax.text(j, i, text, ha="center", va="center", fontsize=7)
+                if radius < ratio * d_diff:
+                    ax.add_patch(
+                        plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", lw=0)
+                    )
+        image = ax.imshow(grid, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
+        ax.set_xticks(range(len(radii)), [f"{r:g}" for r in radii])
+        ax.set_yticks(range(len(pairs)), [f"{a:g}/{b:g}" for a, b in pairs])
+        ax.set_xlabel("R [m]")
+        if k % cols == 0:
+            ax.set_ylabel("d_AA / d_AB [m]")
+        ax.set_title(f"{dim}D ({n},{w})")
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.axis("off")
+    if image is not None:
+        fig.colorbar(image, ax=axes, label="GNN success", shrink=0.8)
+    fig.suptitle(f"GNN segregation success over settings (hatched: R < {ratio}·d_AB)")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

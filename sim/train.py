@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import json
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -62,6 +63,7 @@ class TrainConfig:
     architecture: str = "mlp"
     hidden: int = 64  # tanh units (the paper: 64)
     group_relay: bool = False
+    setting_inputs: bool = False  # the policy takes R, d_AA, d_AB as inputs (agent.policy)
     scale_inputs: bool = False  # fixed per-input scale from the first round's data
     max_samples_per_round: int = 250_000
     exchanges: int = DEFAULT_EXCHANGES
@@ -146,6 +148,57 @@ VALIDATION_BIG = (
 )
 TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
 VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
+
+
+def geometry_mixture(sizes, per_size: int, seed: int) -> tuple[Setting, ...]:
+    """Each size (N, W) with `per_size` geometries drawn over the range a user sets: R in
+    [4, 12] m, d_AB in [4, 10] m, d_AA in [2, 5] m with d_AA ≤ d_AB − 1 m, and R ≥ 0.8·d_AB (below
+    that the graph falls apart at the rest distances and the expert's pull comes from robots
+    nobody in range hears). Rounded to 0.5 m; seeded, so the mixture is the same every run."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(per_size):
+        for n, w in sizes:
+            radius = float(np.round(rng.uniform(4.0, 12.0) * 2) / 2)
+            d_diff = float(np.round(rng.uniform(4.0, min(10.0, radius / 0.8)) * 2) / 2)
+            d_same = float(np.round(rng.uniform(2.0, min(5.0, d_diff - 1.0)) * 2) / 2)
+            out.append(Setting(n, w, d_same, d_diff, radius, goal=False))
+    return tuple(out)
+
+
+SIZES_2D = (
+    (10, 2),
+    (16, 4),
+    (24, 3),
+    (28, 7),
+    (40, 4),
+    (45, 9),
+    (70, 5),
+    (100, 5),
+    (150, 6),
+    (190, 10),
+)
+SIZES_3D = ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
+# The settings a user sets, in validation: the test settings, the paper's training (and PyBullet)
+# setting, a smaller radius at the test distances and the hardware distances.
+VALIDATION_SETTINGS = (
+    ValConfig(10, 2),
+    ValConfig(20, 5),
+    ValConfig(100, 5),
+    ValConfig(150, 6, trials=5),
+    ValConfig(20, 5, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(50, 5, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(20, 5, radius_m=8.0),
+    ValConfig(20, 5, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),
+)
+VALIDATION_SETTINGS_3D = (
+    ValConfig(20, 5, steps=1000),
+    ValConfig(30, 5, steps=1000),
+    ValConfig(30, 5, steps=1000, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(50, 5, steps=1000, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0, trials=5),
+    ValConfig(20, 5, steps=1000, radius_m=8.0),
+    ValConfig(20, 5, steps=1000, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),
+)
 # The 2D recipe of the shipped policy: test densities, degree-mean exchanges, linear path, fixed
 # input scale. Variants below change one thing each.
 TEST_2D = TrainConfig(
@@ -196,6 +249,32 @@ RECIPES = {
         max_samples_per_round=100_000,
         validation=(*VALIDATION_BIG, ValConfig(20, 5, radius_m=8.0)),
     ),
+    # The wide mixture at the test settings, the paper's training setting, and every size with
+    # two geometries drawn over the user's range (docs/training.md).
+    "settings-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE
+        + BIG_SWARMS
+        + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+        + geometry_mixture(SIZES_2D, 2, seed=1),
+        group_relay=True,
+        episodes=1240,
+        max_samples_per_round=60_000,
+        validate_every=80,
+        validation=VALIDATION_SETTINGS,
+    ),
+    "settings3d-group-relay": replace(
+        TEST_2D,
+        dim=3,
+        settings=WIDE_MIXTURE_3D
+        + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+        + geometry_mixture(SIZES_3D, 3, seed=2),
+        group_relay=True,
+        episodes=960,
+        max_samples_per_round=60_000,
+        validate_every=80,
+        validation=VALIDATION_SETTINGS_3D,
+    ),
     "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
     "test3d-mean-linear-scaled": replace(
         TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
@@ -214,6 +293,14 @@ RECIPES = {
     ),
 }
 
+# The same mixtures with the setting (R, d_AA, d_AB) as the policy's input.
+RECIPES["settings-input-group-relay"] = replace(
+    RECIPES["settings-group-relay"], setting_inputs=True
+)
+RECIPES["settings3d-input-group-relay"] = replace(
+    RECIPES["settings3d-group-relay"], setting_inputs=True
+)
+
 
 def build_model(cfg: TrainConfig):
     """The untrained readout network a configuration describes."""
@@ -223,7 +310,19 @@ def build_model(cfg: TrainConfig):
         architecture=cfg.architecture,
         hidden=cfg.hidden,
         group_relay=cfg.group_relay,
+        setting_inputs=cfg.setting_inputs,
     )
+
+
+def trained_range(cfg: TrainConfig) -> dict:
+    """The range of each setting value over the training mixture, {name: [lo, hi]}."""
+    return {
+        name: [
+            min(getattr(s, name) for s in cfg.settings),
+            max(getattr(s, name) for s in cfg.settings),
+        ]
+        for name in policy_mod.SETTING_INPUTS
+    }
 
 
 def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
@@ -239,6 +338,8 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
         training=json.loads(json.dumps(asdict(cfg))),
         data_hash=policy_mod.settings_hash(cfg.data_settings()),
         metrics=metrics,
+        setting_inputs=cfg.setting_inputs,
+        trained_range=trained_range(cfg),
     )
 
 
@@ -251,7 +352,8 @@ def collect(
     with_goal: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll out one round of episodes; returns (inputs, u*) samples, shapes (S, I) and (S, D),
-    at most cfg.max_samples_per_round of them, drawn uniformly."""
+    at most cfg.max_samples_per_round of them, drawn uniformly. With setting inputs a sample's
+    inputs end with the scenario's setting."""
     rng = np.random.default_rng(seed)
     b = len(expert_driven)
     pos = draw_initial_positions(sc, b, seed=seed)
@@ -259,7 +361,13 @@ def collect(
     goal = rng.uniform(-1, 1, size=(b, cfg.dim)) if with_goal else None
     observe = BatchObserver(sc, cfg.exchanges, cfg.exchange, cfg.group_relay, goal)
     n_in = policy_mod.n_inputs(cfg.dim, cfg.exchanges, cfg.group_relay)
-    zs = np.empty((cfg.episode_steps, b, sc.n_robots, n_in), dtype=np.float32)
+    setting = policy_mod.Setting.of(sc)
+    if learner is not None:
+        learner = learner.at(setting)
+    extra = len(policy_mod.SETTING_INPUTS) if cfg.setting_inputs else 0
+    zs = np.empty((cfg.episode_steps, b, sc.n_robots, n_in + extra), dtype=np.float32)
+    if extra:
+        zs[..., n_in:] = setting.values()
     us = np.empty((cfg.episode_steps, b, sc.n_robots, cfg.dim), dtype=np.float32)
     dynamics = model(sc.dynamics)
     params = dynamics.params(sc)
@@ -271,13 +379,13 @@ def collect(
             u_star += pull(pos, goal, sc.alpha, sc.a_max)
         u_star = np.clip(u_star, -sc.a_max, sc.a_max)
         z = observe(pos, vel)
-        zs[t], us[t] = z, u_star
+        zs[t, ..., :n_in], us[t] = z, u_star
         u = u_star
         if learner is not None and not expert_driven.all():
             u = np.where(expert_driven[:, None, None], u_star, learner.act(z))
         state = dynamics.step(state, u, params, sc.dt_s)
         pos, vel = dynamics.observe(state)
-    zs, us = zs.reshape(-1, n_in), us.reshape(-1, cfg.dim)
+    zs, us = zs.reshape(-1, n_in + extra), us.reshape(-1, cfg.dim)
     if len(zs) > cfg.max_samples_per_round:
         keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)
         zs, us = zs[keep], us[keep]
@@ -288,6 +396,17 @@ def input_scale(z: np.ndarray) -> np.ndarray:
     """A fixed per-input divisor: the 90th percentile of |z| (1 where an input is always 0)."""
     q = np.percentile(np.abs(z), 90, axis=0)
     return np.where(q > 1e-9, q, 1.0)
+
+
+def validation_name(v: ValConfig) -> str:
+    """A validation's key in the metrics: "N_W", then R and the distances where they are not
+    the test settings' (12 m, 5/10 m)."""
+    name = f"{v.n_robots}_{v.n_groups}"
+    if v.radius_m != 12.0:
+        name += f"_R{v.radius_m:g}"
+    if (v.d_same_m, v.d_diff_m) != (5.0, 10.0):
+        name += f"_d{v.d_same_m:g}-{v.d_diff_m:g}"
+    return name
 
 
 def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> dict:
@@ -303,11 +422,13 @@ def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> di
             radius_m=v.radius_m,
         )
         pos0 = draw_initial_positions(sc, v.trials, seed=seed + v.n_robots)
-        run = rollout(sc, GNNController(pol, sc), pos0, v.steps, every=20)
+        with warnings.catch_warnings():  # validating away from the training range is the point
+            warnings.simplefilter("ignore", policy_mod.SettingWarning)
+            controller = GNNController(pol, sc)
+        run = rollout(sc, controller, pos0, v.steps, every=20)
         sts = run.steps_to_success()
         ok = sts >= 0
-        suffix = "" if v.radius_m == 12.0 else f"_R{v.radius_m:g}"
-        out[f"{v.n_robots}_{v.n_groups}{suffix}"] = {
+        out[validation_name(v)] = {
             "success_rate": float(ok.mean()),
             "median_steps": float(np.median(sts[ok])) if ok.any() else None,
         }
@@ -376,7 +497,12 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         seed = int(rng.integers(2**31))
         z, u = collect(cfg, sc, learner, expert_driven, seed, cfg.setting(round_index).goal)
         if cfg.scale_inputs and round_index == 0 and episode == 0:
-            model.in_scale.copy_(torch.from_numpy(input_scale(z)))
+            scale = input_scale(z)
+            if cfg.setting_inputs:  # each setting value in units of its largest in training
+                scale[-len(policy_mod.SETTING_INPUTS) :] = [
+                    hi for _, hi in trained_range(cfg).values()
+                ]
+            model.in_scale.copy_(torch.from_numpy(scale))
         round_index += 1
         buffer = [*buffer, (z, u)][-rounds_in_buffer:]
         zb = torch.from_numpy(np.concatenate([b[0] for b in buffer])).double()

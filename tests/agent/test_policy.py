@@ -102,3 +102,56 @@ def test_exchange_count_comes_from_the_manifest(tmp_path):
     assert policy.load(path, dim=2).manifest.exchanges == 5
     with pytest.raises(ConfigError, match="exchanges"):
         policy.load(path, dim=2, exchanges=3)
+
+
+@pytest.fixture
+def setting_artifact(tmp_path):
+    torch.manual_seed(1)
+    model = policy.build(2, architecture="mlp+linear", setting_inputs=True)
+    with torch.no_grad():
+        model.linear.weight.normal_()
+        model.in_scale.copy_(torch.linspace(0.5, 3.0, 59, dtype=torch.float64))
+    trained = {"radius_m": [4.0, 12.0], "d_same_m": [2.0, 5.0], "d_diff_m": [4.0, 10.0]}
+    m = manifest(architecture="mlp+linear", setting_inputs=True, trained_range=trained)
+    return model, policy.export(model, m, tmp_path / "p.pt")
+
+
+def test_a_policy_with_setting_inputs_folds_the_setting_into_its_biases(setting_artifact):
+    model, path = setting_artifact
+    setting = policy.Setting(6.0, 3.0, 5.0)
+    pol = policy.load(path, dim=2, setting=setting)
+    z = np.random.default_rng(0).normal(scale=3, size=(40, 56))  # what a robot computes
+    with torch.no_grad():  # the module, fed the setting after the robot's inputs
+        full = np.concatenate([z, np.broadcast_to(setting.values(), (40, 3))], axis=1)
+        expected = model(torch.from_numpy(full)).numpy()
+    np.testing.assert_allclose(pol.act(z), expected, atol=1e-12)
+    np.testing.assert_allclose(pol.act_torch(z), expected, atol=1e-12)
+    np.testing.assert_allclose(pol.act_into(z.copy(), {}), expected, atol=1e-12)
+    other = pol.at(policy.Setting(12.0, 5.0, 10.0))  # another run's setting: other commands
+    assert np.abs(other.act(z) - pol.act(z)).max() > 1e-3
+    assert pol.at(setting) is pol and np.shares_memory(other._w_in, pol._w_in)
+    with pytest.warns(policy.SettingWarning):  # beyond the trained range: held to its edge
+        beyond = pol.at(policy.Setting(30.0, 5.0, 10.0))
+    np.testing.assert_allclose(beyond.act(z), other.act(z), atol=1e-12)
+    np.testing.assert_allclose(beyond.act_torch(z), other.act(z), atol=1e-12)
+
+
+def test_a_policy_with_setting_inputs_refuses_to_act_without_a_setting(setting_artifact):
+    _, path = setting_artifact
+    pol = policy.load(path, dim=2)
+    with pytest.raises(ConfigError, match="setting"):
+        pol.act(np.zeros((1, 56)))
+
+
+def test_a_setting_outside_the_trained_range_warns_in_one_line_naming_it(setting_artifact):
+    _, path = setting_artifact
+    with pytest.warns(policy.SettingWarning) as caught:
+        policy.load(path, dim=2, setting=policy.Setting(3.0, 3.0, 5.0))
+    (w,) = caught
+    text = str(w.message)
+    assert "\n" not in text and "radius_m 3 (trained 4..12)" in text and "d_same" not in text
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # inside the range: no warning
+        policy.load(path, dim=2, setting=policy.Setting(8.0, 3.0, 5.0))

@@ -127,6 +127,20 @@ def test_eval_writes_a_report_for_every_controller(tmp_path, policy_2d, paper_in
     assert len(json.loads((merged / "results.json").read_text())["results"]) == 3
 
 
+def test_eval_of_the_settings_suite_writes_its_table_and_heat_map(tmp_path, policy_2d):
+    out = tmp_path / "settings"
+    argv = ["eval", "--suite", "settings", "--out", str(out), "--trials", "1"]
+    argv += ["--steps-2d", "20", "--policy-2d", str(policy_2d), "--only", "2D (20,5) d=3/5"]
+    assert main([*argv, "--controllers", "gnn", "centralized"]) == 0
+    rows = json.loads((out / "results.json").read_text())["results"]
+    assert {(r["radius_m"], r["d_same_m"], r["d_diff_m"]) for r in rows} == {
+        (r, 3.0, 5.0) for r in (4.0, 6.0, 8.0, 10.0, 12.0)
+    }
+    report = (out / "report.md").read_text()
+    assert "### 2D (20,5), 20 steps" in report and "| 3 / 5 |" in report
+    assert (out / "plots" / "settings.png").stat().st_size > 10_000
+
+
 def test_eval_refuses_a_filter_that_matches_nothing(capsys):
     assert main(["eval", "--only", "no such experiment"]) == 2
     assert "no experiment name contains" in capsys.readouterr().err

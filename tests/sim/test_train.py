@@ -71,3 +71,23 @@ def test_the_best_state_of_an_unfinished_run_can_be_exported(tmp_path):
     path = trainer.export_checkpoint(tmp_path)
     pol = policy_mod.load(path, dim=2)
     assert pol.manifest.metrics["exported_at_episode"] == 4
+
+
+def test_a_mixture_over_settings_trains_a_policy_that_takes_its_run_s_setting(tmp_path):
+    settings = (
+        trainer.Setting(8, 2, 2.0, 4.0, 5.0, goal=False),
+        trainer.Setting(10, 2, 4.0, 8.0, 11.0, goal=False),
+    )
+    cfg = replace(tiny_config(), settings=settings, setting_inputs=True, scale_inputs=True)
+    pol = policy_mod.load(trainer.train(cfg, tmp_path, progress=False), dim=2)
+    m = pol.manifest
+    assert m.setting_inputs and m.trained_range == {
+        "radius_m": [5.0, 11.0],
+        "d_same_m": [2.0, 4.0],
+        "d_diff_m": [4.0, 8.0],
+    }
+    # The setting's inputs are scaled by the largest value of each in training.
+    assert pol.module.state_dict()["in_scale"][-3:].tolist() == [11.0, 4.0, 8.0]
+    sc = Scenario(8, 2, d_same_m=3.0, d_diff_m=6.0, radius_m=8.0)
+    run = rollout(sc, GNNController(pol, sc), draw_initial_positions(sc, 2, seed=1), 20)
+    assert np.isfinite(run.final_pos).all()
