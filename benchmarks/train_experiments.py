@@ -25,12 +25,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int)
     ap.add_argument("--dim", type=int, help="default: the recipe's")
+    ap.add_argument("--init-from", help="a policy file to start from (a curriculum's next stage)")
     args = ap.parse_args()
     cfg = replace(RECIPES[args.recipe], seed=args.seed)
     if args.dim:
         cfg = replace(cfg, dim=args.dim)
     if args.episodes:
         cfg = replace(cfg, episodes=args.episodes)
+    if args.init_from:
+        cfg = replace(cfg, init_from=args.init_from)
     out = Path("runs") / f"train-{args.recipe}-{cfg.dim}d-s{args.seed}"
     t0 = time.perf_counter()
     path = train(cfg, out)

@@ -169,6 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=Path, help="run directory (default runs/train-<time>)")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
     t.add_argument(
+        "--init-from",
+        type=Path,
+        help="start from this policy's weights (a curriculum's next stage; default: fresh)",
+    )
+    t.add_argument(
         "--export-only",
         action="store_true",
         help="export the best validated state of DIR/checkpoint.pt and stop",
@@ -383,6 +388,8 @@ def run_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, **QUICK)
     if args.episodes:
         cfg = replace(cfg, episodes=args.episodes)
+    if args.init_from:
+        cfg = replace(cfg, init_from=str(args.init_from))
     out = args.out or Path("runs") / f"train-{time.strftime('%Y%m%d-%H%M%S')}"
     path = train(cfg, out, resume=args.resume, progress=not args.quiet)
     print(f"wrote {path} (history in {out / 'history.json'})")

@@ -196,6 +196,14 @@ def run_suite(
     (out_dir / "plots").mkdir(exist_ok=True)
     pol = {d: policy_mod.load(p, dim=d) for d, p in policies.items()}
     results: list[dict] = []
+    doc = {
+        "schema": 1,
+        "trials": trials,
+        "policies": {str(k): str(v) for k, v in policies.items()},
+        "precision": precision,
+        "results": results,
+    }
+    partial = out_dir / "results.partial.json"  # the rows so far: a long run stopped keeps them
     todo = [(e, c) for e in experiments for c in controller_names]
     for e, c in tqdm(todo, desc="eval", unit="run"):
         sc = _scenario(e)
@@ -204,6 +212,7 @@ def run_suite(
         run = rollout(sc, _make_controller(c, sc, pol, precision), pos0, e.steps, every=every)
         row = _row(e, c, run, time.perf_counter() - t0)
         results.append(row)
+        partial.write_text(json.dumps(doc, indent=1))
         slug = e.name.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "-")
         slug = slug.replace("/", "-")
         plot_metrics(run, f"{c}, {e.name}", out_dir / "plots" / f"{slug}_{c}.png")
@@ -211,13 +220,7 @@ def run_suite(
             f"{c:12s} {e.name:30s} success {row['success_rate']:.0%}"
             f" median {row['median_steps']} ({row['wall_s']:.0f} s)"
         )
-    doc = {
-        "schema": 1,
-        "trials": trials,
-        "policies": {str(k): str(v) for k, v in policies.items()},
-        "precision": precision,
-        "results": results,
-    }
+    partial.unlink(missing_ok=True)
     _write(out_dir, doc)
     return doc
 

@@ -77,6 +77,10 @@ class TrainConfig:
     batch_size: int = 500
     buffer_episodes: int = 20
     validate_every: int = 40  # episodes
+    # A policy file to start from (its weights and input scale) instead of a fresh network: a
+    # second stage of a curriculum. β then starts at start_beta.
+    init_from: str | None = None
+    start_beta: float = 1.0
     validation: tuple[ValConfig, ...] = field(
         default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
@@ -150,17 +154,26 @@ TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20
 VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
 
 
-def geometry_mixture(sizes, per_size: int, seed: int) -> tuple[Setting, ...]:
+def geometry_mixture(
+    sizes, per_size: int, seed: int, by_ratio: bool = False
+) -> tuple[Setting, ...]:
     """Each size (N, W) with `per_size` geometries drawn over the range a user sets: R in
     [4, 12] m, d_AB in [4, 10] m, d_AA in [2, 5] m with d_AA ≤ d_AB − 1 m, and R ≥ 0.8·d_AB (below
     that the graph falls apart at the rest distances and the expert's pull comes from robots
-    nobody in range hears). Rounded to 0.5 m; seeded, so the mixture is the same every run."""
+    nobody in range hears). d_AB is drawn uniform in its range, or with by_ratio as a ratio of
+    R uniform in [0.4, 1.25], so that the settings where nearly every robot in range pushes
+    apart (d_AB near 1.25·R) come as often as the others. Rounded to 0.5 m; seeded, so the
+    mixture is the same every run."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(per_size):
         for n, w in sizes:
             radius = float(np.round(rng.uniform(4.0, 12.0) * 2) / 2)
-            d_diff = float(np.round(rng.uniform(4.0, min(10.0, radius / 0.8)) * 2) / 2)
+            if by_ratio:
+                ratio = rng.uniform(0.4, 1.25)
+                d_diff = float(np.clip(np.floor(ratio * radius * 2) / 2, 4.0, 10.0))
+            else:
+                d_diff = float(np.round(rng.uniform(4.0, min(10.0, radius / 0.8)) * 2) / 2)
             d_same = float(np.round(rng.uniform(2.0, min(5.0, d_diff - 1.0)) * 2) / 2)
             out.append(Setting(n, w, d_same, d_diff, radius, goal=False))
     return tuple(out)
@@ -179,6 +192,17 @@ SIZES_2D = (
     (190, 10),
 )
 SIZES_3D = ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
+
+
+# The corners of the user's range where the graph barely holds at rest (R = 0.8·d_AB), at sizes
+# the validation does not use.
+EDGE_SETTINGS = (
+    Setting(24, 3, 5.0, 10.0, 8.0, goal=False),
+    Setting(40, 4, 5.0, 10.0, 8.0, goal=False),
+    Setting(28, 7, 3.0, 5.0, 4.0, goal=False),
+    Setting(16, 4, 2.0, 4.0, 4.0, goal=False),
+    Setting(70, 5, 3.0, 5.0, 4.0, goal=False),
+)
 # The settings a user sets, in validation: the test settings, the paper's training (and PyBullet)
 # setting, a smaller radius at the test distances and the hardware distances.
 VALIDATION_SETTINGS = (
@@ -293,6 +317,43 @@ RECIPES = {
     ),
 }
 
+# The test settings' wide mixture, the paper's training setting, the edges, and every size with
+# two geometries whose d_AB/R spreads to the edge; the setting is the policy's input.
+RECIPES["settings-ratio-input-group-relay"] = replace(
+    RECIPES["settings-group-relay"],
+    settings=WIDE_MIXTURE
+    + BIG_SWARMS
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + EDGE_SETTINGS
+    + geometry_mixture(SIZES_2D, 2, seed=3, by_ratio=True),
+    setting_inputs=True,
+    episodes=1440,
+)
+RECIPES["settings3d-ratio-input-group-relay"] = replace(
+    RECIPES["settings3d-group-relay"],
+    settings=WIDE_MIXTURE_3D
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + EDGE_SETTINGS[:4]
+    + geometry_mixture(SIZES_3D, 3, seed=4, by_ratio=True),
+    setting_inputs=True,
+    episodes=1160,
+)
+# A second stage (run with init_from a settings-ratio policy): the edges of the range twice as
+# often as the rest, a few test-setting swarms so that nothing is forgotten, β from 0.7.
+RECIPES["settings-edges-finetune"] = replace(
+    RECIPES["settings-ratio-input-group-relay"],
+    settings=EDGE_SETTINGS
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + tuple(
+        Setting(n, w, goal=False, **TEST_DISTANCES)
+        for n, w in ((10, 2), (45, 9), (70, 5), (150, 6))
+    )
+    + EDGE_SETTINGS
+    + geometry_mixture(SIZES_2D[:8], 1, seed=5, by_ratio=True),
+    episodes=480,
+    validate_every=60,
+    start_beta=0.7,
+)
 # The same mixtures with the setting (R, d_AA, d_AB) as the policy's input.
 RECIPES["settings-input-group-relay"] = replace(
     RECIPES["settings-group-relay"], setting_inputs=True
@@ -442,6 +503,22 @@ def score(metrics: dict) -> tuple[float, float]:
     return float(np.mean(rates)), -float(np.mean(steps))
 
 
+def _start_from(model, cfg: TrainConfig) -> None:
+    """Load the weights and input scale of the policy file cfg.init_from into model."""
+    from agent.errors import ConfigError
+
+    start = policy_mod.load(cfg.init_from, dim=cfg.dim)
+    if (start.manifest.group_relay, start.manifest.setting_inputs) != (
+        cfg.group_relay,
+        cfg.setting_inputs,
+    ) or start.manifest.architecture != cfg.architecture:
+        raise ConfigError(f"train: init_from {cfg.init_from!r} is another architecture")
+    try:
+        model.load_state_dict({k: v.double() for k, v in start.module.state_dict().items()})
+    except RuntimeError as exc:
+        raise ConfigError(f"train: init_from {cfg.init_from!r} does not fit ({exc})") from None
+
+
 def _comparable(config: dict) -> dict:
     """A run may be resumed with more episodes; any other change is another run."""
     return {k: v for k, v in config.items() if k != "episodes"}
@@ -457,7 +534,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
-    episode, beta, round_index, earlier_s = 0, 1.0, 0, 0.0
+    episode, beta, round_index, earlier_s = 0, cfg.start_beta, 0, 0.0
+    if cfg.init_from is not None:
+        _start_from(model, cfg)
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
     history: list[dict] = []
     ckpt = out_dir / "checkpoint.pt"
@@ -496,7 +575,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         sc = cfg.scenario(round_index)
         seed = int(rng.integers(2**31))
         z, u = collect(cfg, sc, learner, expert_driven, seed, cfg.setting(round_index).goal)
-        if cfg.scale_inputs and round_index == 0 and episode == 0:
+        if cfg.scale_inputs and round_index == 0 and episode == 0 and cfg.init_from is None:
             scale = input_scale(z)
             if cfg.setting_inputs:  # each setting value in units of its largest in training
                 scale[-len(policy_mod.SETTING_INPUTS) :] = [

@@ -91,3 +91,17 @@ def test_a_mixture_over_settings_trains_a_policy_that_takes_its_run_s_setting(tm
     sc = Scenario(8, 2, d_same_m=3.0, d_diff_m=6.0, radius_m=8.0)
     run = rollout(sc, GNNController(pol, sc), draw_initial_positions(sc, 2, seed=1), 20)
     assert np.isfinite(run.final_pos).all()
+
+
+def test_a_second_stage_starts_from_the_first_stage_s_policy(tmp_path):
+    first = trainer.train(tiny_config(), tmp_path / "first", progress=False)
+    start = policy_mod.load(first, dim=2)
+    second = replace(tiny_config(), init_from=str(first), episodes=2, lr=0.0)
+    pol = policy_mod.load(trainer.train(second, tmp_path / "second", progress=False), dim=2)
+    z = np.random.default_rng(0).normal(size=(10, pol.w1.shape[1]))  # lr 0: the same weights
+    np.testing.assert_allclose(pol.act(z), start.act(z), atol=1e-12)
+    other = replace(tiny_config(), init_from=str(first), group_relay=True)
+    from agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="another architecture"):
+        trainer.train(other, tmp_path / "third", progress=False)
