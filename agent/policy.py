@@ -234,6 +234,8 @@ class Policy:
         )
         self._w2_t = np.ascontiguousarray(self.w2.T)  # (H, D)
         self._hidden = self.w1.shape[0]
+        if self.setting is None:  # the biases without a setting: what `at` adds it to
+            self._b1_base, self._b2_base = self.b1, self.b2
 
     def at(self, setting: Setting) -> Policy:
         """This policy for a run of this setting: itself if it takes no setting inputs or is
@@ -248,12 +250,19 @@ class Policy:
             warnings.warn(why, SettingWarning, stacklevel=2)
         if self.w_setting is None:
             return self
+        folded = self.__dict__.setdefault("_folded", {})  # one copy per setting, shared
+        if setting not in folded:
+            folded[setting] = self._fold(setting)
+        return folded[setting]
+
+    def _fold(self, setting: Setting) -> Policy:
         fed = self.manifest.held(setting)
         shift = self.w_setting @ fed
         b1 = self._b1_base + shift[: self._hidden]
         b2 = self._b2_base + shift[self._hidden :]
         folded = copy.copy(self)
         folded.b1, folded.b2, folded.setting, folded._fed = b1, b2, setting, fed
+        folded._folded = {}
         return folded
 
     def _ready(self) -> None:
@@ -362,7 +371,7 @@ def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
         s = len(SETTING_INPUTS)
         w_setting = np.concatenate([w1[:, -s:], w_lin[:, -s:]]) / scale[-s:]
         scale, w1, w_lin = scale[:-s], w1[:, :-s], w_lin[:, :-s]
-    pol = Policy(
+    return Policy(
         module,
         manifest,
         scale,
@@ -373,8 +382,6 @@ def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
         w_lin,
         w_setting,
     )
-    pol._b1_base, pol._b2_base = pol.b1, pol.b2
-    return pol
 
 
 def from_module(model: Readout, manifest: Manifest) -> Policy:

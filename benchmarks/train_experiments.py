@@ -2,10 +2,12 @@
 
     python -m benchmarks.train_experiments RECIPE [--seed S] [--episodes E] [--dim D]
 
-Each run trains with DAgger, keeps the checkpoint with the best closed-loop validation on
-(20, 5) and (100, 5) at the test settings, and writes runs/train-<recipe>-<D>d-s<seed>/ with the
-exported policy and history.json; a summary line is appended to
-benchmarks/results/training.jsonl.
+    python -m benchmarks.train_experiments RECIPE --record   # a run stopped by hand
+
+Each run trains with DAgger, keeps the checkpoint with the best closed-loop validation, and
+writes runs/train-<recipe>-<D>d-s<seed>/ with the exported policy and history.json; a summary
+line is appended to benchmarks/results/training.jsonl. `--record` appends the line of a run
+that was stopped before its end, from its last checkpoint (marked "stopped_at").
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int)
     ap.add_argument("--dim", type=int, help="default: the recipe's")
     ap.add_argument("--init-from", help="a policy file to start from (a curriculum's next stage)")
+    ap.add_argument("--record", action="store_true", help="record a stopped run's checkpoint")
     args = ap.parse_args()
     cfg = replace(RECIPES[args.recipe], seed=args.seed)
     if args.dim:
@@ -35,20 +38,24 @@ def main() -> None:
     if args.init_from:
         cfg = replace(cfg, init_from=args.init_from)
     out = Path("runs") / f"train-{args.recipe}-{cfg.dim}d-s{args.seed}"
-    t0 = time.perf_counter()
-    path = train(cfg, out)
-    history = json.loads((out / "history.json").read_text())
-    line = {
-        "recipe": args.recipe,
-        "dim": cfg.dim,
-        "seed": args.seed,
-        "episodes": cfg.episodes,
-        "wall_s": round(time.perf_counter() - t0, 1),
-        "validations": [
-            {"episode": h["episode"], **h["validation"]} for h in history if "validation" in h
-        ],
-        "policy": str(path),
-    }
+    line = {"recipe": args.recipe, "dim": cfg.dim, "seed": args.seed, "episodes": cfg.episodes}
+    if args.init_from:
+        line["init_from"] = args.init_from
+    if args.record:  # a stopped run: what its last checkpoint holds
+        import torch
+
+        saved = torch.load(out / "checkpoint.pt", weights_only=False)
+        history = saved["history"]
+        line |= {"stopped_at": saved["episode"], "wall_s": round(saved["wall_s"], 1)}
+        line["best_episode"] = saved["best"]["episode"]
+    else:
+        t0 = time.perf_counter()
+        path = train(cfg, out)
+        history = json.loads((out / "history.json").read_text())
+        line |= {"wall_s": round(time.perf_counter() - t0, 1), "policy": str(path)}
+    line["validations"] = [
+        {"episode": h["episode"], **h["validation"]} for h in history if "validation" in h
+    ]
     results = Path("benchmarks/results/training.jsonl")
     results.parent.mkdir(parents=True, exist_ok=True)
     with results.open("a") as fh:

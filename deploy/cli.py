@@ -162,7 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="DAgger training of the GNN policy, exported to TorchScript")
     t.add_argument("--dim", type=int, choices=DIMS, help="default: the recipe's (2 without one)")
-    t.add_argument("--recipe", help="a recipe of sim.train.RECIPES (default: the shipped one's)")
+    t.add_argument(
+        "--recipe",
+        help="a recipe of sim.recipes.RECIPES (default: the shipped policy's curriculum, its"
+        " stages one after the other)",
+    )
     t.add_argument("--quick", action="store_true", help="a small run for tests (about 2 minutes)")
     t.add_argument("--episodes", type=_positive_int, help="override the recipe's episode count")
     t.add_argument("--seed", type=int, default=0)
@@ -370,7 +374,7 @@ def _controller(args: argparse.Namespace, scenario) -> tuple:
 def run_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from sim.train import DEFAULT_RECIPE, QUICK, RECIPES, export_checkpoint, train
+    from sim.train import CURRICULA, QUICK, RECIPES, export_checkpoint, train
 
     if args.export_only:
         if args.out is None:
@@ -378,20 +382,30 @@ def run_train(args: argparse.Namespace) -> int:
         print(f"wrote {export_checkpoint(args.out)}")
         return 0
 
-    recipe = args.recipe or DEFAULT_RECIPE[args.dim or 2]
-    if recipe not in RECIPES:
-        raise ConfigError(f"recipe: unknown {recipe!r} (choose from {', '.join(RECIPES)})")
-    cfg = replace(RECIPES[recipe], seed=args.seed)
-    if args.dim:
-        cfg = replace(cfg, dim=args.dim)
-    if args.quick:
-        cfg = replace(cfg, **QUICK)
-    if args.episodes:
-        cfg = replace(cfg, episodes=args.episodes)
-    if args.init_from:
-        cfg = replace(cfg, init_from=str(args.init_from))
+    stages = (args.recipe,) if args.recipe else CURRICULA[args.dim or 2]
+    if args.quick and not args.recipe:
+        stages = stages[:1]  # a small usable policy: the first stage, shortened
+    for recipe in stages:
+        if recipe not in RECIPES:
+            raise ConfigError(f"recipe: unknown {recipe!r} (choose from {', '.join(RECIPES)})")
     out = args.out or Path("runs") / f"train-{time.strftime('%Y%m%d-%H%M%S')}"
-    path = train(cfg, out, resume=args.resume, progress=not args.quiet)
+    start = str(args.init_from) if args.init_from else None
+    for i, recipe in enumerate(stages):
+        cfg = replace(RECIPES[recipe], seed=args.seed)
+        if args.dim:
+            cfg = replace(cfg, dim=args.dim)
+        if args.quick:
+            cfg = replace(cfg, **QUICK)
+        if args.episodes:
+            cfg = replace(cfg, episodes=args.episodes)
+        if start is not None:
+            cfg = replace(cfg, init_from=start)
+        # Every stage but the last in a folder of its own; the last writes OUT/policy.pt.
+        stage_out = out if i == len(stages) - 1 else out / f"stage{i + 1}-{recipe}"
+        if len(stages) > 1:
+            print(f"stage {i + 1} of {len(stages)}: {recipe}", file=sys.stderr)
+        path = train(cfg, stage_out, resume=args.resume, progress=not args.quiet)
+        start = str(path)
     print(f"wrote {path} (history in {out / 'history.json'})")
     return 0
 

@@ -10,7 +10,7 @@ from agent import policy
 def test_shipped_policy_loads_and_matches_the_agent(dim):
     path = policy.shipped_path(dim)
     assert path.is_file(), f"no shipped {dim}D policy at {path}"
-    pol = policy.load(path, dim=dim)
+    pol = policy.load(path, dim=dim, setting=policy.Setting(6.0, 3.0, 5.0))
     assert pol.manifest.metrics["validation"], "shipped without validation metrics"
     m = pol.manifest
     z = np.random.default_rng(0).normal(size=(8, policy.n_inputs(dim, m.exchanges, m.group_relay)))
@@ -21,11 +21,12 @@ def test_shipped_policies_come_from_the_documented_recipes():
     import json
     from dataclasses import asdict
 
-    from sim.train import DEFAULT_RECIPE, RECIPES
+    from sim.train import CURRICULA, RECIPES
 
-    for dim, recipe in DEFAULT_RECIPE.items():
+    for dim, stages in CURRICULA.items():  # the last stage's configuration, from the first's
         training = policy.load(policy.shipped_path(dim), dim=dim).manifest.training
-        expected = json.loads(json.dumps(asdict(RECIPES[recipe])))
+        expected = json.loads(json.dumps(asdict(RECIPES[stages[-1]])))
         keys = ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges")
-        for key in (*keys, "group_relay", "hidden"):
+        for key in (*keys, "group_relay", "hidden", "setting_inputs", "start_beta"):
             assert training[key] == expected[key], key
+        assert stages[0] in training["init_from"]

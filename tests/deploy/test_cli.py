@@ -192,3 +192,29 @@ def test_the_demo_runs_its_swarm_file_and_takes_the_launch_flags():
     args = build_parser().parse_args(["demo", "--robots", "8", "--ticks", "5", "--seed", "2"])
     spec = launch_spec(args)
     assert (spec.scenario.n_robots, spec.scenario.n_groups, spec.ticks, spec.seed) == (8, 4, 5, 2)
+
+
+def test_train_runs_a_curriculum_each_stage_from_the_one_before(tmp_path, monkeypatch, capsys):
+    from dataclasses import replace
+
+    from agent import policy
+    from sim import train as trainer
+
+    tiny = replace(
+        trainer.RECIPES["paper"],
+        episodes=2,
+        parallel=2,
+        episode_steps=20,
+        updates_per_episode=2,
+        validate_every=2,
+        validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
+    )
+    monkeypatch.setitem(trainer.RECIPES, "tiny-a", tiny)
+    monkeypatch.setitem(trainer.RECIPES, "tiny-b", replace(tiny, start_beta=0.7))
+    monkeypatch.setitem(trainer.CURRICULA, 2, ("tiny-a", "tiny-b"))
+    out = tmp_path / "train"
+    assert main(["train", "--out", str(out), "--quiet"]) == 0
+    first = out / "stage1-tiny-a" / "policy.pt"
+    assert first.is_file() and "stage 1 of 2: tiny-a" in capsys.readouterr().err
+    training = policy.load(out / "policy.pt", dim=2).manifest.training
+    assert training["init_from"] == str(first) and training["start_beta"] == 0.7

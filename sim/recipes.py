@@ -1,0 +1,388 @@
+"""Training configurations: the settings a run trains and validates on, and the named recipes
+(`RECIPES`) and curricula (`CURRICULA`, the shipped policies') that docs/training.md measures.
+sim.train runs them."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from agent.features import DEFAULT_EXCHANGES
+from sim.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class ValConfig:
+    """A held-out closed-loop validation configuration (test settings, seeded inits)."""
+
+    n_robots: int
+    n_groups: int
+    trials: int = 10
+    steps: int = 1500
+    radius_m: float = 12.0
+    d_same_m: float = 5.0
+    d_diff_m: float = 10.0
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One training configuration; the paper trains on (21, 3) with d = 3/5 m and R = 6 m."""
+
+    n_robots: int = 21
+    n_groups: int = 3
+    d_same_m: float = 3.0
+    d_diff_m: float = 5.0
+    radius_m: float = 6.0
+    goal: bool = True  # a random goal in [−1, 1]^D per episode (expert pull and feature f7)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dim: int = 2
+    settings: tuple[Setting, ...] = (Setting(),)  # each round trains on the next one, in turn
+    exchange: str = "sum"
+    architecture: str = "mlp"
+    hidden: int = 64  # tanh units (the paper: 64)
+    group_relay: bool = False
+    setting_inputs: bool = False  # the policy takes R, d_AA, d_AB as inputs (agent.policy)
+    scale_inputs: bool = False  # fixed per-input scale from the first round's data
+    max_samples_per_round: int = 250_000
+    exchanges: int = DEFAULT_EXCHANGES
+    episodes: int = 400
+    episode_steps: int = 500
+    parallel: int = 20
+    lr: float = 5e-4
+    beta_decay: float = 0.993
+    beta_floor: float = 0.5
+    updates_per_episode: int = 200
+    batch_size: int = 500
+    buffer_episodes: int = 20
+    validate_every: int = 40  # episodes
+    # A policy file to start from (its weights and input scale) instead of a fresh network: a
+    # second stage of a curriculum. β then starts at start_beta.
+    init_from: str | None = None
+    start_beta: float = 1.0
+    validation: tuple[ValConfig, ...] = field(
+        default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
+    )
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        from agent.errors import ConfigError
+
+        for name in ("episodes", "episode_steps", "parallel", "updates_per_episode", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train: {name} {getattr(self, name)!r} must be at least 1")
+        if not 0 < self.beta_floor <= 1 or not 0 < self.beta_decay <= 1:
+            raise ConfigError("train: beta_decay and beta_floor must lie in (0, 1]")
+
+    def setting(self, round_index: int) -> Setting:
+        return self.settings[round_index % len(self.settings)]
+
+    def scenario(self, round_index: int) -> Scenario:
+        s = self.setting(round_index)
+        return Scenario(
+            s.n_robots,
+            s.n_groups,
+            dim=self.dim,
+            d_same_m=s.d_same_m,
+            d_diff_m=s.d_diff_m,
+            radius_m=s.radius_m,
+        )
+
+    def data_settings(self) -> dict:
+        """What determines the training data (hashed into the manifest)."""
+        return {
+            "dim": self.dim,
+            "settings": [asdict(s) for s in self.settings],
+            "exchange": self.exchange,
+            "exchanges": self.exchanges,
+            "episode_steps": self.episode_steps,
+        }
+
+
+QUICK = {
+    "episodes": 60,
+    "validate_every": 20,
+    "updates_per_episode": 100,
+    "validation": (
+        ValConfig(20, 5, trials=5),
+        ValConfig(20, 5, trials=5, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ),
+}
+
+TEST_DISTANCES = {"d_same_m": 5.0, "d_diff_m": 10.0, "radius_m": 12.0}
+# The paper's training setting plus the test densities, so the relayed blocks keep their range.
+MIXTURE = (
+    Setting(),
+    Setting(20, 5, **TEST_DISTANCES),
+    Setting(50, 5, **TEST_DISTANCES),
+    Setting(100, 5, **TEST_DISTANCES),
+)
+# Only the test densities and distances, without a goal: a robot beyond R of the goal cannot see
+# it (f7 is gated), so the goal pull is noise in its targets.
+TEST_MIXTURE = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 50, 100))
+# Sizes and group counts spread over the paper's range, without its exact test pairs and without
+# the generalization checks (200/8 in 2D, 60/6 in 3D), which stay unseen.
+WIDE_MIXTURE = tuple(
+    Setting(n, w, goal=False, **TEST_DISTANCES)
+    for n, w in ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9), (70, 5), (100, 5))
+)
+WIDE_MIXTURE_3D = tuple(
+    Setting(n, w, goal=False, **TEST_DISTANCES)
+    for n, w in ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
+)
+BIG_SWARMS = tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((150, 6), (190, 10)))
+VALIDATION_BIG = (
+    ValConfig(10, 2),
+    ValConfig(20, 5),
+    ValConfig(100, 5),
+    ValConfig(150, 6, trials=5),
+)
+TEST_MIXTURE_3D = tuple(Setting(n, 5, goal=False, **TEST_DISTANCES) for n in (20, 30, 50))
+VALIDATION_3D = (ValConfig(20, 5, steps=1000), ValConfig(30, 5, steps=1000))
+
+
+def geometry_mixture(
+    sizes, per_size: int, seed: int, by_ratio: bool = False
+) -> tuple[Setting, ...]:
+    """Each size (N, W) with `per_size` geometries drawn over the range a user sets: R in
+    [4, 12] m, d_AB in [4, 10] m, d_AA in [2, 5] m with d_AA ≤ d_AB − 1 m, and R ≥ 0.8·d_AB (below
+    that the graph falls apart at the rest distances and the expert's pull comes from robots
+    nobody in range hears). d_AB is drawn uniform in its range, or with by_ratio as a ratio of
+    R uniform in [0.4, 1.25], so that the settings where nearly every robot in range pushes
+    apart (d_AB near 1.25·R) come as often as the others. Rounded to 0.5 m; seeded, so the
+    mixture is the same every run."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(per_size):
+        for n, w in sizes:
+            radius = float(np.round(rng.uniform(4.0, 12.0) * 2) / 2)
+            if by_ratio:
+                ratio = rng.uniform(0.4, 1.25)
+                d_diff = float(np.clip(np.floor(ratio * radius * 2) / 2, 4.0, 10.0))
+            else:
+                d_diff = float(np.round(rng.uniform(4.0, min(10.0, radius / 0.8)) * 2) / 2)
+            d_same = float(np.round(rng.uniform(2.0, min(5.0, d_diff - 1.0)) * 2) / 2)
+            out.append(Setting(n, w, d_same, d_diff, radius, goal=False))
+    return tuple(out)
+
+
+SIZES_2D = (
+    (10, 2),
+    (16, 4),
+    (24, 3),
+    (28, 7),
+    (40, 4),
+    (45, 9),
+    (70, 5),
+    (100, 5),
+    (150, 6),
+    (190, 10),
+)
+SIZES_3D = ((10, 2), (16, 4), (24, 3), (28, 7), (40, 4), (45, 9))
+
+
+# The corners of the user's range where the graph barely holds at rest (R = 0.8·d_AB), at sizes
+# the validation does not use.
+EDGE_SETTINGS = (
+    Setting(24, 3, 5.0, 10.0, 8.0, goal=False),
+    Setting(40, 4, 5.0, 10.0, 8.0, goal=False),
+    Setting(28, 7, 3.0, 5.0, 4.0, goal=False),
+    Setting(16, 4, 2.0, 4.0, 4.0, goal=False),
+    Setting(70, 5, 3.0, 5.0, 4.0, goal=False),
+)
+# The settings a user sets, in validation: the test settings, the paper's training (and PyBullet)
+# setting, a smaller radius at the test distances and the hardware distances.
+VALIDATION_SETTINGS = (
+    ValConfig(10, 2),
+    ValConfig(20, 5),
+    ValConfig(100, 5),
+    ValConfig(150, 6, trials=5),
+    ValConfig(20, 5, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(50, 5, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(20, 5, radius_m=8.0),
+    ValConfig(20, 5, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),
+)
+VALIDATION_SETTINGS_3D = (
+    ValConfig(20, 5, steps=1000),
+    ValConfig(30, 5, steps=1000),
+    ValConfig(30, 5, steps=1000, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0),
+    ValConfig(50, 5, steps=1000, radius_m=6.0, d_same_m=3.0, d_diff_m=5.0, trials=5),
+    ValConfig(20, 5, steps=1000, radius_m=8.0),
+    ValConfig(20, 5, steps=1000, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),
+)
+# The 2D recipe of the shipped policy: test densities, degree-mean exchanges, linear path, fixed
+# input scale. Variants below change one thing each.
+TEST_2D = TrainConfig(
+    settings=TEST_MIXTURE, exchange="mean", architecture="mlp+linear", scale_inputs=True
+)
+RECIPES = {
+    "paper": TrainConfig(),
+    "paper-mean-scaled": TrainConfig(exchange="mean", scale_inputs=True),
+    "paper-linear": TrainConfig(architecture="mlp+linear"),
+    "paper-linear-scaled": TrainConfig(architecture="mlp+linear", scale_inputs=True),
+    "mixture-sum-scaled": TrainConfig(settings=MIXTURE, scale_inputs=True),
+    "mixture-mean": TrainConfig(settings=MIXTURE, exchange="mean"),
+    "mixture-mean-scaled": TrainConfig(settings=MIXTURE, exchange="mean", scale_inputs=True),
+    "mixture-mean-linear-scaled": replace(TEST_2D, settings=MIXTURE),
+    "test-sum-scaled": TrainConfig(settings=TEST_MIXTURE, scale_inputs=True),
+    "test-mean-linear-scaled": TEST_2D,
+    "test-mean-linear-scaled-h256": replace(TEST_2D, hidden=256),
+    "test-mean-linear-scaled-k5": replace(TEST_2D, exchanges=5),
+    "test-group-relay": replace(TEST_2D, group_relay=True),
+    "wide-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE,
+        group_relay=True,
+        episodes=480,
+        max_samples_per_round=120_000,
+        validation=(ValConfig(10, 2), ValConfig(20, 5), ValConfig(100, 5)),
+    ),
+    # + two big swarms (no paper test pair, no generalization pair).
+    "wide-big-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE + BIG_SWARMS,
+        group_relay=True,
+        episodes=600,
+        max_samples_per_round=120_000,
+        validation=VALIDATION_BIG,
+    ),
+    # + big swarms and smaller radii (no paper test pair, no generalization pair).
+    "wide-big-radii-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE
+        + BIG_SWARMS
+        + tuple(
+            Setting(n, w, 5.0, 10.0, r, goal=False)
+            for n, w, r in ((24, 4, 8.0), (30, 6, 10.0), (36, 3, 8.0), (16, 4, 10.0))
+        ),
+        group_relay=True,
+        episodes=720,
+        max_samples_per_round=100_000,
+        validation=(*VALIDATION_BIG, ValConfig(20, 5, radius_m=8.0)),
+    ),
+    # The wide mixture at the test settings, the paper's training setting, and every size with
+    # two geometries drawn over the user's range (docs/training.md).
+    "settings-group-relay": replace(
+        TEST_2D,
+        settings=WIDE_MIXTURE
+        + BIG_SWARMS
+        + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+        + geometry_mixture(SIZES_2D, 2, seed=1),
+        group_relay=True,
+        episodes=1240,
+        max_samples_per_round=60_000,
+        validate_every=80,
+        validation=VALIDATION_SETTINGS,
+    ),
+    "settings3d-group-relay": replace(
+        TEST_2D,
+        dim=3,
+        settings=WIDE_MIXTURE_3D
+        + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+        + geometry_mixture(SIZES_3D, 3, seed=2),
+        group_relay=True,
+        episodes=960,
+        max_samples_per_round=60_000,
+        validate_every=80,
+        validation=VALIDATION_SETTINGS_3D,
+    ),
+    "paper3d": TrainConfig(dim=3, validation=VALIDATION_3D),
+    "test3d-mean-linear-scaled": replace(
+        TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D
+    ),
+    "test3d-group-relay": replace(
+        TEST_2D, dim=3, settings=TEST_MIXTURE_3D, validation=VALIDATION_3D, group_relay=True
+    ),
+    "wide3d-group-relay": replace(
+        TEST_2D,
+        dim=3,
+        settings=WIDE_MIXTURE_3D,
+        validation=VALIDATION_3D,
+        group_relay=True,
+        episodes=480,
+        max_samples_per_round=120_000,
+    ),
+}
+
+# The test settings' wide mixture, the paper's training setting, the edges, and every size with
+# two geometries whose d_AB/R spreads to the edge; the setting is the policy's input.
+RECIPES["settings-ratio-input-group-relay"] = replace(
+    RECIPES["settings-group-relay"],
+    settings=WIDE_MIXTURE
+    + BIG_SWARMS
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + EDGE_SETTINGS
+    + geometry_mixture(SIZES_2D, 2, seed=3, by_ratio=True),
+    setting_inputs=True,
+    episodes=560,
+)
+RECIPES["settings3d-ratio-input-group-relay"] = replace(
+    RECIPES["settings3d-group-relay"],
+    settings=WIDE_MIXTURE_3D
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + EDGE_SETTINGS[:4]
+    + geometry_mixture(SIZES_3D, 3, seed=4, by_ratio=True),
+    setting_inputs=True,
+    episodes=560,
+)
+# A second stage (run with init_from a settings-ratio policy): the edges of the range, where
+# nearly every robot in range pushes apart, for half of its rounds, and enough of the rest
+# (the paper's training setting, test-setting swarms, five drawn geometries) that nothing is
+# forgotten; β from 0.7. One round per setting.
+MORE_EDGES = (
+    Setting(16, 4, 5.0, 10.0, 8.0, goal=False),
+    Setting(30, 6, 5.0, 10.0, 8.0, goal=False),
+    Setting(36, 3, 5.0, 10.0, 8.0, goal=False),
+    Setting(50, 5, 4.0, 8.0, 6.5, goal=False),
+)
+RECIPES["settings-edges-finetune"] = replace(
+    RECIPES["settings-ratio-input-group-relay"],
+    settings=EDGE_SETTINGS
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + tuple(
+        Setting(n, w, goal=False, **TEST_DISTANCES)
+        for n, w in ((10, 2), (45, 9), (70, 5), (150, 6))
+    )
+    + EDGE_SETTINGS
+    + MORE_EDGES
+    + geometry_mixture(SIZES_2D[:5], 1, seed=5, by_ratio=True),
+    episodes=320,
+    validate_every=80,
+    start_beta=0.7,
+)
+RECIPES["settings3d-edges-finetune"] = replace(
+    RECIPES["settings3d-ratio-input-group-relay"],
+    settings=EDGE_SETTINGS[:4]
+    + (Setting(21, 3, 3.0, 5.0, 6.0, goal=False),)
+    + tuple(
+        Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((10, 2), (16, 4), (28, 7), (45, 9))
+    )
+    + EDGE_SETTINGS[:4]
+    + MORE_EDGES[:3]
+    + geometry_mixture(SIZES_3D, 1, seed=6, by_ratio=True),
+    episodes=440,
+    validate_every=80,
+    start_beta=0.7,
+)
+# The same second stage for a policy without setting inputs (init_from a settings-group-relay one).
+RECIPES["settings-edges-finetune-no-input"] = replace(
+    RECIPES["settings-edges-finetune"], setting_inputs=False
+)
+# The same mixtures with the setting (R, d_AA, d_AB) as the policy's input.
+RECIPES["settings-input-group-relay"] = replace(
+    RECIPES["settings-group-relay"], setting_inputs=True
+)
+RECIPES["settings3d-input-group-relay"] = replace(
+    RECIPES["settings3d-group-relay"], setting_inputs=True
+)
+
+
+# The curriculum the shipped policy of each dimension was trained with (docs/training.md): each
+# stage starts from the policy of the one before.
+CURRICULA = {
+    2: ("settings-ratio-input-group-relay", "settings-edges-finetune"),
+    3: ("settings3d-ratio-input-group-relay", "settings3d-edges-finetune"),
+}
