@@ -384,5 +384,5 @@ RECIPES["settings3d-input-group-relay"] = replace(
 # stage starts from the policy of the one before.
 CURRICULA = {
     2: ("settings-ratio-input-group-relay", "settings-edges-finetune"),
-    3: ("settings3d-ratio-input-group-relay", "settings3d-edges-finetune"),
+    3: ("settings3d-ratio-input-group-relay",),
 }

@@ -29,4 +29,5 @@ def test_shipped_policies_come_from_the_documented_recipes():
         keys = ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges")
         for key in (*keys, "group_relay", "hidden", "setting_inputs", "start_beta"):
             assert training[key] == expected[key], key
-        assert stages[0] in training["init_from"]
+        if len(stages) > 1:
+            assert stages[0] in training["init_from"]
