@@ -369,6 +369,15 @@ def settings_tables(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _cells(by: dict, name: str, ctrls: list[str], fmt) -> list[str]:
+    """One row's cells, one per controller; "not run" where a controller has no row."""
+    return [fmt(by[(name, c)]) if (name, c) in by else "not run" for c in ctrls]
+
+
+def _distances(row: dict) -> str:
+    return f"{row['final']['r_avg_same']:.2f} / {row['final']['r_avg_diff']:.2f}"
+
+
 def _success_table(group, title, names, ctrls, by) -> list[str]:
     lines: list[str] = []
     seg = [n for n in names if by[(n, ctrls[0])]["group"] == group]
@@ -376,10 +385,9 @@ def _success_table(group, title, names, ctrls, by) -> list[str]:
         head = " | ".join(f"{c} success / median steps" for c in ctrls)
         lines += _table(title, f"experiment | horizon | {head}", len(ctrls) + 2)
         for n in seg:
-            cells = [
-                f"{by[(n, c)]['success_rate']:.0%} / {_fmt(by[(n, c)]['median_steps'])}"
-                for c in ctrls
-            ]
+            cells = _cells(
+                by, n, ctrls, lambda r: f"{r['success_rate']:.0%} / {_fmt(r['median_steps'])}"
+            )
             lines.append(f"| {n} | {by[(n, ctrls[0])]['steps']} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
@@ -394,10 +402,7 @@ def _render_rest(lines, names, ctrls, by) -> str:
         for n in agg:
             key = n.replace("aggregation ", "")
             p = PAPER_AGGREGATION.get(key)
-            cells = [
-                f"{by[(n, c)]['final']['r_avg_same']:.2f} / {by[(n, c)]['final']['r_avg_diff']:.2f}"
-                for c in ctrls
-            ]
+            cells = _cells(by, n, ctrls, _distances)
             paper_cell = f"{p[0]} / {p[1]}" if p else "—"
             lines.append(f"| {n} | {paper_cell} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -408,18 +413,15 @@ def _render_rest(lines, names, ctrls, by) -> str:
         for n in sweep:
             r = by[(n, ctrls[0])]
             if r["task"] == "segregation":
-                cells = [
-                    f"{by[(n, c)]['success_rate']:.0%}, comps "
-                    f"{by[(n, c)]['final']['components']:.1f}"
-                    for c in ctrls
-                ]
+                cells = _cells(
+                    by,
+                    n,
+                    ctrls,
+                    lambda r: f"{r['success_rate']:.0%}, comps {r['final']['components']:.1f}",
+                )
                 ref = "succeeds for R ≥ 8" if r["radius_m"] >= 8 else "> W clusters"
             else:
-                cells = [
-                    f"{by[(n, c)]['final']['r_avg_same']:.2f} / "
-                    f"{by[(n, c)]['final']['r_avg_diff']:.2f}"
-                    for c in ctrls
-                ]
+                cells = _cells(by, n, ctrls, _distances)
                 p = PAPER_TABLE1.get(int(r["radius_m"]))
                 ref = f"{p[0]} / {p[1]}" if p else "—"
             lines.append(f"| {n} | " + " | ".join(cells) + f" | {ref} |")
