@@ -199,16 +199,9 @@ def test_train_runs_a_curriculum_each_stage_from_the_one_before(tmp_path, monkey
 
     from agent import policy
     from sim import train as trainer
+    from tests.sim.test_train import tiny_config
 
-    tiny = replace(
-        trainer.RECIPES["paper"],
-        episodes=2,
-        parallel=2,
-        episode_steps=20,
-        updates_per_episode=2,
-        validate_every=2,
-        validation=(trainer.ValConfig(8, 2, trials=2, steps=40),),
-    )
+    tiny = replace(tiny_config(), episodes=2)
     monkeypatch.setitem(trainer.RECIPES, "tiny-a", tiny)
     monkeypatch.setitem(trainer.RECIPES, "tiny-b", replace(tiny, start_beta=0.7))
     monkeypatch.setitem(trainer.CURRICULA, 2, ("tiny-a", "tiny-b"))

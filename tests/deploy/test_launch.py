@@ -379,7 +379,7 @@ def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_pat
         {"kind": "mocap_dropout", "at_tick": 300, "until_tick": 320, "robots": [2]},
         {"kind": "clock_stall", "at_tick": 350, "stall_s": 0.5},
     )
-    spec = spec12(500, wait_s=0.3, faults=faults)
+    spec = spec12(800, wait_s=0.3, faults=faults)  # the last fault at 350, then time to settle
     res = launch(spec, tmp_path, progress=False, plots=False)
     rt = res["runtime"]
     missed = rt["missed_by_robot"]
@@ -389,7 +389,7 @@ def test_the_swarm_survives_every_kind_of_fault_and_the_run_records_them(tmp_pat
     # A silent robot costs one deadline, not one a round: 3 rounds waited theirs out (38 when
     # every round waited for the frozen and the pose-less robot, 29 s of wall time against 20).
     assert rt["rounds_at_deadline"] <= 6 and rt["radio"]["waited_out"] <= 6  # 2-3 and 2
-    assert all(t == 499 for t in rt["last_command_tick"])  # everyone commands at the end
+    assert all(t == 799 for t in rt["last_command_tick"])  # everyone commands at the end
     assert rt["radio"]["lost"] > 0  # the partition cut links
     traj = np.load(tmp_path / "trajectory.npz")["trajectory"]
     step = np.linalg.norm(np.diff(traj[:, 2], axis=0), axis=1)
