@@ -347,8 +347,8 @@ def load(
         manifest.check(dim, exchanges)
     expected_inputs = n_inputs(manifest.dim, manifest.exchanges, manifest.group_relay)
     expected_inputs += len(SETTING_INPUTS) if manifest.setting_inputs else 0
-    weights = module.state_dict()["hidden.weight"].shape
-    outputs = module.state_dict()["out.weight"].shape[0]
+    state = module.state_dict()
+    weights, outputs = state["hidden.weight"].shape, state["out.weight"].shape[0]
     if weights[1] != expected_inputs or outputs != manifest.dim:
         raise ConfigError(
             f"policy: {str(path)!r} weights take {weights[1]} inputs and give "

@@ -81,7 +81,10 @@ class TrainConfig:
         return self.settings[round_index % len(self.settings)]
 
     def scenario(self, round_index: int) -> Scenario:
-        s = self.setting(round_index)
+        return self.scenario_of(self.setting(round_index))
+
+    def scenario_of(self, s: Setting | ValConfig) -> Scenario:
+        """The scenario of a training setting or a validation configuration."""
         return Scenario(
             s.n_robots,
             s.n_groups,

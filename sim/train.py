@@ -149,14 +149,7 @@ def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> di
     """Closed-loop success of the policy on each validation configuration (held-out seeds)."""
     out = {}
     for v in cfg.validation:
-        sc = Scenario(
-            v.n_robots,
-            v.n_groups,
-            dim=cfg.dim,
-            d_same_m=v.d_same_m,
-            d_diff_m=v.d_diff_m,
-            radius_m=v.radius_m,
-        )
+        sc = cfg.scenario_of(v)
         pos0 = draw_initial_positions(sc, v.trials, seed=seed + v.n_robots)
         with warnings.catch_warnings():  # validating away from the training range is the point
             warnings.simplefilter("ignore", policy_mod.SettingWarning)
