@@ -22,7 +22,7 @@ from sim import controllers, paper
 from sim.choices import CONTROLLERS
 from sim.gnn import GNNController
 from sim.report import plot_metrics, summarize
-from sim.rollout import Rollout, rollout
+from sim.rollout import Rollout, rollout, segregated_state
 from sim.scenario import Scenario, Task, draw_initial_positions, load_initial_positions
 
 CONTROLLER_NAMES = CONTROLLERS
@@ -52,6 +52,7 @@ class Experiment:
     seed: int | None = None  # draw inits from this seed instead of the paper's files
     d_same_m: float | None = None  # d_AA, d_AB [m]; None: the task's test distances
     d_diff_m: float | None = None
+    inits_radius: int = 12  # the paper's init file drawn for this R (its "CR")
 
 
 # The settings sweep: every radius a user may set, the three distance pairs of the paper
@@ -100,6 +101,7 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
         Experiment(f"segregation 3D ({n},{w})", "segregation", 3, n, w, steps=steps_3d)
         for n, w in seg3
     ]
+    out += paper_setting_suite(steps_2d, steps_3d)
     agg = Task.AGGREGATION
     out += [
         Experiment("aggregation 2D (100,5)", "aggregation", 2, 100, 5, agg, steps=steps_2d),
@@ -141,6 +143,33 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
     return out
 
 
+# The paper's training and PyBullet setting (d = 3/5 m, R = 6 m) at the sizes it trains and flies.
+# The paper published 3D inits drawn for R = 6 for three of them; the others are seeded.
+PAPER_SETTING_SIZES = ((20, 5), (21, 3), (30, 5), (50, 5))
+PAPER_R6_INITS_3D = ((20, 5), (21, 3), (30, 5))
+
+
+def paper_setting_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
+    """Segregation at d_AA = 3, d_AB = 5, R = 6 m, 2D and 3D."""
+    return [
+        Experiment(
+            f"paper setting {dim}D ({n},{w}) d=3/5 R=6",
+            "paper setting",
+            dim,
+            n,
+            w,
+            radius_m=6.0,
+            steps=steps,
+            seed=None if dim == 3 and (n, w) in PAPER_R6_INITS_3D else 4000 + n,
+            d_same_m=3.0,
+            d_diff_m=5.0,
+            inits_radius=6,
+        )
+        for dim, steps in ((2, steps_2d), (3, steps_3d))
+        for n, w in PAPER_SETTING_SIZES
+    ]
+
+
 def _scenario(e: Experiment) -> Scenario:
     d_same, d_diff = (5.0, 10.0) if e.task is Task.SEGREGATION else (10.0, 5.0)
     d_same = d_same if e.d_same_m is None else e.d_same_m
@@ -162,14 +191,12 @@ def _inits(e: Experiment, folder: Path | None, trials: int) -> np.ndarray:
     prefix = "Testsegregate3D" if e.dim == 3 else "Testsegregate"
     path = (
         paper.inits_dir(folder)
-        / f"{prefix}_initPos_Agent{e.n_robots}_GR{e.n_groups}_CR12_Samples42.npy"
+        / f"{prefix}_initPos_Agent{e.n_robots}_GR{e.n_groups}_CR{e.inits_radius}_Samples42.npy"
     )
     sc = _scenario(e)
     pos0 = load_initial_positions(path, sc, trials)
     if e.from_segregated:  # Table 1 starts from a segregated state: let the expert make it
-        seg = Scenario(e.n_robots, e.n_groups, dim=e.dim)
-        run = rollout(seg, lambda p, v: controllers.expert(p, v, seg), pos0, 1500, every=1500)
-        pos0 = run.final_pos
+        pos0 = segregated_state(pos0, e.n_groups)
     return pos0
 
 
@@ -317,6 +344,7 @@ def render(doc: dict) -> str:
     for group, title in (
         ("segregation", "## Segregation"),
         ("generalization", "## Generalization (seeded, never trained on)"),
+        ("paper setting", "## The paper's training and PyBullet setting (d = 3/5 m, R = 6 m)"),
     ):
         lines += _success_table(group, title, names, ctrls, by)
     lines += settings_tables(rows)

@@ -9,7 +9,9 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from agent.features import DEFAULT_EXCHANGES
-from sim.scenario import Scenario
+from sim.scenario import Scenario, Task
+
+STARTS = ("random", "segregated", "moving")
 
 
 @dataclass(frozen=True)
@@ -23,6 +25,7 @@ class ValConfig:
     radius_m: float = 12.0
     d_same_m: float = 5.0
     d_diff_m: float = 10.0
+    start: str = "random"  # or another of STARTS (sim.train.initial_state)
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,10 @@ class Setting:
     d_diff_m: float = 5.0
     radius_m: float = 6.0
     goal: bool = True  # a random goal in [−1, 1]^D per episode (expert pull and feature f7)
+    # Where episodes start (sim.train.initial_state): "random" (drawn, R-connected, at rest),
+    # "segregated" (the expert's segregated state, where Table 1 starts aggregation) or
+    # "moving" (drawn, with velocities). d_same_m > d_diff_m is aggregation.
+    start: str = "random"
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,9 @@ class TrainConfig:
                 raise ConfigError(f"train: {name} {getattr(self, name)!r} must be at least 1")
         if not 0 < self.beta_floor <= 1 or not 0 < self.beta_decay <= 1:
             raise ConfigError("train: beta_decay and beta_floor must lie in (0, 1]")
+        for s in (*self.settings, *self.validation):
+            if s.start not in STARTS:
+                raise ConfigError(f"train: start {s.start!r} is not one of {STARTS}")
 
     def setting(self, round_index: int) -> Setting:
         return self.settings[round_index % len(self.settings)]
@@ -84,11 +94,13 @@ class TrainConfig:
         return self.scenario_of(self.setting(round_index))
 
     def scenario_of(self, s: Setting | ValConfig) -> Scenario:
-        """The scenario of a training setting or a validation configuration."""
+        """The scenario of a training setting or a validation configuration: aggregation
+        where d_AA > d_AB."""
         return Scenario(
             s.n_robots,
             s.n_groups,
             dim=self.dim,
+            task=Task.AGGREGATION if s.d_same_m > s.d_diff_m else Task.SEGREGATION,
             d_same_m=s.d_same_m,
             d_diff_m=s.d_diff_m,
             radius_m=s.radius_m,
@@ -370,6 +382,97 @@ RECIPES["settings3d-edges-finetune"] = replace(
     validate_every=80,
     start_beta=0.7,
 )
+# A third stage (init_from a settings-edges-finetune policy): aggregation, d_AA > d_AB, at
+# the paper's 10/5 m, half of it from the expert's segregated state where Table 1 starts it. At
+# small R the clusters of that state do not hear each other, so a robot meets states of few or
+# no neighbours that segregation never shows it; its rounds alternate with the segregation
+# settings a forgetting stage would lose first. β from 0.6, one round per setting.
+AGGREGATION_SETTINGS = (
+    Setting(16, 4, 10.0, 5.0, 4.0, goal=False, start="segregated"),
+    Setting(24, 3, 10.0, 5.0, 6.0, goal=False, start="segregated"),
+    Setting(30, 6, 10.0, 5.0, 4.0, goal=False, start="segregated"),
+    Setting(40, 4, 10.0, 5.0, 8.0, goal=False, start="segregated"),
+    Setting(28, 7, 10.0, 5.0, 5.0, goal=False),
+    Setting(50, 5, 10.0, 5.0, 12.0, goal=False),
+)
+KEEP_SEGREGATING = (
+    Setting(21, 3, 3.0, 5.0, 6.0, goal=False),
+    EDGE_SETTINGS[0],
+    Setting(45, 9, goal=False, **TEST_DISTANCES),
+    EDGE_SETTINGS[2],
+    Setting(150, 6, goal=False, **TEST_DISTANCES),
+    MORE_EDGES[3],
+)
+AGGREGATION_VALIDATION = tuple(
+    ValConfig(20, 5, radius_m=r, d_same_m=10.0, d_diff_m=5.0, start="segregated")
+    for r in (4.0, 6.0)
+)
+RECIPES["settings-aggregation-finetune"] = replace(
+    RECIPES["settings-edges-finetune"],
+    settings=tuple(
+        x for pair in zip(AGGREGATION_SETTINGS, KEEP_SEGREGATING, strict=True) for x in pair
+    ),
+    episodes=240,
+    start_beta=0.6,
+    validation=VALIDATION_SETTINGS + AGGREGATION_VALIDATION,
+)
+# The same third stage with moving starts: a swarm that starts with velocities (a common drift
+# and each robot's own) shows the states where the expert's damping stops a flock or a lone
+# robot, which a swarm started at rest never reaches but a learner's aggregation from a
+# segregated start does (docs/training.md).
+MOVING_SETTINGS = (
+    Setting(21, 3, 3.0, 5.0, 6.0, goal=False, start="moving"),
+    replace(EDGE_SETTINGS[0], start="moving"),
+    Setting(45, 9, goal=False, start="moving", **TEST_DISTANCES),
+    replace(EDGE_SETTINGS[2], start="moving"),
+    Setting(16, 4, 10.0, 5.0, 4.0, goal=False, start="moving"),
+    Setting(30, 6, 10.0, 5.0, 6.0, goal=False, start="moving"),
+)
+RECIPES["settings-moving-finetune"] = replace(
+    RECIPES["settings-aggregation-finetune"],
+    settings=tuple(
+        x
+        for pair in zip(
+            MOVING_SETTINGS,
+            (
+                Setting(150, 6, goal=False, **TEST_DISTANCES),
+                AGGREGATION_SETTINGS[1],
+                MORE_EDGES[3],
+                AGGREGATION_SETTINGS[4],
+                Setting(16, 4, 2.0, 4.0, 4.0, goal=False),
+                AGGREGATION_SETTINGS[5],
+            ),
+            strict=True,
+        )
+        for x in pair
+    ),
+)
+# A second 3D stage (init_from a settings3d-ratio policy): the test distances at R = 8 m, where
+# the first stage reaches 55-70%, alternating with what it must keep; a smaller step (2e-4)
+# and validation every 40 episodes with 20 trials at R = 8 m, since the 3D runs swing from one
+# validation to the next.
+R8_3D = tuple(
+    Setting(n, w, 5.0, 10.0, 8.0, goal=False) for n, w in ((16, 4), (24, 3), (30, 6), (40, 4))
+)
+KEEP_3D = (
+    Setting(21, 3, 3.0, 5.0, 6.0, goal=False),
+    Setting(28, 7, goal=False, **TEST_DISTANCES),
+    EDGE_SETTINGS[3],
+    Setting(45, 9, goal=False, **TEST_DISTANCES),
+)
+RECIPES["settings3d-r8-finetune"] = replace(
+    RECIPES["settings3d-ratio-input-group-relay"],
+    settings=tuple(x for pair in zip(R8_3D, KEEP_3D, strict=True) for x in pair)
+    + EDGE_SETTINGS[2:4],
+    episodes=240,
+    lr=2e-4,
+    start_beta=0.6,
+    validate_every=40,
+    validation=tuple(
+        replace(v, trials=20) if (v.n_robots, v.radius_m) == (20, 8.0) else v
+        for v in VALIDATION_SETTINGS_3D
+    ),
+)
 # The same second stage for a policy without setting inputs (init_from a settings-group-relay one).
 RECIPES["settings-edges-finetune-no-input"] = replace(
     RECIPES["settings-edges-finetune"], setting_inputs=False
@@ -387,5 +490,5 @@ RECIPES["settings3d-input-group-relay"] = replace(
 # stage starts from the policy of the one before.
 CURRICULA = {
     2: ("settings-ratio-input-group-relay", "settings-edges-finetune"),
-    3: ("settings3d-ratio-input-group-relay",),
+    3: ("settings3d-ratio-input-group-relay", "settings3d-r8-finetune"),
 }

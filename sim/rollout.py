@@ -94,3 +94,23 @@ def rollout(
         final_vel=dynamics.observe(state)[1],
         horizon=n_steps,
     )
+
+
+# Table 1 starts aggregation where segregation ends: the expert's segregation at the test
+# settings (d = 5/10 m, R = 12 m) run this many steps from the drawn positions.
+SEGREGATED_START_STEPS = 1500
+
+
+def segregated_state(pos0: np.ndarray, n_groups: int) -> np.ndarray:
+    """The expert's segregated state (B, N, D) reached from pos0 (B, N, D) at the test settings."""
+    from sim import controllers
+
+    seg = Scenario(pos0.shape[1], n_groups, dim=pos0.shape[2])
+    run = rollout(
+        seg,
+        lambda p, v: controllers.expert(p, v, seg),
+        pos0,
+        SEGREGATED_START_STEPS,
+        every=SEGREGATED_START_STEPS,
+    )
+    return run.final_pos

@@ -34,8 +34,8 @@ from sim.recipes import (  # noqa: F401 (the recipes are sim.train's too)
     TrainConfig,
     ValConfig,
 )
-from sim.rollout import rollout
-from sim.scenario import Scenario, draw_initial_positions
+from sim.rollout import rollout, segregated_state
+from sim.scenario import Scenario, Task, draw_initial_positions
 
 
 def build_model(cfg: TrainConfig):
@@ -79,6 +79,36 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
     )
 
 
+# A "moving" start gives each trial a common drift of up to this speed in a random direction and
+# each robot its own velocity of up to a quarter of it [m/s]: the states of a swarm handed over
+# while it moves, and of the flocks and lone robots a learner can leave behind, which the
+# expert's damping stops and a start at rest never shows.
+MOVING_START_MPS = 2.0
+
+
+def initial_state(
+    sc: Scenario, start: str, trials: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities (B, N, D) of a start (recipes.STARTS): drawn at rest, the
+    expert's segregated state at rest, or drawn and moving."""
+    pos = draw_initial_positions(sc, trials, seed=seed)
+    vel = np.zeros_like(pos)
+    if start == "segregated":
+        pos = segregated_state(pos, sc.n_groups)
+    elif start == "moving":
+        rng = np.random.default_rng(seed)
+        drift = _in_ball(rng, (trials, 1, sc.dim), MOVING_START_MPS)
+        vel = drift + _in_ball(rng, pos.shape, MOVING_START_MPS / 4)
+    return pos, vel
+
+
+def _in_ball(rng: np.random.Generator, shape: tuple, radius: float) -> np.ndarray:
+    """Points uniform in a ball of this radius, shape (..., D)."""
+    x = rng.normal(size=shape)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    return x * radius * rng.uniform(size=shape[:-1] + (1,)) ** (1.0 / shape[-1])
+
+
 def collect(
     cfg: TrainConfig,
     sc: Scenario,
@@ -86,14 +116,14 @@ def collect(
     expert_driven: np.ndarray,
     seed: int,
     with_goal: bool = True,
+    start: str = "random",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll out one round of episodes; returns (inputs, u*) samples, shapes (S, I) and (S, D),
     at most cfg.max_samples_per_round of them, drawn uniformly. With setting inputs a sample's
     inputs end with the scenario's setting."""
     rng = np.random.default_rng(seed)
     b = len(expert_driven)
-    pos = draw_initial_positions(sc, b, seed=seed)
-    vel = np.zeros_like(pos)
+    pos, vel = initial_state(sc, start, b, seed)
     goal = rng.uniform(-1, 1, size=(b, cfg.dim)) if with_goal else None
     observe = BatchObserver(sc, cfg.exchanges, cfg.exchange, cfg.group_relay, goal)
     n_in = policy_mod.n_inputs(cfg.dim, cfg.exchanges, cfg.group_relay)
@@ -142,6 +172,8 @@ def validation_name(v: ValConfig) -> str:
         name += f"_R{v.radius_m:g}"
     if (v.d_same_m, v.d_diff_m) != (5.0, 10.0):
         name += f"_d{v.d_same_m:g}-{v.d_diff_m:g}"
+    if v.start != "random":
+        name += f"_{v.start}"
     return name
 
 
@@ -150,18 +182,41 @@ def validate(cfg: TrainConfig, pol: policy_mod.Policy, seed: int = 10_000) -> di
     out = {}
     for v in cfg.validation:
         sc = cfg.scenario_of(v)
-        pos0 = draw_initial_positions(sc, v.trials, seed=seed + v.n_robots)
+        pos0, vel0 = initial_state(sc, v.start, v.trials, seed + v.n_robots)
         with warnings.catch_warnings():  # validating away from the training range is the point
             warnings.simplefilter("ignore", policy_mod.SettingWarning)
             controller = GNNController(pol, sc)
-        run = rollout(sc, controller, pos0, v.steps, every=20)
+        run = rollout(sc, controller, pos0, v.steps, every=20, vel0=vel0)
         sts = run.steps_to_success()
         ok = sts >= 0
+        if sc.task is Task.AGGREGATION:
+            ok &= ~dispersed(run, sc, pos0, vel0, v.steps)
+            sts = np.where(ok, sts, -1)
         out[validation_name(v)] = {
             "success_rate": float(ok.mean()),
             "median_steps": float(np.median(sts[ok])) if ok.any() else None,
         }
     return out
+
+
+# Aggregation "holds together" while each final r_avg stays within this factor of the
+# expert's from the same start (r_avgAA > r_avgAB alone is also met by a swarm flying apart).
+DISPERSAL_FACTOR = 2.0
+
+
+def dispersed(run, sc: Scenario, pos0: np.ndarray, vel0: np.ndarray, steps: int) -> np.ndarray:
+    """Per trial, whether a run ended with an r_avg beyond DISPERSAL_FACTOR times the
+    expert's from the same start."""
+    expert = rollout(
+        sc, lambda p, v: controllers.expert(p, v, sc), pos0, steps, every=steps, vel0=vel0
+    )
+    return np.any(
+        [
+            run.metrics[k][-1] > DISPERSAL_FACTOR * expert.metrics[k][-1]
+            for k in ("r_avg_same", "r_avg_diff")
+        ],
+        axis=0,
+    )
 
 
 def score(metrics: dict) -> tuple[float, float]:
@@ -242,7 +297,8 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         learner = policy_mod.from_module(model, manifest_for(cfg, {}))
         sc = cfg.scenario(round_index)
         seed = int(rng.integers(2**31))
-        z, u = collect(cfg, sc, learner, expert_driven, seed, cfg.setting(round_index).goal)
+        setting = cfg.setting(round_index)
+        z, u = collect(cfg, sc, learner, expert_driven, seed, setting.goal, setting.start)
         if cfg.scale_inputs and round_index == 0 and episode == 0 and cfg.init_from is None:
             scale = input_scale(z)
             if cfg.setting_inputs:  # each setting value in units of its largest in training

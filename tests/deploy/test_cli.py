@@ -141,6 +141,29 @@ def test_eval_of_the_settings_suite_writes_its_table_and_heat_map(tmp_path, poli
     assert (out / "plots" / "settings.png").stat().st_size > 10_000
 
 
+def test_eval_runs_the_paper_s_training_setting_on_its_own_r6_inits_where_it_published_them(
+    tmp_path, policy_2d
+):
+    from sim import evaluate
+    from sim.scenario import is_connected
+
+    rows = {e.name: e for e in evaluate.paper_suite() if e.group == "paper setting"}
+    assert len(rows) == 8
+    for e in rows.values():
+        assert (e.radius_m, e.d_same_m, e.d_diff_m) == (6.0, 3.0, 5.0)
+    # 3D (21, 3): the paper's file drawn for R = 6 (connected at 6 m); 2D: seeded draws.
+    pos0 = evaluate._inits(rows["paper setting 3D (21,3) d=3/5 R=6"], None, 3)
+    assert pos0.shape == (3, 21, 3) and all(is_connected(p, 6.0) for p in pos0)
+    out = tmp_path / "ps"
+    argv = ["eval", "--out", str(out), "--trials", "2", "--steps-2d", "40"]
+    argv += ["--policy-2d", str(policy_2d), "--only", "paper setting 2D (21,3)"]
+    assert main([*argv, "--controllers", "gnn"]) == 0
+    (row,) = json.loads((out / "results.json").read_text())["results"]
+    assert (row["n_robots"], row["radius_m"], row["d_same_m"], row["d_diff_m"]) == (21, 6, 3, 5)
+    report = (out / "report.md").read_text()
+    assert "training and PyBullet setting" in report and "paper setting 2D (21,3)" in report
+
+
 def test_eval_refuses_a_filter_that_matches_nothing(capsys):
     assert main(["eval", "--only", "no such experiment"]) == 2
     assert "no experiment name contains" in capsys.readouterr().err

@@ -105,3 +105,39 @@ def test_a_second_stage_starts_from_the_first_stage_s_policy(tmp_path):
 
     with pytest.raises(ConfigError, match="another architecture"):
         trainer.train(other, tmp_path / "third", progress=False)
+
+
+def test_aggregation_settings_start_where_table_1_does_and_validation_counts_a_dispersing_swarm():
+    from agent.errors import ConfigError
+    from sim import controllers
+    from sim.metrics import evaluate
+    from sim.scenario import Task
+
+    cfg = tiny_config()
+    agg = trainer.ValConfig(8, 2, trials=3, steps=300, radius_m=4.0, d_same_m=10.0, d_diff_m=5.0)
+    sc = cfg.scenario_of(agg)
+    assert sc.task is Task.AGGREGATION and cfg.scenario_of(cfg.validation[0]).task.value == (
+        "segregation"
+    )
+    # The segregated start: one cluster per group, each far from the other.
+    pos0, vel0 = trainer.initial_state(sc, "segregated", 3, seed=5)
+    m = evaluate(pos0, Scenario(8, 2))
+    assert (m["components"] == 2).all() and (m["r_avg_diff"] > 2 * m["r_avg_same"]).all()
+    assert not vel0.any()
+    # A swarm flying apart ends with r_avgAA > r_avgAB as often as not: validation calls that
+    # dispersed; the expert itself is not.
+    fleeing = rollout(sc, lambda p, v: np.clip(p, -1.0, 1.0), pos0, 300, every=300)
+    assert trainer.dispersed(fleeing, sc, pos0, vel0, 300).all()
+    expert = rollout(sc, lambda p, v: controllers.expert(p, v, sc), pos0, 300, every=300)
+    assert not trainer.dispersed(expert, sc, pos0, vel0, 300).any()
+    # A moving start: drawn positions, every trial drifting, no robot faster than the bound.
+    pos, vel = trainer.initial_state(sc, "moving", 3, seed=5)
+    np.testing.assert_array_equal(pos, trainer.initial_state(sc, "random", 3, seed=5)[0])
+    speed = np.linalg.norm(vel, axis=-1)
+    assert (speed.mean(axis=1) > 0).all()
+    assert speed.max() <= 1.25 * trainer.MOVING_START_MPS
+    assert trainer.validation_name(agg) == "8_2_R4_d10-5"
+    seg_start = replace(agg, start="segregated")
+    assert trainer.validation_name(seg_start) == "8_2_R4_d10-5_segregated"
+    with pytest.raises(ConfigError, match="start 'clustered'"):
+        replace(cfg, validation=(replace(agg, start="clustered"),))
