@@ -54,6 +54,8 @@ class TrainConfig:
     group_relay: bool = False
     setting_inputs: bool = False  # the policy takes R, d_AA, d_AB as inputs (agent.policy)
     scale_inputs: bool = False  # fixed per-input scale from the first round's data
+    # Per round, this fraction of its samples added as robots that hear nobody (train.lone_robots).
+    lone_samples: float = 0.0
     max_samples_per_round: int = 250_000
     exchanges: int = DEFAULT_EXCHANGES
     episodes: int = 400
@@ -70,6 +72,9 @@ class TrainConfig:
     # second stage of a curriculum. β then starts at start_beta.
     init_from: str | None = None
     start_beta: float = 1.0
+    # Extra damping −κ·v_i [1/s] added to the started policy's linear path on its own velocity
+    # (the f6 block of z^(0)) and kept fixed while this stage trains (sim.train._start_from).
+    damping_prior: float = 0.0
     validation: tuple[ValConfig, ...] = field(
         default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
@@ -447,6 +452,15 @@ RECIPES["settings-moving-finetune"] = replace(
         for x in pair
     ),
 )
+# A third stage (init_from a settings-edges-finetune policy) that shows it robots that hear
+# nobody (2% of each round's samples, sim.train.lone_robots), on the second stage's settings.
+RECIPES["settings-lone-finetune"] = replace(
+    RECIPES["settings-edges-finetune"],
+    lone_samples=0.02,
+    episodes=240,
+    start_beta=0.6,
+    validation=VALIDATION_SETTINGS + AGGREGATION_VALIDATION,
+)
 # A second 3D stage (init_from a settings3d-ratio policy): the test distances at R = 8 m, where
 # the first stage reaches 55-70%, alternating with what it must keep; a smaller step (2e-4)
 # and validation every 40 episodes with 20 trials at R = 8 m, since the 3D runs swing from one
@@ -473,6 +487,23 @@ RECIPES["settings3d-r8-finetune"] = replace(
         for v in VALIDATION_SETTINGS_3D
     ),
 )
+# A third 3D stage (init_from a settings3d-r8-finetune policy): big swarms at the small radii
+# and distances (R = 4-5 m, d = 2/4 and 3/5 m), where the second stage fails on 50 robots,
+# alternating with what it must keep; validated also on (50, 5) at 2/4 m and R = 4.
+SMALL_R_3D = (
+    Setting(45, 9, 2.0, 4.0, 4.0, goal=False),
+    Setting(40, 4, 3.0, 5.0, 4.0, goal=False),
+    Setting(36, 3, 2.0, 4.0, 4.5, goal=False),
+    Setting(44, 4, 2.0, 4.0, 5.0, goal=False),
+)
+RECIPES["settings3d-small-r-finetune"] = replace(
+    RECIPES["settings3d-r8-finetune"],
+    settings=tuple(
+        x for pair in zip(SMALL_R_3D, (R8_3D[2], *KEEP_3D[:2], R8_3D[1]), strict=True) for x in pair
+    ),
+    validation=RECIPES["settings3d-r8-finetune"].validation
+    + (ValConfig(50, 5, steps=1000, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),),
+)
 # The same second stage for a policy without setting inputs (init_from a settings-group-relay one).
 RECIPES["settings-edges-finetune-no-input"] = replace(
     RECIPES["settings-edges-finetune"], setting_inputs=False
@@ -492,3 +523,18 @@ CURRICULA = {
     2: ("settings-ratio-input-group-relay", "settings-edges-finetune"),
     3: ("settings3d-ratio-input-group-relay", "settings3d-r8-finetune"),
 }
+# A damping stage (init_from the shipped policy of its dimension): −0.8·v_i added to the linear
+# path and held there (sim.train.add_damping), trained on the second stage's settings with the
+# smaller step, so that a segregated swarm comes to rest as the expert's does.
+RECIPES["settings-damped-finetune"] = replace(
+    RECIPES["settings-edges-finetune"],
+    damping_prior=0.8,
+    episodes=240,
+    lr=2e-4,
+    start_beta=0.6,
+    validate_every=40,
+    validation=VALIDATION_SETTINGS + AGGREGATION_VALIDATION,
+)
+RECIPES["settings3d-damped-finetune"] = replace(
+    RECIPES["settings3d-r8-finetune"], damping_prior=0.8
+)

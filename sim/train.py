@@ -79,6 +79,8 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
     )
 
 
+OWN_VELOCITY_BLOCK = 5  # f6 = v_i is the sixth block of x_i (agent.features)
+
 # A "moving" start gives each trial a common drift of up to this speed in a random direction and
 # each robot its own velocity of up to a quarter of it [m/s]: the states of a swarm handed over
 # while it moves, and of the flocks and lone robots a learner can leave behind, which the
@@ -137,7 +139,7 @@ def collect(
     us = np.empty((cfg.episode_steps, b, sc.n_robots, cfg.dim), dtype=np.float32)
     dynamics = model(sc.dynamics)
     params = dynamics.params(sc)
-    state = dynamics.initial(pos, vel)
+    state = dynamics.initial(pos, vel, params)
     pull = controllers.goal_pull
     for t in range(cfg.episode_steps):
         u_star = controllers.potential_control(pos, vel, sc, None)
@@ -155,7 +157,32 @@ def collect(
     if len(zs) > cfg.max_samples_per_round:
         keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)
         zs, us = zs[keep], us[keep]
+    if cfg.lone_samples:
+        lone_z, lone_u = lone_robots(cfg, sc, int(cfg.lone_samples * len(zs)), rng)
+        if extra:
+            lone_z[:, n_in:] = setting.values()
+        zs, us = np.concatenate([zs, lone_z]), np.concatenate([us, lone_u])
     return zs, us
+
+
+# Lone robots' own velocities are drawn up to this speed [m/s].
+LONE_SPEED_MPS = 2.0
+
+
+def lone_robots(
+    cfg: TrainConfig, sc: Scenario, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of robots that hear nobody: every input zero but the own velocity f6, drawn in a
+    ball of LONE_SPEED_MPS, and as target the part of the expert such a robot can compute, the
+    local controller's damping −v_i (clipped). Rollouts seldom leave a robot alone, and a
+    policy never shown one answers its zero inputs with whatever its biases give: it drives off
+    (benchmarks/aggregation_drift.py)."""
+    n_in = policy_mod.n_inputs(cfg.dim, cfg.exchanges, cfg.group_relay)
+    extra = len(policy_mod.SETTING_INPUTS) if cfg.setting_inputs else 0
+    z = np.zeros((count, n_in + extra), dtype=np.float32)
+    v = _in_ball(rng, (count, cfg.dim), LONE_SPEED_MPS)
+    z[:, OWN_VELOCITY_BLOCK * cfg.dim : (OWN_VELOCITY_BLOCK + 1) * cfg.dim] = v
+    return z, np.clip(-v, -sc.a_max, sc.a_max).astype(np.float32)
 
 
 def input_scale(z: np.ndarray) -> np.ndarray:
@@ -240,6 +267,25 @@ def _start_from(model, cfg: TrainConfig) -> None:
         model.load_state_dict({k: v.double() for k, v in start.module.state_dict().items()})
     except RuntimeError as exc:
         raise ConfigError(f"train: init_from {cfg.init_from!r} does not fit ({exc})") from None
+    if cfg.damping_prior:
+        add_damping(model, cfg.dim, cfg.damping_prior)
+
+
+def add_damping(model, dim: int, kappa: float) -> None:
+    """Add −κ·v_i to the model's linear path and freeze those weights: the policy brakes a
+    robot's own velocity v_i (the f6 block of z^(0)) as the expert's −v_i term does.
+
+    Imitation alone teaches it a fraction of that term: DAgger's rollouts, half the expert's,
+    seldom visit a swarm that translates as a whole, so the shipped policies answer a common
+    velocity of 1 m/s with −0.17 m/s² where the expert answers −1, and a segregated swarm
+    never comes to rest (benchmarks/aggregation_drift.py)."""
+    idx = torch.arange(dim) + OWN_VELOCITY_BLOCK * dim
+    weight = model.linear.weight
+    with torch.no_grad():
+        weight[torch.arange(dim), idx] -= kappa * model.in_scale[idx]
+    mask = torch.ones_like(weight)
+    mask[torch.arange(dim), idx] = 0.0
+    weight.register_hook(lambda grad: grad * mask)
 
 
 def _comparable(config: dict) -> dict:
