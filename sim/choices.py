@@ -12,3 +12,5 @@ CONTROLLERS = ("centralized", "local", "gnn")  # the expert, the paper's local l
 PRECISIONS = ("float64", "float32")  # arithmetic of the batched GNN
 DIMS = (2, 3)
 ZENOH_MODES = ("client", "peer")  # a standalone agent's Zenoh session
+# The robots' dynamics, the names of sim.dynamics.MODELS (a test keeps the two in step).
+MODELS = ("point_mass", "unicycle")

@@ -53,6 +53,8 @@ class Experiment:
     d_same_m: float | None = None  # d_AA, d_AB [m]; None: the task's test distances
     d_diff_m: float | None = None
     inits_radius: int = 12  # the paper's init file drawn for this R (its "CR")
+    dynamics: str = "point_mass"  # the robots' model (sim.dynamics.MODELS)
+    trials: int | None = None  # this many trials instead of the suite's
 
 
 # The settings sweep: every radius a user may set, the three distance pairs of the paper
@@ -143,6 +145,45 @@ def paper_suite(steps_2d: int = 6000, steps_3d: int = 3000) -> list[Experiment]:
     return out
 
 
+# The paper's Turtlebot3 experiments: Gazebo (Table 2: d = 5/10 m, R = 12 m, d_a = 0.1 m, the
+# paper's inits) and its hardware settings (d = 2/4 m, seeded, 20 trials), each for the
+# Turtlebot3 model and for the point mass it was trained on. A Burger's wheels give its offset
+# point at most 0.21 m/s (a point mass reaches 1 m/s within a second), so the horizon is longer.
+TB3_STEPS = 8000
+TB3_GAZEBO = ((10, 2), (20, 5), (50, 5))
+TB3_HARDWARE = ((8, 2), (9, 3))
+TB3_MODELS = {"unicycle": "TB3", "point_mass": "point mass"}
+
+
+def tb3_suite(steps: int = TB3_STEPS) -> list[Experiment]:
+    out = []
+    for dyn, label in TB3_MODELS.items():
+        common = {"steps": steps, "dynamics": dyn}
+        out += [
+            Experiment(f"{label} segregation ({n},{w})", "tb3", 2, n, w, **common)
+            for n, w in TB3_GAZEBO
+        ]
+        out.append(
+            Experiment(f"{label} aggregation (20,5)", "tb3", 2, 20, 5, Task.AGGREGATION, **common)
+        )
+        out += [
+            Experiment(
+                f"{label} hardware ({n},{w}) d=2/4",
+                "tb3",
+                2,
+                n,
+                w,
+                seed=5000 + n,
+                d_same_m=2.0,
+                d_diff_m=4.0,
+                trials=20,
+                **common,
+            )
+            for n, w in TB3_HARDWARE
+        ]
+    return out
+
+
 # The paper's training and PyBullet setting (d = 3/5 m, R = 6 m) at the sizes it trains and flies.
 # The paper published 3D inits drawn for R = 6 for three of them; the others are seeded.
 PAPER_SETTING_SIZES = ((20, 5), (21, 3), (30, 5), (50, 5))
@@ -182,6 +223,7 @@ def _scenario(e: Experiment) -> Scenario:
         d_same_m=d_same,
         d_diff_m=d_diff,
         radius_m=e.radius_m,
+        dynamics=e.dynamics,
     )
 
 
@@ -234,7 +276,7 @@ def run_suite(
     todo = [(e, c) for e in experiments for c in controller_names]
     for e, c in tqdm(todo, desc="eval", unit="run"):
         sc = _scenario(e)
-        pos0 = _inits(e, inits_folder, trials)
+        pos0 = _inits(e, inits_folder, e.trials or trials)
         t0 = time.perf_counter()
         run = rollout(sc, _make_controller(c, sc, pol, precision), pos0, e.steps, every=every)
         row = _row(e, c, run, time.perf_counter() - t0)
@@ -306,6 +348,8 @@ def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
         "d_same_m": run.scenario.d_same_m,
         "d_diff_m": run.scenario.d_diff_m,
         "steps": e.steps,
+        "dynamics": e.dynamics,
+        "trials": run.n_trials,
         "success_rate": s["success_rate"],
         "median_steps": s["median_steps_to_success"],
         "p90_steps": s["p90_steps_to_success"],
@@ -348,7 +392,31 @@ def render(doc: dict) -> str:
     ):
         lines += _success_table(group, title, names, ctrls, by)
     lines += settings_tables(rows)
+    lines += _tb3_table(names, ctrls, by)
     return _render_rest(lines, names, ctrls, by)
+
+
+def _tb3_table(names, ctrls, by) -> list[str]:
+    """The Turtlebot3 suite: success, median steps and (aggregation) the final distances."""
+    rows = [n for n in names if by[(n, ctrls[0])]["group"] == "tb3"]
+    if not rows:
+        return []
+
+    def fmt(r):
+        text = f"{r['success_rate']:.0%} / {_fmt(r['median_steps'])}"
+        return text + (f", {_distances(r)}" if r["task"] == "aggregation" else "")
+
+    head = " | ".join(f"{c} success / median steps" for c in ctrls)
+    lines = _table(
+        "## Turtlebot3 (d_a = 0.1 m; Gazebo: d = 5/10 m, R = 12 m; hardware: d = 2/4 m)",
+        f"experiment | trials | horizon | {head}",
+        len(ctrls) + 3,
+    )
+    for n in rows:
+        r = by[(n, ctrls[0])]
+        cells = _cells(by, n, ctrls, fmt)
+        lines.append(f"| {n} | {r.get('trials', '—')} | {r['steps']} | " + " | ".join(cells) + " |")
+    return lines + ["", "Aggregation rows add the final r_avgAA / r_avgAB [m].", ""]
 
 
 def settings_tables(rows: list[dict]) -> list[str]:

@@ -87,6 +87,7 @@ def curves(run: Rollout) -> dict:
 def result_document(run: Rollout, controller: str, config: dict) -> dict:
     scenario = asdict(run.scenario)
     scenario["task"] = run.scenario.task.value
+    scenario["robot"] = dict(run.scenario.robot)
     return {
         "schema": RESULT_SCHEMA,
         "config": {**config, "scenario": scenario},
@@ -223,6 +224,18 @@ def plot_snapshots(run: Rollout, title: str, path: Path) -> Path:
         else:
             ax = fig.add_subplot(1, 3, col + 1)
             ax.scatter(p[:, 0], p[:, 1], c=colors, s=18)
+            if "headings" in run.extra:  # each robot's heading, a short arrow
+                theta = run.extra["headings"][i]
+                ax.quiver(
+                    p[:, 0],
+                    p[:, 1],
+                    np.cos(theta),
+                    np.sin(theta),
+                    color=colors,
+                    angles="xy",
+                    scale=25,
+                    width=0.004,
+                )
             ax.set_aspect("equal", adjustable="box")
         ax.set_xlim(lo[0] - 1, hi[0] + 1)
         ax.set_ylim(lo[1] - 1, hi[1] + 1)

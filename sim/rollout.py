@@ -28,6 +28,8 @@ class Rollout:
     final_pos: np.ndarray  # (B, N, D) [m]
     final_vel: np.ndarray  # (B, N, D) [m/s]
     horizon: int = 0
+    # "headings": (T, N) heading of trial 0's robots at each sample [rad], for models that have
+    # one (sim.dynamics.unicycle)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -63,9 +65,10 @@ def rollout(
         raise ValueError(f"every must be at least 1, got {every}")
     dynamics = model(scenario.dynamics)
     params = dynamics.params(scenario)
-    state = dynamics.initial(pos0, vel0)
+    state = dynamics.initial(pos0, vel0, params)
     samples: dict[str, list[np.ndarray]] = {k: [] for k in (*METRIC_NAMES, "success")}
-    steps, frames = [], []
+    steps, frames, headings = [], [], []
+    heading = getattr(dynamics, "heading", None)  # models whose robots face a direction
 
     def record(t: int) -> None:
         pos, _ = dynamics.observe(state)
@@ -74,6 +77,8 @@ def rollout(
             samples[k].append(v)
         steps.append(t)
         frames.append(pos[0].copy())
+        if heading is not None:
+            headings.append(heading(state)[0].copy())
 
     record(0)
     with tqdm(total=n_steps, desc=desc, unit="step", disable=not progress, leave=False) as bar:
@@ -93,6 +98,7 @@ def rollout(
         final_pos=dynamics.observe(state)[0],
         final_vel=dynamics.observe(state)[1],
         horizon=n_steps,
+        extra={"headings": np.stack(headings)} if headings else {},
     )
 
 

@@ -47,12 +47,17 @@ class Scenario:
     dt_s: float = 0.05
     goal: tuple[float, ...] | None = None  # goal position r_g [m], or None for no goal term
     dynamics: str = "point_mass"  # the robots' model, a name of sim.dynamics.MODELS
+    # The model's constants where they differ from its defaults, as (name, value) pairs (a
+    # mapping is taken too), e.g. (("offset_m", 0.15),) for a unicycle.
+    robot: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", _parse_task(self.task))
+        if isinstance(self.robot, dict):
+            object.__setattr__(self, "robot", tuple(sorted(self.robot.items())))
         from sim.dynamics import model
 
-        model(self.dynamics)  # a name of the registry, or an error naming the choices
+        dynamics = model(self.dynamics)  # a name of the registry, or an error naming the choices
         _check(self.dim in (2, 3), "dim", self.dim, "must be 2 or 3")
         _check(self.n_groups >= 1, "groups", self.n_groups, "must be at least 1")
         _check(
@@ -75,6 +80,7 @@ class Scenario:
         if self.goal is not None:
             _check(len(self.goal) == self.dim, "goal", self.goal, f"must have {self.dim} values")
             _check(all(map(math.isfinite, self.goal)), "goal", self.goal, "must be finite")
+        dynamics.params(self)  # the model's own checks of its constants
 
     @property
     def label(self) -> str:

@@ -99,7 +99,7 @@ class SimServer:
 
     def _start(self):
         """The robots' state at the run's initial positions, at rest."""
-        return self.dynamics.initial(self.spec.initial_positions()[None])
+        return self.dynamics.initial(self.spec.initial_positions()[None], None, self.params)
 
     def _step(self, state, got: dict[int, bytes], tick: int | None):
         """One period: each robot's command in `got` (of `tick`, unless None), the robots

@@ -5,15 +5,22 @@ through a model of this registry, chosen by `Scenario.dynamics`. A model module 
 
     Params                                  its physical constants (a frozen dataclass)
     State                                   its state, arrays whose first axes are (B, N)
-    params(scenario) -> Params              the constants a scenario asks for
-    initial(pos, vel=None) -> State         robots at positions (B, N, D) [m], at rest or at vel
+    params(scenario) -> Params              the constants a scenario asks for (ConfigError
+                                            naming the field where it asks for a wrong one)
+    initial(pos, vel, params) -> State      robots at positions (B, N, D) [m], at rest (vel None)
+                                            or at vel
     observe(state) -> (pos, vel)            what the swarm sees of it (B, N, D): the point the
                                             policy controls [m] and its velocity [m/s]
     step(state, action, params, dt_s) -> State
                                             one control period under the policy's action, an
                                             acceleration (B, N, D) [m/s²] of the observed point
     brake(state, params, dt_s) -> action    what a robot does whose command is missing (its
-                                            firmware watchdog), as an action for `step`
+                                            firmware watchdog), as an action for `step`; NaN
+                                            rows where the firmware keeps its last command
+
+and optionally
+
+    heading(state) -> (B, N)                where each robot faces [rad], for the snapshots
 
 Adding a model is one module and one entry here (a test keeps the two in step).
 """
@@ -23,9 +30,9 @@ from __future__ import annotations
 from types import ModuleType
 
 from agent.errors import ConfigError
-from sim.dynamics import point_mass
+from sim.dynamics import point_mass, unicycle
 
-MODELS: dict[str, ModuleType] = {"point_mass": point_mass}
+MODELS: dict[str, ModuleType] = {"point_mass": point_mass, "unicycle": unicycle}
 
 
 def model(name: str) -> ModuleType:

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agent.core import braking
+from agent.errors import ConfigError
 
 if TYPE_CHECKING:
     from sim.scenario import Scenario
@@ -25,10 +26,12 @@ class State:
 
 
 def params(scenario: Scenario) -> Params:
+    if scenario.robot:
+        raise ConfigError(f"robot: {dict(scenario.robot)} has no meaning for a point mass")
     return Params(a_max=scenario.a_max)
 
 
-def initial(pos: np.ndarray, vel: np.ndarray | None = None) -> State:
+def initial(pos: np.ndarray, vel: np.ndarray | None = None, params: Params | None = None) -> State:
     """Robots at pos (B, N, D) [m], at rest unless vel (B, N, D) [m/s] is given (copies)."""
     return State(pos.copy(), np.zeros_like(pos) if vel is None else vel.copy())
 

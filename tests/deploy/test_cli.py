@@ -48,6 +48,10 @@ def test_sim_takes_the_first_trials_of_an_init_file(tmp_path):
         (["sim", "--inits", "/nonexistent/x.npy"], "/nonexistent/x.npy"),
         (["sim", "--precision", "float32"], "precision: float32 is for --controller gnn"),
         (["sim", "--controller", "gnn", "--precision", "half"], "'half'"),
+        (["sim", "--model", "hovercraft"], "'hovercraft'"),
+        (["sim", "--offset-m", "0.2"], "offset-m: 0.2 given, but --model is point_mass"),
+        (["sim", "--model", "unicycle", "--offset-m", "0"], "robot.offset_m: 0.0 must be"),
+        (["sim", "--model", "unicycle", "--dim", "3"], "dim: 3 is not a unicycle"),
     ],
 )
 def test_bad_flags_exit_nonzero_with_one_line(argv, needle):
@@ -139,6 +143,35 @@ def test_eval_of_the_settings_suite_writes_its_table_and_heat_map(tmp_path, poli
     report = (out / "report.md").read_text()
     assert "### 2D (20,5), 20 steps" in report and "| 3 / 5 |" in report
     assert (out / "plots" / "settings.png").stat().st_size > 10_000
+
+
+def test_sim_drives_turtlebots_and_draws_their_headings(tmp_path):
+    out = tmp_path / "tb3"
+    argv = ["sim", "--model", "unicycle", "--offset-m", "0.12", "--robots", "6", "--groups", "2"]
+    assert main([*argv, "--trials", "2", "--steps", "60", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["config"]["scenario"]["dynamics"] == "unicycle"
+    assert doc["config"]["scenario"]["robot"] == {"offset_m": 0.12}
+    assert (out / "snapshots.png").stat().st_size > 10_000
+
+
+def test_eval_runs_the_turtlebot3_suite_beside_the_point_mass(tmp_path, policy_2d, paper_inits):
+    out = tmp_path / "tb3"
+    argv = ["eval", "--suite", "tb3", "--out", str(out), "--trials", "2", "--steps-2d", "40"]
+    argv += ["--policy-2d", str(policy_2d), "--inits", str(paper_inits), "--only", "(10,2)"]
+    assert main([*argv, "--controllers", "gnn", "centralized"]) == 0
+    rows = json.loads((out / "results.json").read_text())["results"]
+    assert {(r["experiment"], r["dynamics"]) for r in rows} == {
+        ("TB3 segregation (10,2)", "unicycle"),
+        ("point mass segregation (10,2)", "point_mass"),
+    }
+    report = (out / "report.md").read_text()
+    assert "## Turtlebot3" in report and "| TB3 segregation (10,2) | 2 | 40 |" in report
+
+
+def test_the_turtlebot3_suite_refuses_a_3d_horizon(capsys):
+    assert main(["eval", "--suite", "tb3", "--steps-3d", "10"]) == 2
+    assert "steps-3d: 10 given, but the tb3 suite is 2D only" in capsys.readouterr().err
 
 
 def test_eval_runs_the_paper_s_training_setting_on_its_own_r6_inits_where_it_published_them(

@@ -29,24 +29,33 @@ def test_registry_matches_modules_on_disk():
     folder = Path(point_mass.__file__).parent
     on_disk = {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
     assert set(MODELS) == on_disk
+    from sim.choices import MODELS as OFFERED  # what the CLI and swarm file offer
+
+    assert tuple(MODELS) == OFFERED
 
 
 def test_every_model_keeps_the_registry_s_contract():
     """What every simulation path calls of a model: params, initial, observe, step, brake."""
     from sim.scenario import Scenario
 
-    sc = Scenario(4, 2)
     for name, dyn in MODELS.items():
+        sc = Scenario(4, 2, dynamics=name)
         pos = np.random.default_rng(0).normal(size=(2, 4, 2))
-        state = dyn.initial(pos)
-        seen, vel = dyn.observe(state)
-        np.testing.assert_array_equal(seen, pos)
-        assert not vel.any(), f"{name}: not at rest"
         params = dyn.params(sc)
+        state = dyn.initial(pos, None, params)
+        seen, vel = dyn.observe(state)
+        np.testing.assert_allclose(seen, pos, atol=1e-12)
+        assert not vel.any(), f"{name}: not at rest"
         moving = dyn.step(state, np.full((2, 4, 2), 0.5), params, sc.dt_s)
         assert dyn.observe(moving)[1].any(), f"{name}: an acceleration moved nothing"
-        stopped = dyn.step(moving, dyn.brake(moving, params, sc.dt_s), params, sc.dt_s)
-        assert np.abs(dyn.observe(stopped)[1]).max() < 1e-12, f"{name}: braking did not stop it"
+        brake = dyn.brake(moving, params, sc.dt_s)
+        after = dyn.observe(dyn.step(moving, brake, params, sc.dt_s))[1]
+        if np.isfinite(brake).all():  # a firmware watchdog: the robot stops within a period
+            assert np.abs(after).max() < 1e-12, f"{name}: braking did not stop it"
+        else:  # no watchdog: the robot keeps its last command (and so its speed)
+            np.testing.assert_allclose(
+                np.linalg.norm(after, axis=-1), np.linalg.norm(dyn.observe(moving)[1], axis=-1)
+            )
 
 
 def test_a_scenario_names_a_model_of_the_registry():
