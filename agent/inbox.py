@@ -199,10 +199,14 @@ class LatestBySender:
         if body is None:
             self.dropped += 1
             return
+        self.file(sender, body if self.strip else raw)
+
+    def file(self, sender: int, payload: bytes) -> None:
+        """A payload checked already, as the sender's newest (the sim server's ROS 2 robots)."""
         now = time.monotonic()
         with self.cond:
             before = self.latest.get(sender)
-            self.latest[sender] = item = (now, body if self.strip else raw)
+            self.latest[sender] = item = (now, payload)
             if self.history:
                 self.recent.setdefault(sender, collections.deque(maxlen=self.history)).append(item)
             if self._want and (before is None or before[0] < self._since):

@@ -8,6 +8,7 @@ thread keeps the deadlines.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -121,8 +122,13 @@ class LockstepAgent:
         silent=None,
         halt=None,
         plan=None,
+        drive=None,
     ):
         self.core, self.session, self.keys, self.settings = core, session, keys, settings
+        # A robot reached through its own ecosystem (agent.drive: a unicycle's ROS 2 cmd_vel):
+        # it turns the pose into the state the policy sees and the acceleration into the
+        # robot's command. None: a point mass, commanded by its acceleration on cmd/<id>.
+        self.drive = drive
         self.signer = signer  # with a swarm key: only authenticated messages are used
         self.roster = None if direct_roster is None else set(direct_roster) - {core.robot_id}
         self.id = core.robot_id
@@ -147,7 +153,13 @@ class LockstepAgent:
         )
         # The compiled path of a round's common case (agent.lane): poses with measured
         # velocity, bundles that pass whole, no swarm key. Anything else takes the general one.
-        lane_fits = self.uses_lane and signer is None and self.kalman is None and core.compiled
+        lane_fits = (
+            self.uses_lane
+            and signer is None
+            and self.kalman is None
+            and core.compiled
+            and drive is None
+        )
         self.lane = LockstepLane(core, self.guard) if lane_fits else None
 
         def store(box: _Latest, fast=None):
@@ -223,7 +235,14 @@ class LockstepAgent:
         self.seq += 1
         return msg.Header(self.id, tick, time.monotonic(), self.seq)
 
-    def _send_cmd(self, tick: int, accel: np.ndarray) -> None:
+    def _send_cmd(self, tick: int, accel: np.ndarray | None) -> None:
+        if self.drive is not None:  # its robot's command; None: stand
+            if accel is None:
+                self.drive.stop(tick)
+            else:
+                self.drive.command(tick, accel)
+            self.last_accel = np.zeros(self.core.dim) if accel is None else accel
+            return
         h = self._header(tick)
         cmd = msg.encode_cmd(h.sender, h.tick, h.stamp_s, h.seq, accel)
         self.pub_cmd.put(msg.seal(cmd, self.signer))
@@ -240,6 +259,8 @@ class LockstepAgent:
         blind, with no pose, the robot so comes to a standstill: braked again and again from
         the last velocity measured, it was pushed on past it, faster and faster (realtime, a
         60-tick mocap dropout: from 1.5 m/s down to 0.5, then up to 2.7 m/s)."""
+        if self.drive is not None:
+            return None  # the drive's stop: a standstill command
         s = self.settings
         accel = braking(self.vel_est, s.dt_s, s.a_max)
         self.vel_est = self.vel_est + accel * s.dt_s
@@ -447,6 +468,13 @@ class LockstepAgent:
         """Position and velocity from a pose: as measured, or from the Kalman filter (velocity
         and a smoothed position from positions; the ticks without a pose since the last one are
         predicts alone); a pose without velocity keeps the last one."""
+        if self.drive is not None:  # a pose without heading keeps the last one
+            heading = pose.heading
+            if heading is None:
+                heading = np.array([math.cos(self.drive.theta), math.sin(self.drive.theta)])
+            pos, vel = self.drive.observe(pose.pos, heading)
+            self.vel_est = vel
+            return pos, vel
         pos, vel = pose.pos, pose.vel
         if self.kalman is not None:
             if self.last_pose_tick >= 0:  # the frames missed since the last pose: coast them
@@ -624,6 +652,8 @@ class LockstepAgent:
         # Liveliness is not ordered with data: a token withdrawn at once can overtake the last
         # command, and the sim server would stop waiting for it. Give the data a head start.
         time.sleep(self.settings.linger_s)
+        if self.drive is not None:
+            self.drive.close(self.last_pose_tick + 1)
         if self.token is not None:
             self.token.undeclare()
         for sub in self.subs:

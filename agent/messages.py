@@ -158,6 +158,8 @@ def encode(msg: Message) -> bytes:
         body |= {"state": msg.state, "c": {str(k): int(v) for k, v in msg.counters.items()}}
     elif isinstance(msg, Truth):
         body |= {"p": _pack_array(msg.pos), "vel": _pack_array(msg.vel)}
+        if msg.heading is not None:
+            body["h"] = _pack_array(msg.heading)
     else:
         raise TypeError(f"not a message: {type(msg).__name__}")
     return msgpack.packb(body, use_bin_type=True)
@@ -210,7 +212,12 @@ def _decode(payload: bytes, kind: str, sender: int | None, dim: int | None) -> M
         pos, vel = _array(body.get("p"), "pos", 2), _array(body.get("vel"), "vel", 2)
         if pos.shape != vel.shape or (dim is not None and pos.shape[1] != dim):
             raise DropError(f"truth: shapes {pos.shape} and {vel.shape}")
-        return Truth(header, pos, vel)
+        heading = None
+        if "h" in body:
+            heading = _array(body["h"], "heading", 1)
+            if heading.shape != (pos.shape[0],):
+                raise DropError(f"truth: heading of shape {heading.shape}")
+        return Truth(header, pos, vel, heading)
     raise DropError(f"unknown kind {kind!r}")
 
 

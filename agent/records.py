@@ -303,7 +303,8 @@ def _tx_batch(
 
 
 # Mocap and rx are fixed binary records too (little-endian, 8-byte aligned), both with the
-# 40-byte header _HEAD. Mocap: then float64 pos (D) and, with flag 1, vel (D). Rx: then the
+# 40-byte header _HEAD. Mocap: then float64 pos (D), with flag 1 vel (D), with flag 2 vel (D)
+# and the heading (D, a unit vector). Rx: then the
 # byte length of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads
 # one after another: a bundle of equal records is read by numpy where it lies, without copying.
 MOCAP_MAGIC, RX_MAGIC, CMD_MAGIC = MAGIC["mocap"], MAGIC["rx"], MAGIC["cmd"]
@@ -357,7 +358,8 @@ def _binary_header(payload: bytes, magic: bytes, sender: int | None) -> tuple[He
 
 def _encode_mocap(msg: Mocap) -> bytes:
     vel = None if msg.vel is None else np.asarray(msg.vel, dtype=FLOAT)[None]
-    return encode_mocaps(msg.header, np.asarray(msg.pos, dtype=FLOAT)[None], vel)[0]
+    heading = None if msg.heading is None else np.asarray(msg.heading, dtype=FLOAT)[None]
+    return encode_mocaps(msg.header, np.asarray(msg.pos, dtype=FLOAT)[None], vel, heading)[0]
 
 
 @functools.lru_cache(maxsize=8)
@@ -367,16 +369,22 @@ def _vector_dtype(dim: int, vectors: int) -> np.dtype:
     return np.dtype([*RECORD_HEADER.descr, ("x", "<f8", (vectors * dim,))])
 
 
-def encode_mocaps(header: Header, pos: np.ndarray, vel: np.ndarray | None) -> list[bytes]:
-    """The mocap records of M robots at once, pos (M, D) and vel (M, D) or None, the header's
-    sequence number counting up from one robot to the next (header.seq for the first): the
-    coordinator's every tick, and encode(Mocap(...)) for one."""
+def encode_mocaps(
+    header: Header, pos: np.ndarray, vel: np.ndarray | None, heading: np.ndarray | None = None
+) -> list[bytes]:
+    """The mocap records of M robots at once, pos (M, D), vel (M, D) or None and heading
+    (M, D) unit vectors or None (it needs vel), the header's sequence number counting up from
+    one robot to the next (header.seq for the first): the coordinator's every tick, and
+    encode(Mocap(...)) for one."""
     m, dim = pos.shape
-    rows = np.zeros(m, _vector_dtype(dim, 1 + (vel is not None)))
-    rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, int(vel is not None)
+    if heading is not None and vel is None:
+        raise ValueError("mocap: a heading comes with a velocity")
+    parts = [a for a in (pos, vel, heading) if a is not None]
+    rows = np.zeros(m, _vector_dtype(dim, len(parts)))
+    rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, len(parts) - 1
     rows["sender"], rows["size"], rows["tick"] = header.sender, dim, header.tick
     rows["stamp"], rows["seq"] = header.stamp_s, header.seq + np.arange(m)
-    rows["x"] = pos if vel is None else np.concatenate([pos, vel], axis=1)
+    rows["x"] = np.concatenate(parts, axis=1)
     data, size = rows.tobytes(), rows.dtype.itemsize
     return [data[i * size : (i + 1) * size] for i in range(m)]
 
@@ -401,8 +409,13 @@ def _vector_record(
 
 
 def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
-    header, flags, n, values = _vector_record(payload, MOCAP_MAGIC, sender, dim, 1, "pos")
-    return Mocap(header, values[:n], values[n:] if flags else None)
+    header, flags, n, values = _vector_record(payload, MOCAP_MAGIC, sender, dim, 2, "pos")
+    heading = None
+    if flags == 2:
+        heading = values[2 * n :]
+        if abs(float(heading @ heading) - 1.0) > 1e-6:
+            raise DropError("heading: not a unit vector")
+    return Mocap(header, values[:n], values[n : 2 * n] if flags else None, heading)
 
 
 def _encode_cmd(msg: Cmd) -> bytes:

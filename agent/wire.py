@@ -123,11 +123,14 @@ class Header(NamedTuple):
 
 @dataclass(frozen=True)
 class Mocap:
-    """A robot's pose from motion capture: position [m], velocity [m/s] when measured."""
+    """A robot's pose from motion capture: position [m], velocity [m/s] when measured, and
+    for robots that face a direction its heading, a unit vector in the world frame (2D:
+    (cos θ, sin θ); it comes with a velocity)."""
 
     header: Header
     pos: np.ndarray  # (D,)
     vel: np.ndarray | None  # (D,) or None
+    heading: np.ndarray | None = None  # (D,) unit vector, or None
 
 
 @dataclass(frozen=True)
@@ -169,11 +172,13 @@ class Status:
 
 @dataclass(frozen=True)
 class Truth:
-    """The simulator's ground truth at a tick: every robot's position and velocity."""
+    """The simulator's ground truth at a tick: every robot's position and velocity, and the
+    heading of robots that face a direction [rad] (the model's `heading`)."""
 
     header: Header
     pos: np.ndarray  # (N, D)
     vel: np.ndarray  # (N, D)
+    heading: np.ndarray | None = None  # (N,) or None
 
 
 @dataclass(frozen=True)

@@ -87,7 +87,12 @@ class Coordinator:
             sent = np.flatnonzero(~dropped)  # a lost marker: no pose for that robot
             self.dropped_poses += self.n - len(sent)
             header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq + 1)
-            poses = msg.encode_mocaps(header, pos[sent], truth.vel[sent])
+            heading = None
+            if truth.heading is not None:  # a robot that faces a direction: its unit vector
+                theta = truth.heading[sent]
+                heading = np.zeros_like(pos[sent])
+                heading[:, 0], heading[:, 1] = np.cos(theta), np.sin(theta)
+            poses = msg.encode_mocaps(header, pos[sent], truth.vel[sent], heading)
             self.seq += len(sent)
             for i, mocap in zip(sent.tolist(), poses, strict=True):
                 self.pubs[i].put(msg.seal(mocap, self.signer))

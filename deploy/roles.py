@@ -297,8 +297,24 @@ def _agent_loop(
         silent=lambda tick: plan.silent(robot, tick),
         halt=lambda tick: plan.halts(robot, tick),
         plan=plan,
+        drive=_drive(spec, robot, session),
     )
     return agent
+
+
+def _drive(spec: RunSpec, robot: int, session):
+    """The agent's drive for its robot's back end (agent.drive), or None (a point mass)."""
+    if spec.backend != "ros2":
+        return None
+    from agent.drive import UnicycleDrive
+    from agent.ros2 import CmdVelPublisher
+    from agent.unicycle import Robot
+
+    sc = spec.scenario
+    publisher = CmdVelPublisher(session, spec.ros2_config, robot)
+    return UnicycleDrive(
+        Robot.from_table(dict(sc.robot)), publisher, sc.dt_s, sc.a_max, spec.clock == "lockstep"
+    )
 
 
 def run_one_agent(spec: RunSpec, robot: int, group: int, zenoh: ZenohSettings) -> int:

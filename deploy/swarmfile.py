@@ -4,7 +4,7 @@ directory holds the swarm file of its own run (`swarm.toml`, written by `dump_sp
 launched from flags can be run again, or changed and shared, as a file.
 
     schema = 1
-    [swarm]   name, robots, groups, dim, task, seed, inits, trial, dynamics
+    [swarm]   name, robots, groups, dim, task, seed, inits, trial
     [params]  d_same_m, d_diff_m, radius_m
     [policy]  file                      (default: the shipped policy of the dimension)
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
@@ -13,6 +13,10 @@ launched from flags can be run again, or changed and shared, as a file.
     [mocap]   noise_m, estimator ("measured" | "kalman")
     [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
               the radio, router in direct mode)
+    [robot]   model ("point_mass" | "unicycle"), backend ("zenswarm" | "ros2"), and the
+              model's constants (unicycle: offset_m, wheel_separation_m, wheel_speed_mps,
+              cmd_step_mps, cmd_step_radps, motor_period_s)
+    [ros2]    distro, domain_id, namespace, keys ("rmw_zenoh" | "bridge"), stamped, frame_id
     [security] key_file                (the swarm key for message authentication; a path)
     [[faults]] kind, at_tick, robots
 
@@ -35,7 +39,20 @@ SWARM_SCHEMA = 1
 LOCKSTEP_DT_S = 0.05  # the lockstep control period; realtime's is 1 / rate_hz
 _NUMBER = (int, float)
 # What a field's types are called in the error (in TOML's words).
-_TOML_TYPES = {(int,): "an integer", _NUMBER: "a number", (str,): "a string"}
+_TOML_TYPES = {
+    (int,): "an integer",
+    _NUMBER: "a number",
+    (str,): "a string",
+    (bool,): "true or false",
+}
+ROBOT_CONSTANTS = (
+    "offset_m",
+    "wheel_separation_m",
+    "wheel_speed_mps",
+    "cmd_step_mps",
+    "cmd_step_radps",
+    "motor_period_s",
+)
 # section -> key -> accepted types
 FIELDS: dict[str, dict[str, tuple]] = {
     "swarm": {
@@ -47,7 +64,6 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "seed": (int,),
         "inits": (str,),
         "trial": (int,),
-        "dynamics": (str,),
     },
     "params": {"d_same_m": _NUMBER, "d_diff_m": _NUMBER, "radius_m": _NUMBER},
     "policy": {"file": (str,)},
@@ -69,6 +85,15 @@ FIELDS: dict[str, dict[str, tuple]] = {
     "mocap": {"noise_m": _NUMBER, "estimator": (str,)},
     "security": {"key_file": (str,)},
     "network": {"mode": (str,)},
+    "robot": {"model": (str,), "backend": (str,), **{k: _NUMBER for k in ROBOT_CONSTANTS}},
+    "ros2": {
+        "distro": (str,),
+        "domain_id": (int,),
+        "namespace": (str,),
+        "keys": (str,),
+        "stamped": (bool,),
+        "frame_id": (str,),
+    },
 }
 
 
@@ -84,7 +109,7 @@ def _check(doc: dict, where: str) -> None:
             types = FIELDS[section].get(key)
             if types is None:
                 raise ConfigError(f"{where}: unknown key {section}.{key}")
-            if isinstance(value, bool) or not isinstance(value, types):
+            if isinstance(value, bool) != (types == (bool,)) or not isinstance(value, types):
                 what = _TOML_TYPES[types]
                 raise ConfigError(f"{where}: {section}.{key} = {value!r} must be {what}")
 
@@ -116,6 +141,7 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
     _check(doc, where)
     swarm, params = doc.get("swarm", {}), doc.get("params", {})
     clock, radio, mocap = doc.get("clock", {}), doc.get("radio", {}), doc.get("mocap", {})
+    robot = doc.get("robot", {})
     if clock.get("mode", "lockstep") not in CLOCKS:
         raise ConfigError(f"{where}: clock.mode = {clock['mode']!r} (choose from {CLOCKS})")
     try:
@@ -146,7 +172,8 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         d_same_m=float(params.get("d_same_m", d_same)),
         d_diff_m=float(params.get("d_diff_m", d_diff)),
         radius_m=float(params.get("radius_m", 12.0)),
-        dynamics=swarm.get("dynamics", "point_mass"),
+        dynamics=robot.get("model", "point_mass"),
+        robot={k: float(v) for k, v in robot.items() if k in ROBOT_CONSTANTS},
     )
     policy_file = _relative(doc.get("policy", {}).get("file"), base)
     policy_file = policy_file or str(policy_mod.shipped_path(dim))
@@ -179,6 +206,8 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         key_file=_relative(doc.get("security", {}).get("key_file"), base),
         rt_priority=clock.get("rt_priority", 0),
         network=doc.get("network", {}).get("mode"),
+        backend=robot.get("backend", "zenswarm"),
+        ros2=doc.get("ros2"),
     )
 
 
@@ -202,8 +231,9 @@ def dump_spec(spec, note: str = "") -> str:
             "seed": spec.seed,
             **({"inits": spec.inits} if spec.inits else {}),
             "trial": spec.trial,
-            "dynamics": sc.dynamics,
         },
+        "robot": {"model": sc.dynamics, "backend": spec.backend, **dict(sc.robot)},
+        **({"ros2": spec.ros2} if spec.ros2 is not None else {}),
         "params": {"d_same_m": sc.d_same_m, "d_diff_m": sc.d_diff_m, "radius_m": sc.radius_m},
         "policy": {"file": spec.policy},
         "clock": {

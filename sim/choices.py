@@ -14,3 +14,6 @@ DIMS = (2, 3)
 ZENOH_MODES = ("client", "peer")  # a standalone agent's Zenoh session
 # The robots' dynamics, the names of sim.dynamics.MODELS (a test keeps the two in step).
 MODELS = ("point_mass", "unicycle")
+# How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass), or
+# a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2).
+BACKENDS = ("zenswarm", "ros2")

@@ -322,6 +322,11 @@ def merge(dirs: list[Path], out_dir: Path) -> dict:
         "schema": 1,
         "trials": docs[0]["trials"],
         "policies": {k: v for doc in docs for k, v in doc["policies"].items()},
+        **{
+            key: " ".join(dict.fromkeys(doc[key] for doc in docs if key in doc))
+            for key in ("precision", "note")
+            if any(key in doc for doc in docs)
+        },
         # A later directory replaces an earlier one's rows for the same experiment and
         # controller (e.g. a re-run of the GNN with a new policy).
         "results": list(
@@ -398,7 +403,7 @@ def render(doc: dict) -> str:
 
 def _tb3_table(names, ctrls, by) -> list[str]:
     """The Turtlebot3 suite: success, median steps and (aggregation) the final distances."""
-    rows = [n for n in names if by[(n, ctrls[0])]["group"] == "tb3"]
+    rows = [n for n in names if _any(by, n, ctrls)["group"] == "tb3"]
     if not rows:
         return []
 
@@ -413,7 +418,7 @@ def _tb3_table(names, ctrls, by) -> list[str]:
         len(ctrls) + 3,
     )
     for n in rows:
-        r = by[(n, ctrls[0])]
+        r = _any(by, n, ctrls)
         cells = _cells(by, n, ctrls, fmt)
         lines.append(f"| {n} | {r.get('trials', '—')} | {r['steps']} | " + " | ".join(cells) + " |")
     return lines + ["", "Aggregation rows add the final r_avgAA / r_avgAB [m].", ""]
@@ -465,6 +470,12 @@ def settings_tables(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _any(by: dict, name: str, ctrls: list[str]) -> dict:
+    """The experiment's row of the first controller that ran it (each row names its group,
+    steps and setting, the same for every controller)."""
+    return next(by[(name, c)] for c in ctrls if (name, c) in by)
+
+
 def _cells(by: dict, name: str, ctrls: list[str], fmt) -> list[str]:
     """One row's cells, one per controller; "not run" where a controller has no row."""
     return [fmt(by[(name, c)]) if (name, c) in by else "not run" for c in ctrls]
@@ -476,7 +487,7 @@ def _distances(row: dict) -> str:
 
 def _success_table(group, title, names, ctrls, by) -> list[str]:
     lines: list[str] = []
-    seg = [n for n in names if by[(n, ctrls[0])]["group"] == group]
+    seg = [n for n in names if _any(by, n, ctrls)["group"] == group]
     if seg:
         head = " | ".join(f"{c} success / median steps" for c in ctrls)
         lines += _table(title, f"experiment | horizon | {head}", len(ctrls) + 2)
@@ -484,13 +495,13 @@ def _success_table(group, title, names, ctrls, by) -> list[str]:
             cells = _cells(
                 by, n, ctrls, lambda r: f"{r['success_rate']:.0%} / {_fmt(r['median_steps'])}"
             )
-            lines.append(f"| {n} | {by[(n, ctrls[0])]['steps']} | " + " | ".join(cells) + " |")
+            lines.append(f"| {n} | {_any(by, n, ctrls)['steps']} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
 
 
 def _render_rest(lines, names, ctrls, by) -> str:
-    agg = [n for n in names if by[(n, ctrls[0])]["group"] == "aggregation"]
+    agg = [n for n in names if _any(by, n, ctrls)["group"] == "aggregation"]
     if agg:
         head = " | ".join(f"{c} r_avgAA / r_avgAB" for c in ctrls)
         title = "## Aggregation (segregation-trained policy, d_AA = 10, d_AB = 5)"
@@ -502,12 +513,12 @@ def _render_rest(lines, names, ctrls, by) -> str:
             paper_cell = f"{p[0]} / {p[1]}" if p else "—"
             lines.append(f"| {n} | {paper_cell} | " + " | ".join(cells) + " |")
         lines.append("")
-    sweep = [n for n in names if by[(n, ctrls[0])]["group"] == "radius sweep"]
+    sweep = [n for n in names if _any(by, n, ctrls)["group"] == "radius sweep"]
     if sweep:
         head = "experiment | " + " | ".join(ctrls) + " | paper GNN (Table 1)"
         lines += _table("## Radius sweep, 2D (20,5)", head, len(ctrls) + 2)
         for n in sweep:
-            r = by[(n, ctrls[0])]
+            r = _any(by, n, ctrls)
             if r["task"] == "segregation":
                 cells = _cells(
                     by,
@@ -521,7 +532,7 @@ def _render_rest(lines, names, ctrls, by) -> str:
                 p = PAPER_TABLE1.get(int(r["radius_m"]))
                 ref = f"{p[0]} / {p[1]}" if p else "—"
             lines.append(f"| {n} | " + " | ".join(cells) + f" | {ref} |")
-        init = [by[(n, ctrls[0])]["initial"] for n in sweep if "aggregation" in n]
+        init = [_any(by, n, ctrls)["initial"] for n in sweep if "aggregation" in n]
         if init:
             lines += [
                 "",

@@ -75,6 +75,11 @@ class TrainConfig:
     # Extra damping −κ·v_i [1/s] added to the started policy's linear path on its own velocity
     # (the f6 block of z^(0)) and kept fixed while this stage trains (sim.train._start_from).
     damping_prior: float = 0.0
+    # Per round, this fraction of its samples (relative to the rest) taken from the same
+    # rollouts seen as if the whole swarm drifted at a common velocity (up to
+    # sim.train.GALILEAN_SPEED_MPS): the features and the expert's answer of a translating
+    # swarm, which rollouts seldom visit; relative velocities and positions are unchanged.
+    galilean: float = 0.0
     validation: tuple[ValConfig, ...] = field(
         default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
@@ -537,4 +542,19 @@ RECIPES["settings-damped-finetune"] = replace(
 )
 RECIPES["settings3d-damped-finetune"] = replace(
     RECIPES["settings3d-r8-finetune"], damping_prior=0.8
+)
+# A Galilean stage (init_from the shipped policy of its dimension): the second stage's settings,
+# each round with a third more samples of its swarms seen drifting as a whole (up to 2 m/s), so
+# that the policy learns the expert's answer to a swarm in motion: brake.
+RECIPES["settings-galilean-finetune"] = replace(
+    RECIPES["settings-damped-finetune"], damping_prior=0.0, galilean=0.33
+)
+RECIPES["settings3d-galilean-finetune"] = replace(RECIPES["settings3d-r8-finetune"], galilean=0.33)
+# The two together: the damping prior held, and the drifting samples that tell the network what
+# the expert answers a swarm in motion, so that it does not learn the drift back.
+RECIPES["settings-damped-galilean-finetune"] = replace(
+    RECIPES["settings-galilean-finetune"], damping_prior=0.8
+)
+RECIPES["settings3d-damped-galilean-finetune"] = replace(
+    RECIPES["settings3d-galilean-finetune"], damping_prior=0.8
 )

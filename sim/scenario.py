@@ -53,8 +53,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", _parse_task(self.task))
-        if isinstance(self.robot, dict):
-            object.__setattr__(self, "robot", tuple(sorted(self.robot.items())))
+        try:  # pairs in any form (a mapping, or lists from JSON) as one sorted tuple
+            object.__setattr__(self, "robot", tuple(sorted(dict(self.robot).items())))
+        except (TypeError, ValueError):
+            raise ConfigError(f"robot: {self.robot!r} is not a table of constants") from None
         from sim.dynamics import model
 
         dynamics = model(self.dynamics)  # a name of the registry, or an error naming the choices

@@ -71,8 +71,23 @@ class SimServer:
         self.cmds = TickInbox()  # lockstep: commands by tick
         self.latest = LatestBySender(self.keys, "cmd", signer)  # realtime: each robot's newest
         realtime = spec.clock == "realtime"
-        on_cmd = self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd", signer)
-        self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
+        # Robots driven through ROS 2 take their cmd_vel (sim.ros2_robots), the others their
+        # acceleration on cmd/<id>.
+        self.twists = spec.backend == "ros2"
+        self.ros2 = None
+        if self.twists:
+            from sim.ros2_robots import Ros2Robots
+
+            filed = self.latest.file if realtime else self.cmds.file
+            self.ros2 = Ros2Robots(
+                session, spec.ros2_config, sc.n_robots, sc.dt_s, filed, sim_time=not realtime
+            )
+            self.sub = None
+        else:
+            on_cmd = (
+                self.latest.on_sample if realtime else self.cmds.callback(self.keys, "cmd", signer)
+            )
+            self.sub = session.declare_subscriber(self.keys.all_robots("cmd"), on_cmd)
         self.pub = session.declare_publisher(self.keys.truth, **round_qos())
         # Live fault injection (`zenswarm fault`): the request is checked and placed at the next
         # tick here, then every process follows `fault/active`.
@@ -103,10 +118,14 @@ class SimServer:
 
     def _step(self, state, got: dict[int, bytes], tick: int | None):
         """One period: each robot's command in `got` (of `tick`, unless None), the robots
-        without one braking (their firmware watchdog). Returns the new state."""
-        u = self.dynamics.brake(state, self.params, self.spec.scenario.dt_s)[0]
+        without one doing what their firmware does then (a point mass brakes, a Turtlebot3
+        keeps its last command). Returns the new state."""
+        dt = self.spec.scenario.dt_s
+        u = self.dynamics.brake(state, self.params, dt)[0]
         self._apply_commands(got, u, tick=tick)
-        return self.dynamics.step(state, u[None], self.params, self.spec.scenario.dt_s)
+        if self.twists:  # the commands are the robots' (v, ω)
+            return self.dynamics.drive(state, u[None], self.params, dt)
+        return self.dynamics.step(state, u[None], self.params, dt)
 
     def run(self) -> dict:
         spec = self.spec
@@ -171,7 +190,8 @@ class SimServer:
     def _publish_truth(self, t: int, stamp_s: float, state) -> None:
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
         pos, vel = self.dynamics.observe(state)
-        truth = msg.Truth(header, pos[0], vel[0])
+        heading = getattr(self.dynamics, "heading", None)
+        truth = msg.Truth(header, pos[0], vel[0], None if heading is None else heading(state)[0])
         self.pub.put(msg.seal(msg.encode(truth), self.signer))
 
     def _count_misses(self, t: int, commanded) -> None:
@@ -207,6 +227,7 @@ class SimServer:
             "live_faults": self.plan.live,
             "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
+            **({"ros2_dropped": dict(self.ros2.dropped)} if self.ros2 is not None else {}),
         }
 
     def _on_fault(self, query) -> None:
@@ -310,4 +331,7 @@ class SimServer:
         self.queryable.undeclare()
         self.queryable_active.undeclare()
         self.live.close()
-        self.sub.undeclare()
+        if self.sub is not None:
+            self.sub.undeclare()
+        if self.ros2 is not None:
+            self.ros2.close()

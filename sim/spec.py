@@ -12,7 +12,7 @@ import numpy as np
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
 from agent.keys import Keys
-from sim.choices import CLOCKS, NETWORKS, RADIO_MODES
+from sim.choices import BACKENDS, CLOCKS, NETWORKS, RADIO_MODES
 from sim.faults import Plan, mocap_noise, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
@@ -71,6 +71,11 @@ class RunSpec:
     rt_priority: int = 0
     # NETWORKS; None: "hubs" with the radio, "router" in direct mode.
     network: str | None = None
+    # How an agent's command reaches its robot (BACKENDS): "zenswarm" (an acceleration on
+    # cmd/<id>, the point mass) or "ros2" (a unicycle's cmd_vel, agent.ros2; its [ros2] table
+    # in `ros2`).
+    backend: str = "zenswarm"
+    ros2: dict | None = None
 
     def __post_init__(self) -> None:
         Keys(self.swarm)  # a name that makes valid key expressions, or an error naming it
@@ -161,7 +166,42 @@ class RunSpec:
                 "network: mode 'hubs' needs the radio process; in direct mode the agents hear"
                 " each other, which takes the router (network mode 'router')"
             )
+        self._check_backend()
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
+
+    def _check_backend(self) -> None:
+        model = self.scenario.dynamics
+        if self.backend not in BACKENDS:
+            raise ConfigError(
+                f"robot: backend {self.backend!r} (choose from {', '.join(BACKENDS)})"
+            )
+        if (model == "unicycle") != (self.backend == "ros2"):
+            raise ConfigError(
+                f"robot: backend {self.backend!r} with model {model!r}: a unicycle is driven"
+                " through its cmd_vel (backend 'ros2'), a point mass by its acceleration"
+                " (backend 'zenswarm')"
+            )
+        if self.backend != "ros2":
+            if self.ros2 is not None:
+                raise ConfigError("ros2: a [ros2] table needs robot.backend = 'ros2'")
+            return
+        config = self.ros2_config
+        if self.estimator != "measured":
+            raise ConfigError(
+                f"estimator: {self.estimator!r} with a unicycle (its velocity is its command's)"
+            )
+        if self.clock == "lockstep" and config.keys == "bridge" and not config.is_stamped:
+            raise ConfigError(
+                f"ros2: keys 'bridge' with {config.distro}'s unstamped Twist carry no time, and a"
+                " lockstep round needs one (use keys 'rmw_zenoh' or stamped = true)"
+            )
+
+    @property
+    def ros2_config(self):
+        """The [ros2] table as an agent.ros2.Ros2Config (defaults where it is silent)."""
+        from agent.ros2 import Ros2Config
+
+        return Ros2Config.from_table(self.ros2 or {})
 
     @property
     def truth_ticks(self) -> int:
@@ -206,5 +246,6 @@ class RunSpec:
         sc = doc.pop("scenario")
         if sc.get("goal") is not None:
             sc["goal"] = tuple(sc["goal"])
+        sc["robot"] = dict(sc.get("robot", ()))
         doc["faults"] = tuple(doc.get("faults", ()))
         return cls(scenario=Scenario(**sc), **doc)

@@ -141,13 +141,25 @@ def collect(
     params = dynamics.params(sc)
     state = dynamics.initial(pos, vel, params)
     pull = controllers.goal_pull
-    for t in range(cfg.episode_steps):
-        u_star = controllers.potential_control(pos, vel, sc, None)
+
+    def expert(vel):
+        u = controllers.potential_control(pos, vel, sc, None)
         if goal is not None:
-            u_star += pull(pos, goal, sc.alpha, sc.a_max)
-        u_star = np.clip(u_star, -sc.a_max, sc.a_max)
+            u += pull(pos, goal, sc.alpha, sc.a_max)
+        return np.clip(u, -sc.a_max, sc.a_max)
+
+    moving = None
+    if cfg.galilean:  # the same swarm, moving as a whole at a common velocity drift
+        drift = _in_ball(rng, (b, 1, cfg.dim), GALILEAN_SPEED_MPS)
+        observe_moving = BatchObserver(sc, cfg.exchanges, cfg.exchange, cfg.group_relay, goal)
+        moving = (np.empty_like(zs), np.empty_like(us))
+    for t in range(cfg.episode_steps):
+        u_star = expert(vel)
         z = observe(pos, vel)
         zs[t, ..., :n_in], us[t] = z, u_star
+        if moving is not None:
+            moving[0][t, ..., :n_in] = observe_moving(pos, vel + drift)
+            moving[1][t] = expert(vel + drift)
         u = u_star
         if learner is not None and not expert_driven.all():
             u = np.where(expert_driven[:, None, None], u_star, learner.act(z))
@@ -157,6 +169,10 @@ def collect(
     if len(zs) > cfg.max_samples_per_round:
         keep = rng.choice(len(zs), cfg.max_samples_per_round, replace=False)
         zs, us = zs[keep], us[keep]
+    if moving is not None:
+        mz, mu = moving[0].reshape(-1, n_in + extra), moving[1].reshape(-1, cfg.dim)
+        keep = rng.choice(len(mz), min(len(mz), int(cfg.galilean * len(zs))), replace=False)
+        zs, us = np.concatenate([zs, mz[keep]]), np.concatenate([us, mu[keep]])
     if cfg.lone_samples:
         lone_z, lone_u = lone_robots(cfg, sc, int(cfg.lone_samples * len(zs)), rng)
         if extra:
@@ -164,6 +180,9 @@ def collect(
         zs, us = np.concatenate([zs, lone_z]), np.concatenate([us, lone_u])
     return zs, us
 
+
+# A round's moving copy of its swarm drifts at a common velocity of up to this speed [m/s].
+GALILEAN_SPEED_MPS = 2.0
 
 # Lone robots' own velocities are drawn up to this speed [m/s].
 LONE_SPEED_MPS = 2.0

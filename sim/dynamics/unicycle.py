@@ -4,7 +4,7 @@ Each period the agent's transfer (agent.unicycle.transfer) turns the policy's ac
 the offset point into a command (v, ω); the robot's host node truncates it, and the motor
 controller applies the newest command at its own 20 ms ticks, each wheel saturated on its own.
 Between ticks the robot drives the exact arc of its wheels' twist. The control period (50 ms)
-is no multiple of the motor period, so a command waits 0 to 20 ms for its motor tick, in a
+is no multiple of the motor period, so a command waits 0 or 10 ms for its motor tick, in a
 pattern that repeats every 100 ms, as on the robot.
 
 A missing command (a non-finite action row, what `brake` returns) leaves the robot on its last

@@ -170,3 +170,32 @@ def test_a_plain_zenoh_subscriber_reads_an_agent_s_cmd_vel_with_rosbags():
     last = store.deserialize_cdr(got[-1][1], "geometry_msgs/msg/TwistStamped")
     assert len(got) > n_before and (last.twist.linear.x, last.twist.angular.z) == (0.0, 0.0)
     assert not after  # the tokens went with the publisher
+
+
+def test_the_simulated_robot_drops_what_its_host_node_would_not_take():
+    from agent import messages as msg
+    from sim.ros2_robots import Ros2Robots
+
+    class Attachment:
+        def __init__(self, data):
+            self.data = data
+
+        def to_bytes(self):
+            return self.data
+
+    class NoSession:
+        def declare_subscriber(self, key, handler):
+            return None
+
+    filed = []
+    robots = Ros2Robots(NoSession(), ros2.Ros2Config(), 2, 0.05, filed.append, sim_time=True)
+    cmd = robots.cmd
+    good = cmd.encode(0.1, -0.2, 150_000_000)  # stamped at 0.15 s: tick 3
+    att = Attachment(ros2.attachment(1, 150_000_000, bytes(16)))
+    record = robots.take(1, good, att)
+    got, _ = msg.decode(record, "cmd", sender=1, dim=2)
+    assert got.header.tick == 3 and list(got.accel) == [0.1, -0.2]
+    assert robots.take(1, good, None) is None  # rmw_zenoh drops a sample without attachment
+    assert robots.take(1, b"\x00\x01\x00\x00junk", att) is None
+    assert robots.take(1, good, Attachment(b"short")) is None
+    assert robots.dropped == {"not_cmd_vel": 1, "no_attachment": 2, "no_stamp": 0}

@@ -21,13 +21,19 @@ def test_shipped_policies_come_from_the_documented_recipes():
     import json
     from dataclasses import asdict
 
+    from sim.recipes import Setting
     from sim.train import CURRICULA, RECIPES
 
     for dim, stages in CURRICULA.items():  # the last stage's configuration, from the first's
         training = policy.load(policy.shipped_path(dim), dim=dim).manifest.training
+        # A setting field added since the policy was trained reads as its default.
+        training["settings"] = [asdict(Setting(**s)) for s in training["settings"]]
         expected = json.loads(json.dumps(asdict(RECIPES[stages[-1]])))
         keys = ("dim", "settings", "exchange", "architecture", "scale_inputs", "exchanges")
         for key in (*keys, "group_relay", "hidden", "setting_inputs", "start_beta"):
             assert training[key] == expected[key], key
         if len(stages) > 1:
-            assert stages[0] in training["init_from"]
+            # from the first stage's run, or from its policy as it shipped before the second
+            # stage replaced it (benchmarks.train_experiments --init-from agent/policies/...)
+            start = training["init_from"]
+            assert stages[0] in start or start == f"agent/policies/segregation_{dim}d.pt"

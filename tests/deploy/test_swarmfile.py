@@ -106,6 +106,29 @@ robots = [3, 7]
         ),
         ("schema = 1\n[swarm]\nrobots = 5\n[policy]\nfile = 'no.pt'", "no such file"),
         ("schema = 1\n[swarm\nrobots = 5", "not TOML"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'hovercraft'", "'hovercraft'"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'unicycle'", "backend 'zenswarm'"),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'unicycle'\nbackend = 'dds'",
+            "backend 'dds'",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
+            "[ros2]\ndistro = 'rolling'",
+            "ros2.distro: 'rolling'",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
+            "[ros2]\ndistro = 'humble'\nkeys = 'bridge'",
+            "carry no time",
+        ),
+        ("schema = 1\n[swarm]\nrobots = 5\n[ros2]\ndistro = 'humble'", "needs robot.backend"),
+        ("schema = 1\n[swarm]\nrobots = 5\n[ros2]\nstamped = 1", "ros2.stamped = 1 must be"),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
+            "offset_m = -1",
+            "robot.offset_m: -1.0",
+        ),
         (
             "schema = 1\n[swarm]\nrobots = 5\n[[faults]]\nkind = 'melt'\nat_tick = 1\nrobots = [1]",
             "faults[0]: kind",
@@ -116,6 +139,21 @@ def test_a_bad_swarm_file_is_refused_naming_the_field(tmp_path, text, message):
     with pytest.raises(ConfigError) as err:
         load_spec(write(tmp_path, text))
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_turtlebot3_swarm_file_reads_back_as_it_was_written(tmp_path):
+    from deploy.swarmfile import dump_spec
+
+    text = (
+        "schema = 1\n[swarm]\nrobots = 6\ngroups = 2\n[robot]\nmodel = 'unicycle'\n"
+        "backend = 'ros2'\noffset_m = 0.12\n[ros2]\ndistro = 'humble'\nnamespace = 'robot{id}'\n"
+        "domain_id = 3\n"
+    )
+    spec = load_spec(write(tmp_path, text))
+    assert spec.scenario.dynamics == "unicycle" and dict(spec.scenario.robot) == {"offset_m": 0.12}
+    assert spec.ros2_config.namespace_of(4) == "/robot4" and spec.ros2_config.domain_id == 3
+    again = load_spec(write(tmp_path, dump_spec(spec)))
+    assert again == spec
 
 
 def test_a_missing_swarm_file_is_named(tmp_path):
