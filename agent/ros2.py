@@ -216,14 +216,21 @@ class CmdVelPublisher:
     declares the node's and the publisher's liveliness tokens and attaches sequence, time and
     GID to every sample. `close` sends a zero command before it undeclares."""
 
-    def __init__(self, session, config: Ros2Config, robot_id: int, cmd: CmdVel | None = None):
+    def __init__(
+        self,
+        session,
+        config: Ros2Config,
+        robot_id: int,
+        cmd: CmdVel | None = None,
+        node_name: str = "zenswarm_agent_{id}",
+    ):
         self.config, self.robot_id = config, robot_id
         self.cmd = cmd or CmdVel(config)
         self.key = cmd_vel_key(config, self.cmd, robot_id)
         self._pub = session.declare_publisher(self.key)
         self._tokens, self._gid, self.seq = [], None, 0
         if config.keys == "rmw_zenoh":
-            node = Node(config, robot_id, str(session.info.zid()))
+            node = Node(config, robot_id, str(session.info.zid()), name_template=node_name)
             pub_token = node.publisher_token(self.cmd)
             self._gid = node.gid(pub_token)
             for key in (node.node_token(), pub_token):
@@ -243,6 +250,10 @@ class CmdVelPublisher:
         try:
             self.publish(0.0, 0.0, stamp_ns)
         finally:
-            for token in self._tokens:
-                token.undeclare()
-            self._pub.undeclare()
+            self.undeclare()
+
+    def undeclare(self) -> None:
+        for token in self._tokens:
+            token.undeclare()
+        self._tokens = []
+        self._pub.undeclare()

@@ -41,6 +41,7 @@ class Coordinator:
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.seed = seed
+        self.guard = None  # a ROS 2 swarm's guard (coordinator.guard), closed with it
         self.truth = TickInbox()  # run() follows it to the run's end
         self.lock, self.last_tick = threading.Lock(), -1
         handler = self.truth.fixed_sender_callback(msg.SIM_SERVER, signer)
@@ -98,5 +99,7 @@ class Coordinator:
                 self.pubs[i].put(msg.seal(mocap, self.signer))
 
     def close(self) -> None:
+        if self.guard is not None:
+            self.guard.close()
         self.token.undeclare()
         self.sub.undeclare()

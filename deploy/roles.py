@@ -134,23 +134,42 @@ def _run_node(spec: RunSpec, zenoh: ZenohSettings, make_node) -> int:
 
 
 def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
+    """The coordinator; for a ROS 2 swarm with the guard beside it (coordinator.guard), which
+    stops a robot whose agent is gone."""
     from coordinator.injector import Coordinator
 
     sc = spec.scenario
-    return _run_node(
-        spec,
-        zenoh,
-        lambda s, k: Coordinator(
-            s,
-            k,
+
+    def make(session, keys):
+        node = Coordinator(
+            session,
+            keys,
             sc.n_robots,
             sc.dim,
             spec.mocap_noise_m,
             spec.seed,
             _signer(spec),
-            _live_plan(spec, s, k),
+            _live_plan(spec, session, keys),
             at_once=spec.clock == "realtime",
-        ),
+        )
+        if spec.backend == "ros2":
+            node.guard = _guard(spec, session, keys, range(sc.n_robots))
+        return node
+
+    return _run_node(spec, zenoh, make)
+
+
+def _guard(spec: RunSpec, session, keys: Keys, robots):
+    from coordinator.guard import Guard
+
+    return Guard(
+        session,
+        keys,
+        spec.ros2_config,
+        list(robots),
+        spec.scenario.dt_s,
+        sim_time=spec.clock == "lockstep",
+        signer=_signer(spec),
     )
 
 

@@ -80,6 +80,8 @@ class TrainConfig:
     # sim.train.GALILEAN_SPEED_MPS): the features and the expert's answer of a translating
     # swarm, which rollouts seldom visit; relative velocities and positions are unchanged.
     galilean: float = 0.0
+    # The loss against clipped labels (sim.train.censored_mse) instead of plain MSE.
+    censored_loss: bool = False
     validation: tuple[ValConfig, ...] = field(
         default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
@@ -557,4 +559,12 @@ RECIPES["settings-damped-galilean-finetune"] = replace(
 )
 RECIPES["settings3d-damped-galilean-finetune"] = replace(
     RECIPES["settings3d-galilean-finetune"], damping_prior=0.8
+)
+# The censored loss with the drifting samples: a label at the clip bound no longer pulls the
+# answer to a moving swarm back toward zero.
+RECIPES["settings-censored-finetune"] = replace(
+    RECIPES["settings-galilean-finetune"], censored_loss=True
+)
+RECIPES["settings3d-censored-finetune"] = replace(
+    RECIPES["settings3d-galilean-finetune"], censored_loss=True
 )

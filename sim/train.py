@@ -204,6 +204,22 @@ def lone_robots(
     return z, np.clip(-v, -sc.a_max, sc.a_max).astype(np.float32)
 
 
+def censored_mse(a_max: float):
+    """The squared error against the expert's clipped answers, taken as what they are: a label
+    at the clip bound says "a_max or beyond", so an output beyond it in the same direction costs
+    nothing. Plain MSE pulls such outputs back to the bound, which teaches the policy a flatter
+    answer than the expert's wherever forces saturate: a fraction of its −v_i damping."""
+
+    def loss(raw: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        at_top, at_bottom = label >= a_max - 1e-6, label <= -a_max + 1e-6
+        err = raw - label
+        err = torch.where(at_top, torch.clamp(err, max=0.0), err)
+        err = torch.where(at_bottom, torch.clamp(err, min=0.0), err)
+        return (err * err).mean()
+
+    return loss
+
+
 def input_scale(z: np.ndarray) -> np.ndarray:
     """A fixed per-input divisor: the 90th percentile of |z| (1 where an input is always 0)."""
     q = np.percentile(np.abs(z), 90, axis=0)
@@ -349,7 +365,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     # The buffer keeps the latest rounds of every setting: with only the last round, a mixture
     # forgets the other settings each round (validation followed whichever ran last).
     rounds_in_buffer = max(1, cfg.buffer_episodes // cfg.parallel) * len(cfg.settings)
-    loss_fn = torch.nn.MSELoss()
+    loss_fn = censored_mse(model.a_max) if cfg.censored_loss else torch.nn.MSELoss()
     started = time.perf_counter()
     bar = tqdm(total=cfg.episodes, initial=episode, desc="dagger", unit="ep", disable=not progress)
     while episode < cfg.episodes:

@@ -38,3 +38,54 @@ def test_a_lockstep_turtlebot3_run_over_ros2_reproduces_the_in_process_rollout(
     assert traj.shape == (spec.ticks + 1, robots, 2) and runtime["missed_commands"] == 0
     assert runtime["ros2_dropped"] == {"not_cmd_vel": 0, "no_attachment": 0, "no_stamp": 0}
     assert deviation_from_in_process(spec, traj) < 1e-6
+
+
+def _moving_after(traj: np.ndarray, robot: int, tick: int, dt_s: float) -> float:
+    """How long [s] after `tick` the robot still moved (its last step of more than 1 µm)."""
+    step = np.linalg.norm(np.diff(traj[tick:, robot], axis=0), axis=-1)
+    moved = np.flatnonzero(step > 1e-6)
+    return 0.0 if len(moved) == 0 else (moved[-1] + 1) * dt_s
+
+
+def test_the_guard_stops_a_turtlebot3_whose_agent_is_killed(tmp_path):
+    """A Turtlebot3 drives on with its last command; SIGKILL one agent mid-run (realtime, 20 Hz):
+    the guard sees its liveliness token go and its robot stands still within 0.5 s."""
+    import os
+    import signal
+    import time
+    from dataclasses import replace
+
+    import psutil
+
+    sc = replace(Scenario(10, 2, dynamics="unicycle"), dt_s=1 / 20)
+    spec = RunSpec(
+        sc, 300, str(policy_mod.shipped_path(2)), seed=3, backend="ros2", clock="realtime"
+    )
+    killed: dict = {}
+
+    def on_poll(group):  # once all ten agents have run 6 s: SIGKILL one of them, by its PID
+        if "at" in killed or "agents" not in group.procs:
+            return
+        try:
+            agents = sorted(p.pid for p in psutil.Process(group.procs["agents"].pid).children())
+        except psutil.Error:
+            return
+        if len(agents) == 10:
+            killed.setdefault("seen", time.monotonic())
+            if time.monotonic() - killed["seen"] > 6.0:
+                os.kill(agents[3], signal.SIGKILL)
+                killed["at"] = time.monotonic()
+
+    started = time.monotonic()  # the launch's own start is a moment later
+    res = launch(spec, tmp_path / "run", progress=False, on_poll=on_poll)
+    traj = np.load(tmp_path / "run" / "trajectory.npz")["trajectory"]
+    runtime = res["runtime"]
+    assert "at" in killed
+    first_round_at = started + runtime["startup_s"]  # the sim server's tick 0 (or just after)
+    tick = int((killed["at"] - first_round_at) * spec.rate_hz)
+    robot = int(np.argmin(runtime["last_command_tick"]))  # the one whose commands stopped
+    speed = np.linalg.norm(traj[tick] - traj[tick - 10], axis=-1)[robot] / 0.5
+    assert speed > 0.01  # it was moving when its agent died
+    assert _moving_after(traj, robot, tick, sc.dt_s) <= 0.5
+    others = [r for r in range(10) if r != robot]
+    assert min(runtime["last_command_tick"][r] for r in others) >= spec.ticks - 1

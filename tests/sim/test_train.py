@@ -141,3 +141,37 @@ def test_aggregation_settings_start_where_table_1_does_and_validation_counts_a_d
     assert trainer.validation_name(seg_start) == "8_2_R4_d10-5_segregated"
     with pytest.raises(ConfigError, match="start 'clustered'"):
         replace(cfg, validation=(replace(agg, start="clustered"),))
+
+
+def test_the_censored_loss_takes_a_clipped_label_as_at_least_its_bound():
+    loss = trainer.censored_mse(1.0)
+    raw = torch.tensor([1.5, -1.5, 0.5, -0.4, 1.5, 0.2])
+    label = torch.tensor([1.0, -1.0, 1.0, -1.0, 0.3, 0.2])
+    # beyond a bound label in its direction: free; short of it, or at an inner label: squared
+    expected = torch.tensor([0.0, 0.0, 0.5, 0.6, 1.2, 0.0]) ** 2
+    assert torch.isclose(loss(raw, label), expected.mean())
+    assert torch.isclose(torch.nn.MSELoss()(raw, label), ((raw - label) ** 2).mean())
+
+
+def test_galilean_samples_show_the_expert_braking_a_swarm_that_drifts_as_a_whole():
+    """The same rollouts seen moving at a common velocity: the own-velocity input carries the
+    drift, and the expert's answer to it is to brake (its −v_i term)."""
+    from sim.recipes import Setting
+
+    test_setting = Setting(20, 5, 5.0, 10.0, 12.0, goal=False)  # where the segregated start rests
+    cfg = replace(
+        tiny_config(), settings=(test_setting,), episode_steps=30, max_samples_per_round=10_000
+    )
+    sc = cfg.scenario(0)
+    still = np.ones(20, dtype=bool)  # 20 trials: 20 drifts
+    # From the expert's segregated rest state, where its pair forces are near zero, no goal.
+    args = (sc, None, still, 7, False, "segregated")
+    z0, u0 = trainer.collect(cfg, *args)
+    z1, u1 = trainer.collect(replace(cfg, galilean=0.5), *args)
+    assert len(z1) == len(z0) + len(z0) // 2
+    own = slice(trainer.OWN_VELOCITY_BLOCK * 2, (trainer.OWN_VELOCITY_BLOCK + 1) * 2)
+    drift, answer = z1[len(z0) :, own], u1[len(z0) :]
+    # at rest the expert is still; drifting, it brakes: −v_i, clipped
+    assert np.percentile(np.abs(u0), 99) < 0.05
+    off = np.abs(answer - np.clip(-drift, -1.0, 1.0))
+    assert np.percentile(off, 99) < 0.1
