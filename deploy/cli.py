@@ -253,6 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
     ag.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
 
+    gu = sub.add_parser(
+        "guard", help="stop the robots whose agent is gone (a ROS 2 swarm; see docs/robots.md)"
+    )
+    gu.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
+    gu.add_argument("--robots", type=int, nargs="*", help="the robots it guards (default: all)")
+    gu.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
+    gu.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
+    gu.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
+    gu.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
+
     fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
     fa.add_argument("kind", choices=[k.value for k in FaultKind])
     fa.add_argument("--robots", type=int, nargs="*", default=[], help="default: all robots")
@@ -415,7 +425,6 @@ def run_launch(args: argparse.Namespace) -> int:
 
 def run_agent(args: argparse.Namespace) -> int:
     """One agent on its own: the swarm file for the task, Zenoh settings from the flags."""
-    from agent.transport import ZenohSettings
     from deploy import roles
     from deploy.swarmfile import load_spec
 
@@ -426,16 +435,38 @@ def run_agent(args: argparse.Namespace) -> int:
     group = int(spec.scenario.groups[args.id]) if args.group is None else args.group
     if not 0 <= group < spec.scenario.n_groups:
         raise ConfigError(f"group: {group} is not in 0..{spec.scenario.n_groups - 1}")
+    return roles.run_one_agent(spec, args.id, group, _zenoh_from_flags(args))
+
+
+def _zenoh_from_flags(args: argparse.Namespace):
+    """The Zenoh settings of a process run on its own (`agent`, `guard`): no multicast."""
+    from agent.transport import ZenohSettings
+
     if not (args.zenoh_config or args.connect or args.listen):
         raise ConfigError("zenoh: give --zenoh-config, --connect or --listen (no multicast)")
-    zenoh = ZenohSettings(
+    return ZenohSettings(
         mode=args.mode or "client",
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         config_file=args.zenoh_config,
         mode_given=args.mode is not None or args.zenoh_config is None,
     )
-    return roles.run_one_agent(spec, args.id, group, zenoh)
+
+
+def run_guard(args: argparse.Namespace) -> int:
+    """The guard on its own, until SIGTERM or Ctrl-C."""
+    from deploy import roles
+    from deploy.swarmfile import load_spec
+
+    spec = load_spec(args.config)
+    if spec.backend != "ros2":
+        raise ConfigError(f"robot: backend {spec.backend!r}: the guard is for a ROS 2 swarm")
+    n = spec.scenario.n_robots
+    robots = list(range(n)) if args.robots is None else args.robots
+    bad = [r for r in robots if not 0 <= r < n]
+    if bad:
+        raise ConfigError(f"robots: {bad} are not robots of this swarm (0..{n - 1})")
+    return roles.run_guard(spec, robots, _zenoh_from_flags(args))
 
 
 def run_fault(args: argparse.Namespace) -> int:
@@ -503,6 +534,7 @@ COMMANDS = {
     "launch": run_launch,
     "demo": run_demo,
     "agent": run_agent,
+    "guard": run_guard,
     "fault": run_fault,
     **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},
 }

@@ -159,6 +159,19 @@ def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
     return _run_node(spec, zenoh, make)
 
 
+def run_guard(spec: RunSpec, robots: list[int], zenoh: ZenohSettings) -> int:
+    """`zenswarm guard`: the guard of these robots until SIGTERM / SIGINT."""
+    stop = stop_event()
+    with open_session(zenoh) as session:
+        guard = _guard(spec, session, Keys(spec.swarm), robots)
+        try:
+            while not stop.wait(0.5):  # bounded by the signal that ends the process
+                pass
+        finally:
+            guard.close()
+    return 0
+
+
 def _guard(spec: RunSpec, session, keys: Keys, robots):
     from coordinator.guard import Guard
 

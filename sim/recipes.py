@@ -90,7 +90,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from agent.errors import ConfigError
 
+        # episodes = 0: a stage that only edits the policy it starts from (its damping prior)
+        edit_only = self.episodes == 0 and self.damping_prior > 0
         for name in ("episodes", "episode_steps", "parallel", "updates_per_episode", "batch_size"):
+            if name == "episodes" and edit_only:
+                continue
             if getattr(self, name) < 1:
                 raise ConfigError(f"train: {name} {getattr(self, name)!r} must be at least 1")
         if not 0 < self.beta_floor <= 1 or not 0 < self.beta_decay <= 1:
@@ -567,4 +571,14 @@ RECIPES["settings-censored-finetune"] = replace(
 )
 RECIPES["settings3d-censored-finetune"] = replace(
     RECIPES["settings3d-galilean-finetune"], censored_loss=True
+)
+# The last stage of each curriculum: no training, the damping prior added to the second stage's
+# policy (sim.train.add_damping): imitation learns a sixth of the expert's −v_i term, and
+# without it a segregated swarm drives on at up to 2 m/s (docs/training.md, "A swarm that
+# does not stop"). 0.8 in 2D, 0.5 in 3D, where 0.8 cost the paper's 3D (30, 5) inits 5 points.
+RECIPES["settings-damping"] = replace(
+    RECIPES["settings-edges-finetune"], damping_prior=0.8, episodes=0
+)
+RECIPES["settings3d-damping"] = replace(
+    RECIPES["settings3d-r8-finetune"], damping_prior=0.5, episodes=0
 )

@@ -318,9 +318,10 @@ def add_damping(model, dim: int, kappa: float) -> None:
     weight = model.linear.weight
     with torch.no_grad():
         weight[torch.arange(dim), idx] -= kappa * model.in_scale[idx]
-    mask = torch.ones_like(weight)
-    mask[torch.arange(dim), idx] = 0.0
-    weight.register_hook(lambda grad: grad * mask)
+    if weight.requires_grad:  # "mlp": the whole linear path is frozen already
+        mask = torch.ones_like(weight)
+        mask[torch.arange(dim), idx] = 0.0
+        weight.register_hook(lambda grad: grad * mask)
 
 
 def _comparable(config: dict) -> dict:
@@ -339,6 +340,10 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
     episode, beta, round_index, earlier_s = 0, cfg.start_beta, 0, 0.0
+    if cfg.episodes == 0 and cfg.init_from is None:
+        from agent.errors import ConfigError
+
+        raise ConfigError("train: a stage of 0 episodes edits a policy: give it init_from")
     if cfg.init_from is not None:
         _start_from(model, cfg)
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
@@ -440,6 +445,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         history.append(entry)
     bar.close()
     wall_s = earlier_s + time.perf_counter() - started  # over all resumed parts
+    if best["state"] is None:  # no episode (a stage that only edits its start): validate that
+        metrics = validate(cfg, policy_mod.from_module(model, manifest_for(cfg, {})))
+        best = {"state": copy.deepcopy(model.state_dict()), "metrics": metrics, "episode": 0}
     model.load_state_dict(best["state"])
     metrics = {"validation": best["metrics"], "best_episode": best["episode"], "wall_s": wall_s}
     path = policy_mod.export(model, manifest_for(cfg, metrics), out_dir / "policy.pt")

@@ -169,6 +169,19 @@ def test_eval_runs_the_turtlebot3_suite_beside_the_point_mass(tmp_path, policy_2
     assert "## Turtlebot3" in report and "| TB3 segregation (10,2) | 2 | 40 |" in report
 
 
+def test_the_guard_refuses_a_swarm_without_ros2_and_robots_it_has_not(tmp_path, capsys):
+    point = tmp_path / "point.toml"
+    point.write_text("schema = 1\n[swarm]\nrobots = 4\ngroups = 2\n")
+    assert main(["guard", "--config", str(point), "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert "the guard is for a ROS 2 swarm" in capsys.readouterr().err
+    tb3 = tmp_path / "tb3.toml"
+    tb3.write_text(
+        "schema = 1\n[swarm]\nrobots = 4\ngroups = 2\n[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
+    )
+    assert main(["guard", "--config", str(tb3), "--robots", "9"]) == 2
+    assert "robots: [9] are not robots of this swarm (0..3)" in capsys.readouterr().err
+
+
 def test_the_turtlebot3_suite_refuses_a_3d_horizon(capsys):
     assert main(["eval", "--suite", "tb3", "--steps-3d", "10"]) == 2
     assert "steps-3d: 10 given, but the tb3 suite is 2D only" in capsys.readouterr().err

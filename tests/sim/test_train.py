@@ -175,3 +175,26 @@ def test_galilean_samples_show_the_expert_braking_a_swarm_that_drifts_as_a_whole
     assert np.percentile(np.abs(u0), 99) < 0.05
     off = np.abs(answer - np.clip(-drift, -1.0, 1.0))
     assert np.percentile(off, 99) < 0.1
+
+
+def test_a_damping_stage_brakes_a_swarm_moving_as_a_whole_by_the_prior_it_adds(tmp_path):
+    """A stage of 0 episodes with a damping prior only edits the policy it starts from: −κ·v_i
+    on its linear path (and held there when a stage trains with it)."""
+    from agent.errors import ConfigError
+
+    cfg = replace(tiny_config(), architecture="mlp+linear")  # a linear path that learns
+    first = trainer.train(cfg, tmp_path / "first", progress=False)
+    edit = replace(cfg, episodes=0, damping_prior=0.8, init_from=str(first))
+    damped = policy_mod.load(trainer.train(edit, tmp_path / "damped", progress=False), dim=2)
+    start = policy_mod.load(first, dim=2)
+    z = np.zeros((1, start.w1.shape[1]))
+    own = slice(trainer.OWN_VELOCITY_BLOCK * 2, (trainer.OWN_VELOCITY_BLOCK + 1) * 2)
+    z[0, own] = [0.3, -0.2]  # a robot moving, everything else zero
+    np.testing.assert_allclose(damped.act(z) - start.act(z), [[-0.24, 0.16]], atol=1e-12)
+    held = replace(cfg, episodes=2, damping_prior=0.8, init_from=str(first), lr=1e-2)
+    trained = policy_mod.load(trainer.train(held, tmp_path / "held", progress=False), dim=2)
+    diagonal = trained.w_lin[[0, 1], [own.start, own.start + 1]]
+    np.testing.assert_array_equal(diagonal, damped.w_lin[[0, 1], [own.start, own.start + 1]])
+    assert not np.array_equal(trained.w_lin, damped.w_lin)  # the rest of the path did learn
+    with pytest.raises(ConfigError, match="0 episodes edits a policy"):
+        trainer.train(replace(edit, init_from=None), tmp_path / "none", progress=False)
