@@ -176,7 +176,8 @@ def test_the_guard_refuses_a_swarm_without_ros2_and_robots_it_has_not(tmp_path, 
     assert "the guard is for a ROS 2 swarm" in capsys.readouterr().err
     tb3 = tmp_path / "tb3.toml"
     tb3.write_text(
-        "schema = 1\n[swarm]\nrobots = 4\ngroups = 2\n[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
+        "schema = 1\n[swarm]\nrobots = 4\ngroups = 2\n"
+        "[robot]\nmodel = 'unicycle'\nbackend = 'ros2'\n"
     )
     assert main(["guard", "--config", str(tb3), "--robots", "9"]) == 2
     assert "robots: [9] are not robots of this swarm (0..3)" in capsys.readouterr().err
