@@ -303,8 +303,8 @@ def _tx_batch(
 
 
 # Mocap and rx are fixed binary records too (little-endian, 8-byte aligned), both with the
-# 40-byte header _HEAD. Mocap: then float64 pos (D), with flag 1 vel (D), with flag 2 vel (D)
-# and the heading (D, a unit vector). Rx: then the
+# 40-byte header _HEAD. Mocap: then float64 pos (D), with flag bit 1 vel (D), with flag bit 2 the
+# heading (D, a unit vector), in that order. Rx: then the
 # byte length of each of its `count` tx payloads (uint32, padded to 8 bytes), then the payloads
 # one after another: a bundle of equal records is read by numpy where it lies, without copying.
 MOCAP_MAGIC, RX_MAGIC, CMD_MAGIC = MAGIC["mocap"], MAGIC["rx"], MAGIC["cmd"]
@@ -373,15 +373,14 @@ def encode_mocaps(
     header: Header, pos: np.ndarray, vel: np.ndarray | None, heading: np.ndarray | None = None
 ) -> list[bytes]:
     """The mocap records of M robots at once, pos (M, D), vel (M, D) or None and heading
-    (M, D) unit vectors or None (it needs vel), the header's sequence number counting up from
-    one robot to the next (header.seq for the first): the coordinator's every tick, and
-    encode(Mocap(...)) for one."""
+    (M, D) unit vectors or None, the header's sequence number counting up from one robot to
+    the next (header.seq for the first): the coordinator's every tick, and encode(Mocap(...))
+    for one."""
     m, dim = pos.shape
-    if heading is not None and vel is None:
-        raise ValueError("mocap: a heading comes with a velocity")
     parts = [a for a in (pos, vel, heading) if a is not None]
     rows = np.zeros(m, _vector_dtype(dim, len(parts)))
-    rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, len(parts) - 1
+    flags = (vel is not None) | (heading is not None) << 1
+    rows["magic"], rows["schema"], rows["flags"] = MOCAP_MAGIC, SCHEMA, flags
     rows["sender"], rows["size"], rows["tick"] = header.sender, dim, header.tick
     rows["stamp"], rows["seq"] = header.stamp_s, header.seq + np.arange(m)
     rows["x"] = np.concatenate(parts, axis=1)
@@ -392,15 +391,15 @@ def encode_mocaps(
 def _vector_record(
     payload: bytes, magic: bytes, sender: int | None, dim: int | None, flag_max: int, name: str
 ) -> tuple[Header, int, int, np.ndarray]:
-    """A mocap or cmd record checked: its header, flags, D and its 1 + flags vectors of D
-    numbers (name: the first one's, for the reasons)."""
+    """A mocap or cmd record checked: its header, flags, D and its 1 + (set bits of flags)
+    vectors of D numbers (name: the first one's, for the reasons)."""
     header, flags, n = _binary_header(payload, magic, sender)
     kind = _KIND[magic]
     if not 0 < n <= MAX_DIM or not 0 <= flags <= flag_max:
         raise DropError(f"{kind}: dimension {n} or flags {flags} out of range")
     if dim is not None and n != dim:
         raise DropError(f"{name}: shape ({n},), expected ({dim},)")
-    if len(payload) != _HEAD.size + 8 * n * (1 + flags):
+    if len(payload) != _HEAD.size + 8 * n * (1 + flags.bit_count()):
         raise DropError(f"{kind}: {len(payload)} bytes for D={n}")
     values = np.frombuffer(payload, FLOAT, offset=_HEAD.size)
     if not all_finite(values):
@@ -409,13 +408,14 @@ def _vector_record(
 
 
 def _decode_mocap(payload: bytes, sender: int | None, dim: int | None) -> Mocap:
-    header, flags, n, values = _vector_record(payload, MOCAP_MAGIC, sender, dim, 2, "pos")
+    header, flags, n, values = _vector_record(payload, MOCAP_MAGIC, sender, dim, 3, "pos")
+    vel = values[n : 2 * n] if flags & 1 else None
     heading = None
-    if flags == 2:
-        heading = values[2 * n :]
+    if flags & 2:
+        heading = values[-n:]
         if abs(float(heading @ heading) - 1.0) > 1e-6:
             raise DropError("heading: not a unit vector")
-    return Mocap(header, values[:n], values[n : 2 * n] if flags else None, heading)
+    return Mocap(header, values[:n], vel, heading)
 
 
 def _encode_cmd(msg: Cmd) -> bytes:

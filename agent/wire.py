@@ -125,7 +125,7 @@ class Header(NamedTuple):
 class Mocap:
     """A robot's pose from motion capture: position [m], velocity [m/s] when measured, and
     for robots that face a direction its heading, a unit vector in the world frame (2D:
-    (cos θ, sin θ); it comes with a velocity)."""
+    (cos θ, sin θ))."""
 
     header: Header
     pos: np.ndarray  # (D,)

@@ -1,7 +1,10 @@
-"""The coordinator: motion capture for every robot from the sim server's truth, nothing else.
+"""The coordinator: motion capture for every robot, nothing else: from the sim server's truth,
+or from a Qualisys QTM RT server (coordinator.qtm).
 
-Each robot gets its own `mocap/<id>` (position, and velocity, which the simulator measures),
-optionally with Gaussian position noise. No control and no global state reach an agent here.
+Each robot gets its own `mocap/<id>` (position; velocity, which the simulator measures and QTM
+does not; heading, for robots that face a direction), optionally with Gaussian position noise;
+a body the mocap system does not track gets no pose, as in a mocap dropout. No control and no
+global state reach an agent here.
 
 In realtime (`at_once`) the poses go out from the truth's Zenoh callback, on Zenoh's own
 thread, so that no Python thread of this process has to wake before the robots' poses leave
@@ -36,8 +39,12 @@ class Coordinator:
         signer: msg.Signer | None = None,
         plan=None,
         at_once: bool = False,
+        qtm: tuple[str, int, list[str]] | None = None,
     ):
         self.signer, self.plan, self.at_once = signer, plan or Plan(), at_once
+        # qtm = (host, port, body names): the poses come from a QTM RT server's frames
+        # (coordinator.qtm), and the truth only tells the run's ticks.
+        self.from_truth = qtm is None
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.seed = seed
@@ -49,7 +56,7 @@ class Coordinator:
 
             def on_truth(sample: zenoh.Sample) -> None:
                 payload = msg.open_sealed(bytes(sample.payload.to_bytes()), signer)
-                if payload is not None:
+                if payload is not None and self.from_truth:
                     try:
                         self._publish(payload)
                     except zenoh.ZError:  # the session closed under it (a stop): nothing to send
@@ -62,43 +69,66 @@ class Coordinator:
         self.pubs = [
             session.declare_publisher(keys.robot("mocap", i), **qos) for i in range(n_robots)
         ]
-        self.token = session.liveliness().declare_token(keys.service_alive("coordinator"))
         self.stop = threading.Event()
         self.seq = msg.first_seq()
+        self.qtm = None
+        if qtm is not None:  # streaming before it says it is up: no frame of the run is missed
+            from coordinator.qtm import QtmSource
+
+            host, port, names = qtm
+            self.qtm = QtmSource(host, port, names, dim, self._publish_frame)
+        self.token = session.liveliness().declare_token(keys.service_alive("coordinator"))
 
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
         """Mocap for every truth the sim server publishes, as it comes: the same in lockstep and
         in realtime (wait_s is unused: there is no round to wait out here)."""
         for _, payload in follow_truth(self.truth, ticks, self.stop, idle_s=first_wait_s + 20):
-            if not self.at_once:  # at once, the truth's callback has published it
+            if not self.at_once and self.from_truth:  # at once, its callback has published it
                 self._publish(payload)
 
     def _publish(self, payload: bytes) -> None:
         """Every robot's pose from one truth, unless the truth is bad or not newer than the
         last one published."""
         truth, _ = msg.decode(payload, "truth", sender=msg.SIM_SERVER)
+        if truth is not None:
+            self._poses(
+                truth.header.tick, truth.header.stamp_s, truth.pos, truth.vel, truth.heading
+            )
+
+    def _publish_frame(self, frame: int, stamp_s: float, pos, heading_rad) -> None:
+        """Every robot's pose from one QTM frame (no velocity; an untracked body: no pose)."""
+        try:
+            self._poses(frame, stamp_s, pos, None, heading_rad)
+        except zenoh.ZError:  # the session closed under it (a stop): nothing to send
+            return
+
+    def _poses(self, t: int, stamp_s: float, pos, vel, heading_rad) -> None:
         with self.lock:
-            if truth is None or truth.header.tick <= self.last_tick:
+            if t <= self.last_tick:
                 return
-            t = self.last_tick = truth.header.tick
+            self.last_tick = t
             sigmas, dropped = self.plan.mocap_at(t, self.n, self.noise_m)
-            pos = truth.pos
             if sigmas.any():
                 pos = mocap_noise.perturb(pos, sigmas, tick_rng(self.seed, t))
+            dropped = dropped | ~np.isfinite(pos).all(axis=1)  # untracked: a lost marker
             sent = np.flatnonzero(~dropped)  # a lost marker: no pose for that robot
             self.dropped_poses += self.n - len(sent)
-            header = msg.Header(msg.COORDINATOR, t, truth.header.stamp_s, self.seq + 1)
+            header = msg.Header(msg.COORDINATOR, t, stamp_s, self.seq + 1)
             heading = None
-            if truth.heading is not None:  # a robot that faces a direction: its unit vector
-                theta = truth.heading[sent]
+            if heading_rad is not None:  # a robot that faces a direction: its unit vector
+                theta = heading_rad[sent]
                 heading = np.zeros_like(pos[sent])
                 heading[:, 0], heading[:, 1] = np.cos(theta), np.sin(theta)
-            poses = msg.encode_mocaps(header, pos[sent], truth.vel[sent], heading)
+            poses = msg.encode_mocaps(
+                header, pos[sent], None if vel is None else vel[sent], heading
+            )
             self.seq += len(sent)
             for i, mocap in zip(sent.tolist(), poses, strict=True):
                 self.pubs[i].put(msg.seal(mocap, self.signer))
 
     def close(self) -> None:
+        if self.qtm is not None:
+            self.qtm.close()
         if self.guard is not None:
             self.guard.close()
         self.token.undeclare()

@@ -14,6 +14,7 @@ logs/, trajectory.npz, result.json (foundation schema plus runtime stats), plots
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -219,6 +220,8 @@ def launch(
     Signer.from_environment(spec.key_file)  # a bad or missing key file: one line, nothing started
     priority.check_allowed(spec.rt_priority)  # the same for real-time scheduling
     out.mkdir(parents=True, exist_ok=True)
+    if spec.mocap_source == "qtm" and spec.mocap_port == 0:  # the sim server's QTM: a free port
+        spec = dataclasses.replace(spec, mocap_port=free_tcp_port())
     spec_path = spec.save(out / "spec.json")
     _write_swarm_file(spec, out, progress)
     for stale in (out / "agents").glob("*.npz"):  # an earlier run's timing samples

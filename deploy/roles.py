@@ -151,6 +151,9 @@ def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
             _signer(spec),
             _live_plan(spec, session, keys),
             at_once=spec.clock == "realtime",
+            qtm=(spec.mocap_host, spec.mocap_port, spec.body_names())
+            if spec.mocap_source == "qtm"
+            else None,
         )
         if spec.backend == "ros2":
             node.guard = _guard(spec, session, keys, range(sc.n_robots))

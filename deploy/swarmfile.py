@@ -10,7 +10,8 @@ launched from flags can be run again, or changed and shared, as a file.
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
               rt_priority (SCHED_FIFO for every process of the run, 1..98; 0: off)
     [radio]   mode ("radio" | "direct"), delay_ticks or delay_ms, loss, seed, max_peer_age_ticks
-    [mocap]   noise_m, estimator ("measured" | "kalman")
+    [mocap]   noise_m, estimator ("measured" | "kalman"), source ("sim" | "qtm"), host, port,
+              body (a rigid-body name template with {id})
     [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
               the radio, router in direct mode)
     [robot]   model ("point_mass" | "unicycle"), backend ("zenswarm" | "ros2"), and the
@@ -82,7 +83,14 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "seed": (int,),
         "max_peer_age_ticks": (int,),
     },
-    "mocap": {"noise_m": _NUMBER, "estimator": (str,)},
+    "mocap": {
+        "noise_m": _NUMBER,
+        "estimator": (str,),
+        "source": (str,),
+        "host": (str,),
+        "port": (int,),
+        "body": (str,),
+    },
     "security": {"key_file": (str,)},
     "network": {"mode": (str,)},
     "robot": {"model": (str,), "backend": (str,), **{k: _NUMBER for k in ROBOT_CONSTANTS}},
@@ -208,6 +216,10 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         network=doc.get("network", {}).get("mode"),
         backend=robot.get("backend", "zenswarm"),
         ros2=doc.get("ros2"),
+        mocap_source=mocap.get("source", "sim"),
+        mocap_host=mocap.get("host", "127.0.0.1"),
+        mocap_port=mocap.get("port", 0),
+        mocap_body=mocap.get("body", "tb3_{id}"),
     )
 
 
@@ -254,7 +266,14 @@ def dump_spec(spec, note: str = "") -> str:
             "seed": spec.radio_seed,
             "max_peer_age_ticks": spec.max_peer_age_ticks,
         },
-        "mocap": {"noise_m": spec.mocap_noise_m, "estimator": spec.estimator},
+        "mocap": {
+            "noise_m": spec.mocap_noise_m,
+            "estimator": spec.estimator,
+            "source": spec.mocap_source,
+            "host": spec.mocap_host,
+            "port": spec.mocap_port,
+            "body": spec.mocap_body,
+        },
         "network": {"mode": spec.network},
         **({"security": {"key_file": spec.key_file}} if spec.key_file else {}),
     }

@@ -17,3 +17,5 @@ MODELS = ("point_mass", "unicycle")
 # How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass), or
 # a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2).
 BACKENDS = ("zenswarm", "ros2")
+# Where the coordinator's poses come from: the sim server's truth, or a Qualisys QTM RT server.
+MOCAP_SOURCES = ("sim", "qtm")

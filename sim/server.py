@@ -111,6 +111,13 @@ class SimServer:
         self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
         self.dynamics = model(sc.dynamics)
         self.params = self.dynamics.params(sc)
+        # A simulated QTM (mocap source "qtm"): the robots as its 6-DOF bodies, one frame with
+        # every truth (sim.qtm_server); the coordinator reads it over QTM's protocol.
+        self.qtm = None
+        if spec.mocap_source == "qtm":
+            from sim.qtm_server import QtmServer
+
+            self.qtm = QtmServer(spec.body_names(), spec.mocap_host, spec.mocap_port)
 
     def _start(self):
         """The robots' state at the run's initial positions, at rest."""
@@ -191,7 +198,11 @@ class SimServer:
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
         pos, vel = self.dynamics.observe(state)
         heading = getattr(self.dynamics, "heading", None)
-        truth = msg.Truth(header, pos[0], vel[0], None if heading is None else heading(state)[0])
+        heading = None if heading is None else heading(state)[0]
+        truth = msg.Truth(header, pos[0], vel[0], heading)
+        if self.qtm is not None:  # QTM's frame first: the coordinator's poses come from it
+            angles = np.zeros(len(pos[0])) if heading is None else heading
+            self.qtm.frame(t, int(stamp_s * 1e6), pos[0], angles)
         self.pub.put(msg.seal(msg.encode(truth), self.signer))
 
     def _count_misses(self, t: int, commanded) -> None:
@@ -228,6 +239,7 @@ class SimServer:
             "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
             **({"ros2_dropped": dict(self.ros2.dropped)} if self.ros2 is not None else {}),
+            **({"qtm_frames_sent": self.qtm.frames_sent} if self.qtm is not None else {}),
         }
 
     def _on_fault(self, query) -> None:
@@ -335,3 +347,5 @@ class SimServer:
             self.sub.undeclare()
         if self.ros2 is not None:
             self.ros2.close()
+        if self.qtm is not None:
+            self.qtm.close()

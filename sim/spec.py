@@ -12,7 +12,7 @@ import numpy as np
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
 from agent.keys import Keys
-from sim.choices import BACKENDS, CLOCKS, NETWORKS, RADIO_MODES
+from sim.choices import BACKENDS, CLOCKS, MOCAP_SOURCES, NETWORKS, RADIO_MODES
 from sim.faults import Plan, mocap_noise, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
@@ -76,6 +76,14 @@ class RunSpec:
     # in `ros2`).
     backend: str = "zenswarm"
     ros2: dict | None = None
+    # Where the coordinator's poses come from (MOCAP_SOURCES): "sim" (the sim server's truth)
+    # or "qtm" (a Qualisys QTM RT server at mocap_host:mocap_port, its 6-DOF bodies named by
+    # mocap_body with {id}; in a simulated run the sim server serves one, coordinator.qtm).
+    # Port 0: the launcher picks a free one for the sim server's.
+    mocap_source: str = "sim"
+    mocap_host: str = "127.0.0.1"
+    mocap_port: int = 0
+    mocap_body: str = "tb3_{id}"
 
     def __post_init__(self) -> None:
         Keys(self.swarm)  # a name that makes valid key expressions, or an error naming it
@@ -167,6 +175,7 @@ class RunSpec:
                 " each other, which takes the router (network mode 'router')"
             )
         self._check_backend()
+        self._check_mocap()
         object.__setattr__(self, "plan", Plan(parse(self.faults, self.scenario.n_robots)))
 
     def _check_backend(self) -> None:
@@ -195,6 +204,32 @@ class RunSpec:
                 f"ros2: keys 'bridge' with {config.distro}'s unstamped Twist carry no time, and a"
                 " lockstep round needs one (use keys 'rmw_zenoh' or stamped = true)"
             )
+
+    def _check_mocap(self) -> None:
+        if self.mocap_source not in MOCAP_SOURCES:
+            raise ConfigError(
+                f"mocap: source {self.mocap_source!r} (choose from {', '.join(MOCAP_SOURCES)})"
+            )
+        port = self.mocap_port
+        if not _integer(port) or not 0 <= port <= 65535:
+            raise ConfigError(f"mocap: port {port!r} must be an integer in 0..65535")
+        if self.mocap_source == "qtm":
+            if self.estimator != "kalman" and self.scenario.dynamics == "point_mass":
+                raise ConfigError(
+                    "mocap: QTM gives poses without velocity: a point mass needs estimator 'kalman'"
+                )
+            names = self.body_names()
+            if len(set(names)) != len(names):
+                raise ConfigError(f"mocap: body {self.mocap_body!r} names two robots alike")
+
+    def body_names(self) -> list[str]:
+        """Each robot's rigid-body name in the mocap system."""
+        try:
+            return [self.mocap_body.format(id=i) for i in range(self.scenario.n_robots)]
+        except (KeyError, IndexError, ValueError, AttributeError) as exc:
+            raise ConfigError(
+                f"mocap: body {self.mocap_body!r} is not a template with {{id}} ({exc})"
+            ) from None
 
     @property
     def ros2_config(self):

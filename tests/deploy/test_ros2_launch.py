@@ -89,3 +89,17 @@ def test_the_guard_stops_a_turtlebot3_whose_agent_is_killed(tmp_path):
     assert _moving_after(traj, robot, tick, sc.dt_s) <= 0.5
     others = [r for r in range(10) if r != robot]
     assert min(runtime["last_command_tick"][r] for r in others) >= spec.ticks - 1
+
+
+def test_turtlebot3s_segregate_on_poses_read_over_qualisys_protocol(tmp_path):
+    """The lab's whole path in simulation: the sim server serves QTM's RT protocol, the
+    coordinator reads it with qtm-rt (mm, rotation matrices, float32), the agents drive their
+    robots over ROS 2."""
+    spec = tb3_spec(10, 2, 900)
+    from dataclasses import replace
+
+    spec = replace(spec, mocap_source="qtm")
+    res = launch(spec, tmp_path / "run", progress=False)
+    runtime = res["runtime"]
+    assert runtime["qtm_frames_sent"] == spec.ticks and runtime["missed_commands"] == 0
+    assert res["result"]["summary"]["success_rate"] == 1.0
