@@ -103,3 +103,60 @@ def test_turtlebot3s_segregate_on_poses_read_over_qualisys_protocol(tmp_path):
     runtime = res["runtime"]
     assert runtime["qtm_frames_sent"] == spec.ticks and runtime["missed_commands"] == 0
     assert res["result"]["summary"]["success_rate"] == 1.0
+
+
+def test_a_plain_zenoh_subscriber_decodes_every_cmd_vel_of_a_run_with_rosbags(tmp_path):
+    """An observer on the run's router, knowing nothing of zenswarm: every robot's command of
+    every tick is there, on rmw_zenoh's key, with its attachment, and decodes as Jazzy's
+    TwistStamped."""
+    import json
+    import threading
+
+    from rosbags.typesys import Stores, get_typestore
+
+    from agent import ros2
+    from agent.transport import ZenohSettings, open_session
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    spec = tb3_spec(6, 2, 60)
+    from dataclasses import replace
+
+    spec = replace(spec, network="router")
+    seen: dict[int, set[int]] = {r: set() for r in range(6)}
+    bad: list[str] = []
+    lock = threading.Lock()
+    observer: dict = {}
+    keys = {f"0/tb3_{r}/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/": r for r in range(6)}
+
+    def on_sample(sample):
+        key = str(sample.key_expr)
+        robot = next((r for head, r in keys.items() if key.startswith(head)), None)
+        try:
+            msg = store.deserialize_cdr(bytes(sample.payload.to_bytes()), store_type)
+            ros2.parse_attachment(bytes(sample.attachment.to_bytes()))
+        except Exception as exc:  # anything that does not decode is a failure of the test
+            with lock:
+                bad.append(f"{key}: {exc}")
+            return
+        tick = round((msg.header.stamp.sec * 1e9 + msg.header.stamp.nanosec) / 5e7)
+        with lock:
+            seen[robot].add(tick)
+
+    store_type = "geometry_msgs/msg/TwistStamped"
+
+    def on_poll(group):
+        if "session" in observer or "router" not in group.procs:
+            return
+        endpoint = json.loads((tmp_path / "run" / "network.json").read_text())["router"][0]
+        session = open_session(ZenohSettings(mode="client", connect=(endpoint,)))
+        observer["session"] = session
+        observer["sub"] = session.declare_subscriber("0/**", on_sample)
+
+    try:
+        res = launch(spec, tmp_path / "run", progress=False, on_poll=on_poll)
+    finally:
+        if "session" in observer:
+            observer["sub"].undeclare()
+            observer["session"].close()
+    assert res["runtime"]["missed_commands"] == 0 and not bad
+    assert all(set(range(spec.ticks)) <= ticks for ticks in seen.values())
