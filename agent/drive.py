@@ -39,10 +39,11 @@ class UnicycleDrive:
     def stamp_ns(self, tick: int) -> int:
         return round(tick * self.dt_s * 1e9) if self.sim_time else time.time_ns()
 
-    def observe(self, pos: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def observe(self, pos: np.ndarray, heading: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """The offset point's position and velocity from a pose (its position, the heading's
-        unit vector)."""
-        self.theta = math.atan2(heading[1], heading[0])
+        unit vector; a pose without one keeps the last heading)."""
+        if heading is not None:
+            self.theta = math.atan2(heading[1], heading[0])
         return pos, uni.offset_velocity(np.array(self.theta), self.twist, self.robot.offset_m)
 
     def command(self, tick: int, accel: np.ndarray) -> None:

@@ -20,8 +20,14 @@ import numpy as np
 
 FEATURE_VERSION = "zenswarm-features-v1"
 N_BLOCKS_X = 7  # feature blocks of D values each
+OWN_VELOCITY_BLOCK = 5  # f6 = v_i, the sixth block of x_i
 DEFAULT_EXCHANGES = 3  # K: z has K + 1 blocks
 EXCHANGE_MODES = ("sum", "mean")
+
+
+def own_velocity(dim: int) -> slice:
+    """Where v_i (f6) sits in x_i, and so in z_i, whose first block is x_i."""
+    return slice(OWN_VELOCITY_BLOCK * dim, (OWN_VELOCITY_BLOCK + 1) * dim)
 
 
 def n_features(dim: int) -> int:

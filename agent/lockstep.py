@@ -8,7 +8,6 @@ thread keeps the deadlines.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -468,11 +467,8 @@ class LockstepAgent:
         """Position and velocity from a pose: as measured, or from the Kalman filter (velocity
         and a smoothed position from positions; the ticks without a pose since the last one are
         predicts alone); a pose without velocity keeps the last one."""
-        if self.drive is not None:  # a pose without heading keeps the last one
-            heading = pose.heading
-            if heading is None:
-                heading = np.array([math.cos(self.drive.theta), math.sin(self.drive.theta)])
-            pos, vel = self.drive.observe(pose.pos, heading)
+        if self.drive is not None:
+            pos, vel = self.drive.observe(pose.pos, pose.heading)
             self.vel_est = vel
             return pos, vel
         pos, vel = pose.pos, pose.vel

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from agent import policy as policy_mod
+from agent.features import own_velocity
 from sim import controllers
 from sim import evaluate as ev
 from sim.gnn import GNNController
@@ -35,7 +36,7 @@ def lone_robot_speeds(pol: policy_mod.Policy, setting: policy_mod.Setting, dt_s:
     """Speed [m/s] every 10 s of a lone robot under the policy, from rest (2D)."""
     p = pol.at(setting)
     z = np.zeros(pol.w1.shape[1])
-    own_vel = slice(5 * 2, 6 * 2)  # f6, the sixth of block 0's N_BLOCKS_X feature blocks
+    own_vel = own_velocity(2)  # f6 of block 0
     v, out = np.zeros(2), []
     for step in range(1, int(60 / dt_s) + 1):
         z[own_vel] = v

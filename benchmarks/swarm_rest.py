@@ -78,14 +78,16 @@ def damped(path: str, dim: int, kappa: float) -> policy_mod.Policy:
     from sim.train import add_damping
 
     pol = policy_mod.load(path, dim=dim)
-    state = pol.module.state_dict()
-    model = policy_mod.Readout(
-        state["hidden.weight"].shape[1],
+    m, state = pol.manifest, pol.module.state_dict()
+    model = policy_mod.build(
         dim,
+        m.exchanges,
+        m.a_max,
+        m.architecture,
         hidden=state["hidden.weight"].shape[0],
-        a_max=pol.manifest.a_max,
-        architecture=pol.manifest.architecture,
-    ).double()
+        group_relay=m.group_relay,
+        setting_inputs=m.setting_inputs,
+    )
     model.load_state_dict({k: v.to(torch.float64) for k, v in state.items()})
     add_damping(model, dim, kappa)
     return policy_mod.from_module(model, pol.manifest)

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from agent import policy as policy_mod
-from agent.features import FEATURE_VERSION
+from agent.features import FEATURE_VERSION, own_velocity
 from agent.features import n_features as feature_count
 from sim import controllers
 from sim.dynamics import model
@@ -78,8 +78,6 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
         trained_range=trained_range(cfg),
     )
 
-
-OWN_VELOCITY_BLOCK = 5  # f6 = v_i is the sixth block of x_i (agent.features)
 
 # A "moving" start gives each trial a common drift of up to this speed in a random direction and
 # each robot its own velocity of up to a quarter of it [m/s]: the states of a swarm handed over
@@ -200,7 +198,7 @@ def lone_robots(
     extra = len(policy_mod.SETTING_INPUTS) if cfg.setting_inputs else 0
     z = np.zeros((count, n_in + extra), dtype=np.float32)
     v = _in_ball(rng, (count, cfg.dim), LONE_SPEED_MPS)
-    z[:, OWN_VELOCITY_BLOCK * cfg.dim : (OWN_VELOCITY_BLOCK + 1) * cfg.dim] = v
+    z[:, own_velocity(cfg.dim)] = v
     return z, np.clip(-v, -sc.a_max, sc.a_max).astype(np.float32)
 
 
@@ -313,8 +311,9 @@ def add_damping(model, dim: int, kappa: float) -> None:
     Imitation alone teaches it a fraction of that term: DAgger's rollouts, half the expert's,
     seldom visit a swarm that translates as a whole, so the shipped policies answer a common
     velocity of 1 m/s with −0.17 m/s² where the expert answers −1, and a segregated swarm
-    never comes to rest (benchmarks/aggregation_drift.py)."""
-    idx = torch.arange(dim) + OWN_VELOCITY_BLOCK * dim
+    never comes to rest (benchmarks/swarm_rest.py)."""
+    own = own_velocity(dim)
+    idx = torch.arange(own.start, own.stop)
     weight = model.linear.weight
     with torch.no_grad():
         weight[torch.arange(dim), idx] -= kappa * model.in_scale[idx]

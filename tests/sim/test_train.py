@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from agent import policy as policy_mod
+from agent.features import own_velocity
 from sim import train as trainer
 from sim.gnn import GNNController
 from sim.rollout import rollout
@@ -169,7 +170,7 @@ def test_galilean_samples_show_the_expert_braking_a_swarm_that_drifts_as_a_whole
     z0, u0 = trainer.collect(cfg, *args)
     z1, u1 = trainer.collect(replace(cfg, galilean=0.5), *args)
     assert len(z1) == len(z0) + len(z0) // 2
-    own = slice(trainer.OWN_VELOCITY_BLOCK * 2, (trainer.OWN_VELOCITY_BLOCK + 1) * 2)
+    own = own_velocity(2)
     drift, answer = z1[len(z0) :, own], u1[len(z0) :]
     # at rest the expert is still; drifting, it brakes: −v_i, clipped
     assert np.percentile(np.abs(u0), 99) < 0.05
@@ -188,7 +189,7 @@ def test_a_damping_stage_brakes_a_swarm_moving_as_a_whole_by_the_prior_it_adds(t
     damped = policy_mod.load(trainer.train(edit, tmp_path / "damped", progress=False), dim=2)
     start = policy_mod.load(first, dim=2)
     z = np.zeros((1, start.w1.shape[1]))
-    own = slice(trainer.OWN_VELOCITY_BLOCK * 2, (trainer.OWN_VELOCITY_BLOCK + 1) * 2)
+    own = own_velocity(2)
     z[0, own] = [0.3, -0.2]  # a robot moving, everything else zero
     np.testing.assert_allclose(damped.act(z) - start.act(z), [[-0.24, 0.16]], atol=1e-12)
     held = replace(cfg, episodes=2, damping_prior=0.8, init_from=str(first), lr=1e-2)
