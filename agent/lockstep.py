@@ -55,6 +55,12 @@ class _Latest:
         with self.cond:
             return self.payloads.pop(tick, None)
 
+    def between(self, after: int, before: int) -> list[bytes]:
+        """The payloads of the ticks strictly between `after` and `before`, oldest first (the
+        last few kept: a mocap faster than control, frames a slow callback has not seen)."""
+        with self.cond:
+            return [self.payloads[t] for t in sorted(self.payloads) if after < t < before]
+
     def latest(self) -> tuple[int, bytes | None]:
         """The newest tick and its payload (realtime: the freshest data, whatever its tick)."""
         with self.cond:
@@ -147,9 +153,11 @@ class LockstepAgent:
         )
         self.lock, self.wake = threading.Lock(), threading.Event()
         self.round = self.Round()
+        frame_s = settings.dt_s / settings.mocap_per_tick  # a mocap frame's period
         self.kalman = (
-            VelocityEstimator(core.dim, settings.dt_s) if settings.estimator == "kalman" else None
+            VelocityEstimator(core.dim, frame_s) if settings.estimator == "kalman" else None
         )
+        self.last_frame = -1  # the mocap frame of the last pose estimated from
         # The compiled path of a round's common case (agent.lane): poses with measured
         # velocity, bundles that pass whole, no swarm key. Anything else takes the general one.
         lane_fits = (
@@ -158,6 +166,7 @@ class LockstepAgent:
             and self.kalman is None
             and core.compiled
             and drive is None
+            and settings.mocap_per_tick == 1
         )
         self.lane = LockstepLane(core, self.guard) if lane_fits else None
 
@@ -466,15 +475,18 @@ class LockstepAgent:
     def _estimate(self, pose: msg.Mocap) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity from a pose: as measured, or from the Kalman filter (velocity
         and a smoothed position from positions; the ticks without a pose since the last one are
-        predicts alone); a pose without velocity keeps the last one."""
+        predicts alone); a pose without velocity keeps the last one. A pose's tick is its
+        mocap frame (the control tick, unless the mocap runs faster: mocap_per_tick)."""
+        frame, last = pose.header.tick, self.last_frame
+        self.last_frame = frame
         if self.drive is not None:
             pos, vel = self.drive.observe(pose.pos, pose.heading)
             self.vel_est = vel
             return pos, vel
         pos, vel = pose.pos, pose.vel
         if self.kalman is not None:
-            if self.last_pose_tick >= 0:  # the frames missed since the last pose: coast them
-                self.kalman.coast(pose.header.tick - self.last_pose_tick - 1)
+            if last >= 0:  # the frames missed since the last pose: coast them
+                self.kalman.coast(frame - last - 1)
             pos, vel = self.kalman.step(pose.pos)
         elif vel is None:
             vel = self.vel_est

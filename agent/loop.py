@@ -32,6 +32,9 @@ class LoopSettings:
     estimator: str = "measured"  # velocity from mocap ("measured") or from positions ("kalman")
     status_every: int = 100  # ticks between status/<id> reports
     rate_hz: float = 20.0  # realtime: the loop's rate on the wall clock
+    # Realtime: mocap frames a control period (a pose's tick counts frames). Every frame goes
+    # to the estimator; the agent steps on the first frame of each period it gets.
+    mocap_per_tick: int = 1
     # Realtime: the tx broadcast goes out this fraction of a period after the pose's stamp,
     # not at once. The command path (pose -> command) then has the CPU and the network to itself;
     # the peers use the broadcast at their next step, a period later, either way. Below 0.5:
@@ -46,6 +49,10 @@ class LoopSettings:
     def __post_init__(self) -> None:
         if not self.warmup_s >= 0.0:
             raise ConfigError(f"loop: warmup_s {self.warmup_s!r} must be ≥ 0")
+        if not (isinstance(self.mocap_per_tick, int) and self.mocap_per_tick >= 1):
+            raise ConfigError(
+                f"loop: mocap_per_tick {self.mocap_per_tick!r} must be a whole number ≥ 1"
+            )
         if not 0.0 <= self.tx_phase < 0.5:
             raise ConfigError(
                 f"loop: tx_phase {self.tx_phase!r} must lie in [0, 0.5) of a period"

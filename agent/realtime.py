@@ -44,7 +44,9 @@ class RealtimeAgent(LockstepAgent):
     """The same agent on the wall clock. The sim server (or a real mocap system) publishes
     poses at rate_hz; the agent steps as soon as a new pose arrives, with the freshest peer
     messages it holds, dropping those older than max_peer_age_ticks periods. With no new pose
-    for watchdog_ticks periods it brakes.
+    for watchdog_ticks periods it brakes. A mocap faster than control (mocap_per_tick frames
+    a period, a pose's tick counting frames) gives every frame to the estimator, and the agent
+    steps on the first frame of each period it gets.
 
     It is driven by its messages, as the lockstep agent is: the pose's Zenoh callback steps and
     sends the command, the bundle's decodes the bundle (between two poses, so that a pose costs
@@ -78,7 +80,11 @@ class RealtimeAgent(LockstepAgent):
             # From the pose's stamp to its arrival in this process (Zenoh's callback): the
             # network's and the mocap source's part of wake_after_pose_ms.
             "pose_arrival_ms": [],
+            # The mocap frames the estimator took since the step before, this step's included
+            # (mocap_per_tick when every frame came).
+            "frames_per_step": [],
         }
+        self.frames_taken = 0  # since the last step
         self.bundle_tick = -1  # the newest bundle decoded
         self.heard_peers = self.core.no_peers()  # its peers, with their stamps
         self.heard_oldest = float("inf")  # the stamp of the oldest of heard_peers
@@ -198,14 +204,40 @@ class RealtimeAgent(LockstepAgent):
         elif self.roster is None and self.rx.newest > self.bundle_tick:
             self._take_bundle()
 
+    def _intake(self, payload: bytes, woke: float) -> None:
+        """A mocap frame between two steps: checked, and into the estimator; a pose for the
+        watchdog too."""
+        pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=self.core.dim)
+        if pose is None:
+            self.counters["dropped"] += 1
+            return
+        if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
+            self._count("replayed")
+            return
+        self._estimate(pose)
+        self.frames_taken += 1
+        r = self.round
+        if r.k > 0 and not r.braking:
+            r.last_pose_at = woke
+            r.brake_at = woke + self.settings.watchdog_ticks * self._period_s()
+
     def _step_on_pose(self) -> None:
         """The newest pose: checked, through the fault gate and the estimator, the step and its
         command; the broadcast is made ready for its time."""
         r, s, core = self.round, self.settings, self.core
         period = self._period_s()
         woke = time.monotonic()
-        tick, payload = self.mocap.latest()
-        r.pose_tick = tick
+        frame, payload = self.mocap.latest()
+        per = s.mocap_per_tick
+        if per > 1:  # every frame to the estimator; a step on the first of each period
+            for missed in self.mocap.between(r.pose_tick, frame):
+                self._intake(missed, woke)
+            r.pose_tick = frame
+            if frame // per <= self.last_pose_tick:  # its period has been stepped on
+                self._intake(payload, woke)
+                return
+        r.pose_tick = frame
+        tick = frame // per
         lane = self.lane
         # The lane checks the pose and writes the tx record of its tick (the blocks of t − 1,
         # before the step makes t's) in one call; any other pose is decoded here.
@@ -249,6 +281,7 @@ class RealtimeAgent(LockstepAgent):
         u = core.step(pos, vel, peers)
         self._send_cmd(tick, u)
         sent = time.monotonic()
+        frames, self.frames_taken = self.frames_taken, 0
         if self.sampling:  # after the command: none of it is on its way
             self._sample("mocap_to_cmd_ms", [(sent - pose_stamp) * 1e3])
             self._sample("wake_to_cmd_ms", [(sent - woke) * 1e3])
@@ -257,6 +290,7 @@ class RealtimeAgent(LockstepAgent):
             if r.k > 1:
                 self._sample("period_ms", [(woke - last_step) * 1e3])
             self._sample("peers_per_step", [len(peers.ids)])
+            self._sample("frames_per_step", [frames + 1])
             if len(peers.ids) and self.roster is None:
                 self._sample("peer_age_ms", ((woke - peers.stamps) * 1e3).tolist())
         # A broadcast still waiting (a pose came early) goes now, before the new one.

@@ -163,6 +163,14 @@ def cmd_vel_key(config: Ros2Config, cmd: CmdVel, robot_id: int) -> str:
     return f"{config.domain_id}/{topic}/{cmd.dds_type}/{cmd.type_hash}"
 
 
+def every_cmd_vel_key(config: Ros2Config, cmd: CmdVel) -> str:
+    """A key expression every robot's cmd_vel key (cmd_vel_key) matches, whatever its
+    namespace."""
+    if config.keys == "bridge":
+        return "**/cmd_vel"
+    return f"{config.domain_id}/**/cmd_vel/{cmd.dds_type}/{cmd.type_hash}"
+
+
 def attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:
     return ATTACHMENT.pack(seq, stamp_ns, GID_BYTES, gid)
 

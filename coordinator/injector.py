@@ -1,5 +1,5 @@
 """The coordinator: motion capture for every robot, nothing else: from the sim server's truth,
-or from a Qualisys QTM RT server (coordinator.qtm).
+or from a mocap system (coordinator.sources: Qualisys QTM, libmotioncapture, a replayed log).
 
 Each robot gets its own `mocap/<id>` (position; velocity, which the simulator measures and QTM
 does not; heading, for robots that face a direction), optionally with Gaussian position noise;
@@ -23,6 +23,7 @@ from agent import messages as msg
 from agent.inbox import TickInbox, follow_truth
 from agent.keys import Keys
 from agent.transport import round_qos
+from coordinator.sources import FrameSource
 from sim.faults import Plan, mocap_noise
 from sim.faults.base import tick_rng
 
@@ -39,15 +40,20 @@ class Coordinator:
         signer: msg.Signer | None = None,
         plan=None,
         at_once: bool = False,
-        qtm: tuple[str, int, list[str]] | None = None,
+        source: FrameSource | None = None,
+        frames_per_tick: int = 1,
     ):
         self.signer, self.plan, self.at_once = signer, plan or Plan(), at_once
-        # qtm = (host, port, body names): the poses come from a QTM RT server's frames
-        # (coordinator.qtm), and the truth only tells the run's ticks.
-        self.from_truth = qtm is None
+        # A mocap system (coordinator.sources, connected already): the poses come from its
+        # frames, and a truth, where a sim server runs, only tells the run's ticks.
+        self.source = source
+        self.from_truth = source is None
         self.dropped_poses = 0
         self.keys, self.n, self.dim, self.noise_m = keys, n_robots, dim, noise_m
         self.seed = seed
+        # A pose's tick is its mocap frame; the fault plan goes by control ticks, each
+        # frames_per_tick frames (a QTM at 100 Hz under 20 Hz control: 5).
+        self.per = frames_per_tick
         self.guard = None  # a ROS 2 swarm's guard (coordinator.guard), closed with it
         self.truth = TickInbox()  # run() follows it to the run's end
         self.lock, self.last_tick = threading.Lock(), -1
@@ -71,12 +77,8 @@ class Coordinator:
         ]
         self.stop = threading.Event()
         self.seq = msg.first_seq()
-        self.qtm = None
-        if qtm is not None:  # streaming before it says it is up: no frame of the run is missed
-            from coordinator.qtm import QtmSource
-
-            host, port, names = qtm
-            self.qtm = QtmSource(host, port, names, dim, self._publish_frame)
+        if source is not None:  # streaming before it says it is up: no frame of the run is missed
+            source.attach(self._publish_frame)
         self.token = session.liveliness().declare_token(keys.service_alive("coordinator"))
 
     def run(self, ticks: int, wait_s: float, first_wait_s: float = 60.0) -> None:
@@ -96,7 +98,8 @@ class Coordinator:
             )
 
     def _publish_frame(self, frame: int, stamp_s: float, pos, heading_rad) -> None:
-        """Every robot's pose from one QTM frame (no velocity; an untracked body: no pose)."""
+        """Every robot's pose from one mocap frame (no velocity; an untracked body: no
+        pose)."""
         try:
             self._poses(frame, stamp_s, pos, None, heading_rad)
         except zenoh.ZError:  # the session closed under it (a stop): nothing to send
@@ -107,7 +110,7 @@ class Coordinator:
             if t <= self.last_tick:
                 return
             self.last_tick = t
-            sigmas, dropped = self.plan.mocap_at(t, self.n, self.noise_m)
+            sigmas, dropped = self.plan.mocap_at(t // self.per, self.n, self.noise_m)
             if sigmas.any():
                 pos = mocap_noise.perturb(pos, sigmas, tick_rng(self.seed, t))
             dropped = dropped | ~np.isfinite(pos).all(axis=1)  # untracked: a lost marker
@@ -127,8 +130,8 @@ class Coordinator:
                 self.pubs[i].put(msg.seal(mocap, self.signer))
 
     def close(self) -> None:
-        if self.qtm is not None:
-            self.qtm.close()
+        if self.source is not None:
+            self.source.close()
         if self.guard is not None:
             self.guard.close()
         self.token.undeclare()

@@ -1,12 +1,13 @@
 """The coordinator's Qualisys source: 6-DOF bodies from a QTM RT server, with qtm-rt (Qualisys's
 own SDK), as the robots' poses.
 
-`QtmSource` connects (with a deadline: no server, one line naming host and port), reads the
-6-DOF body names and finds each robot's (`body` with `{id}`; a body QTM does not track, one line
-naming it and the ones it does), and streams every frame to `on_frame(frame number, stamp [s],
-positions (N, D) [m], headings (N,) [rad])`: positions in mm become metres, the heading is the
-rotation about z (QTM's matrix is sent column by column), and an untracked body (NaN) stays NaN
-for the coordinator to treat as a dropout. qtm-rt is asyncio: its loop runs on a thread of its own.
+`QtmSource` (a coordinator.sources.FrameSource) connects (with a deadline: no server, one line
+naming host and port), reads the 6-DOF body names and finds each robot's (`body` with `{id}`; a
+body QTM does not track, one line naming it and the ones it does), and streams every frame:
+positions in mm become metres, the heading is the rotation about z (QTM's matrix is sent column
+by column), and an untracked body (NaN) stays NaN for the coordinator to treat as a dropout.
+The stamp is the frame's arrival here (QTM's own is on QTM's clock). qtm-rt is asyncio: its
+loop runs on a thread of its own.
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ import contextlib
 import threading
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 
 import numpy as np
 
 from agent.errors import ConfigError
+from coordinator.sources import FrameSource, OnFrame, missing_body
 
 # How long it tries to reach the server (a simulated run's starts beside it) [s].
 CONNECT_TIMEOUT_S = 10.0
@@ -44,20 +45,16 @@ def frame_arrays(bodies, index: list[int], dim: int) -> tuple[np.ndarray, np.nda
     return pos, np.arctan2(rot[:, 1], rot[:, 0])  # column-major: R[1, 0], R[0, 0]
 
 
-class QtmSource:
+class QtmSource(FrameSource):
     def __init__(
-        self,
-        host: str,
-        port: int,
-        names: list[str],
-        dim: int,
-        on_frame: Callable[[int, float, np.ndarray, np.ndarray], None],
+        self, host: str, port: int, names: list[str], dim: int, on_frame: OnFrame | None = None
     ):
         import qtm_rt
 
+        super().__init__()
         self.qtm_rt, self.host, self.port, self.names, self.dim = qtm_rt, host, port, names, dim
-        self.on_frame = on_frame
-        self.frames = 0
+        if on_frame is not None:
+            self.attach(on_frame)
         self.loop = asyncio.new_event_loop()
         self.ready = threading.Event()
         self.error: BaseException | None = None
@@ -93,23 +90,20 @@ class QtmSource:
         if self.connection is None:
             raise ConfigError(f"mocap: no QTM RT server answers at {where}")
         tracked = body_names(await self.connection.get_parameters(parameters=["6d"]))
-        missing = [n for n in self.names if n not in tracked]
-        if missing:
-            raise ConfigError(
-                f"mocap: QTM at {where} tracks no body {missing[0]!r}"
-                f" (it tracks {', '.join(map(repr, tracked)) or 'none'})"
-            )
+        error = missing_body(f"QTM at {where}", self.names, tracked)
+        if error:
+            raise ConfigError(error)
         index = [tracked.index(n) for n in self.names]
 
         def on_packet(packet) -> None:
+            arrived = time.monotonic()
             _, bodies = packet.get_6d()
             pos, heading = frame_arrays(bodies, index, self.dim)
-            self.frames += 1
-            self.on_frame(packet.framenumber, time.monotonic(), pos, heading)
+            self.deliver(packet.framenumber, arrived, pos, heading)
 
         await self.connection.stream_frames(components=["6d"], on_packet=on_packet)
 
-    def close(self) -> None:
+    def _close(self) -> None:
         if self.connection is not None and self.loop.is_running():
             done = asyncio.run_coroutine_threadsafe(self._stop(), self.loop)
             with contextlib.suppress(Exception):  # a connection already gone: nothing to stop

@@ -263,6 +263,18 @@ def build_parser() -> argparse.ArgumentParser:
     gu.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
     gu.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
 
+    mo = sub.add_parser(
+        "mocap",
+        help="a lab's motion capture to its agents (qtm, motioncapture or replay; see"
+        " docs/robots.md), with a ROS 2 swarm's guard",
+    )
+    mo.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
+    mo.add_argument("--record", type=Path, help="write every frame to this mocap log (CSV)")
+    mo.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
+    mo.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
+    mo.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
+    mo.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
+
     fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
     fa.add_argument("kind", choices=[k.value for k in FaultKind])
     fa.add_argument("--robots", type=int, nargs="*", default=[], help="default: all robots")
@@ -469,6 +481,15 @@ def run_guard(args: argparse.Namespace) -> int:
     return roles.run_guard(spec, robots, _zenoh_from_flags(args))
 
 
+def run_mocap(args: argparse.Namespace) -> int:
+    """The lab's motion capture on its own, until SIGTERM or Ctrl-C."""
+    from deploy import roles
+    from deploy.swarmfile import load_spec
+
+    spec = load_spec(args.config)
+    return roles.run_mocap(spec, _zenoh_from_flags(args), args.record)
+
+
 def run_fault(args: argparse.Namespace) -> int:
     """Ask a running swarm's sim server to inject a fault at its next tick; print its answer."""
     import json
@@ -535,6 +556,7 @@ COMMANDS = {
     "demo": run_demo,
     "agent": run_agent,
     "guard": run_guard,
+    "mocap": run_mocap,
     "fault": run_fault,
     **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},
 }

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import ipaddress
 import json
 import os
 import signal
@@ -205,6 +206,34 @@ def _write_swarm_file(spec: RunSpec, out: Path, progress: bool) -> None:
             print(f"no {SWARM_FILE}: {exc}", flush=True)
 
 
+def check_simulated_mocap(spec: RunSpec) -> None:
+    """A simulated run serves its own robots' poses: from the truth, or over QTM's protocol
+    from the sim server on this host. Anything else: one line, nothing started."""
+    from sim.choices import SIMULATED_MOCAP
+
+    if spec.mocap_source not in SIMULATED_MOCAP:
+        raise ConfigError(
+            f"mocap: source {spec.mocap_source!r} reads a lab's mocap system, which a simulated"
+            f" run's robots are not in (a simulated run takes {' or '.join(SIMULATED_MOCAP)});"
+            " a lab runs it with `zenswarm mocap --config FILE`"
+        )
+    if (
+        spec.mocap_source == "qtm"
+        and not ipaddress.ip_address(_resolved(spec.mocap_host)).is_loopback
+    ):
+        raise ConfigError(
+            f"mocap: host {spec.mocap_host!r}: a simulated run serves its QTM on this host"
+            " (127.0.0.1); a lab's QTM is read by `zenswarm mocap --config FILE`"
+        )
+
+
+def _resolved(host: str) -> str:
+    try:
+        return socket.gethostbyname(host)
+    except OSError:
+        raise ConfigError(f"mocap: host {host!r} does not resolve") from None
+
+
 def launch(
     spec: RunSpec,
     out: Path,
@@ -219,6 +248,7 @@ def launch(
 
     Signer.from_environment(spec.key_file)  # a bad or missing key file: one line, nothing started
     priority.check_allowed(spec.rt_priority)  # the same for real-time scheduling
+    check_simulated_mocap(spec)
     out.mkdir(parents=True, exist_ok=True)
     if spec.mocap_source == "qtm" and spec.mocap_port == 0:  # the sim server's QTM: a free port
         spec = dataclasses.replace(spec, mocap_port=free_tcp_port())

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.errors import ConfigError
 from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
 from deploy.processes import die_with_parent
@@ -136,30 +137,69 @@ def _run_node(spec: RunSpec, zenoh: ZenohSettings, make_node) -> int:
 def run_coordinator(spec: RunSpec, zenoh: ZenohSettings) -> int:
     """The coordinator; for a ROS 2 swarm with the guard beside it (coordinator.guard), which
     stops a robot whose agent is gone."""
+    from coordinator.sources import open_source
+
+    source = open_source(spec)  # before Zenoh: a mocap system that is not there starts nothing
+    try:
+        return _run_node(spec, zenoh, lambda session, keys: _coordinator(spec, session, source))
+    finally:
+        if source is not None:
+            source.close()
+
+
+def _coordinator(spec: RunSpec, session, source, plan=None):
+    """The coordinator on a session (its poses from `source`, or the truth where None), with
+    a ROS 2 swarm's guard."""
     from coordinator.injector import Coordinator
 
-    sc = spec.scenario
+    sc, keys = spec.scenario, Keys(spec.swarm)
+    node = Coordinator(
+        session,
+        keys,
+        sc.n_robots,
+        sc.dim,
+        spec.mocap_noise_m,
+        spec.seed,
+        _signer(spec),
+        plan or _live_plan(spec, session, keys),
+        at_once=spec.clock == "realtime",
+        source=source,
+        frames_per_tick=spec.mocap_per_tick,
+    )
+    if spec.backend == "ros2":
+        node.guard = _guard(spec, session, keys, range(sc.n_robots))
+    return node
 
-    def make(session, keys):
-        node = Coordinator(
-            session,
-            keys,
-            sc.n_robots,
-            sc.dim,
-            spec.mocap_noise_m,
-            spec.seed,
-            _signer(spec),
-            _live_plan(spec, session, keys),
-            at_once=spec.clock == "realtime",
-            qtm=(spec.mocap_host, spec.mocap_port, spec.body_names())
-            if spec.mocap_source == "qtm"
-            else None,
+
+def run_mocap(spec: RunSpec, zenoh: ZenohSettings, record: Path | None = None) -> int:
+    """`zenswarm mocap`: a lab's motion capture to its agents (and, for a ROS 2 swarm, the
+    guard beside it) until SIGTERM / SIGINT; with `record`, every frame it takes is written
+    to that mocap log as it comes (coordinator.replay). The mocap system is reached first: one
+    that is not there costs one line, and nothing is started."""
+    from coordinator.replay import MocapLog
+    from coordinator.sources import open_source
+    from sim.faults import Plan
+
+    if spec.mocap_source == "sim":
+        raise ConfigError(
+            "mocap: source 'sim' is the simulator's truth; a lab's mocap needs source 'qtm',"
+            " 'motioncapture' or 'replay'"
         )
-        if spec.backend == "ros2":
-            node.guard = _guard(spec, session, keys, range(sc.n_robots))
-        return node
-
-    return _run_node(spec, zenoh, make)
+    stop = stop_event()
+    source = open_source(spec)
+    try:
+        if record is not None:
+            source.record_to(MocapLog(record, spec.body_names()))
+        with open_session(zenoh) as session:
+            node = _coordinator(spec, session, source, plan=Plan())
+            try:
+                while not stop.wait(0.5):  # bounded by the signal that ends the process
+                    pass
+            finally:
+                node.close()
+    finally:
+        source.close()
+    return 0
 
 
 def run_guard(spec: RunSpec, robots: list[int], zenoh: ZenohSettings) -> int:
@@ -317,6 +357,7 @@ def _agent_loop(
         max_peer_age_ticks=spec.max_peer_age_ticks,
         estimator=spec.estimator,
         rate_hz=spec.rate_hz,
+        mocap_per_tick=spec.mocap_per_tick,
     )
     roster = set(range(sc.n_robots)) if spec.radio == "direct" else None
     agent = loop(

@@ -10,8 +10,10 @@ launched from flags can be run again, or changed and shared, as a file.
     [clock]   mode ("lockstep" | "realtime"), ticks, wait_s, rate_hz (realtime; dt = 1/rate),
               rt_priority (SCHED_FIFO for every process of the run, 1..98; 0: off)
     [radio]   mode ("radio" | "direct"), delay_ticks or delay_ms, loss, seed, max_peer_age_ticks
-    [mocap]   noise_m, estimator ("measured" | "kalman"), source ("sim" | "qtm"), host, port,
-              body (a rigid-body name template with {id})
+    [mocap]   noise_m, estimator ("measured" | "kalman"), source ("sim" | "qtm" |
+              "motioncapture" | "replay"), host, port, body (a rigid-body name template with
+              {id}), rate_hz (realtime: the mocap system's frame rate, a whole multiple of
+              clock.rate_hz), system and options (libmotioncapture's), file (a log to replay)
     [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
               the radio, router in direct mode)
     [robot]   model ("point_mass" | "unicycle"), backend ("zenswarm" | "ros2"), and the
@@ -45,6 +47,7 @@ _TOML_TYPES = {
     _NUMBER: "a number",
     (str,): "a string",
     (bool,): "true or false",
+    (dict,): "a table",
 }
 ROBOT_CONSTANTS = (
     "offset_m",
@@ -90,6 +93,10 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "host": (str,),
         "port": (int,),
         "body": (str,),
+        "rate_hz": _NUMBER,
+        "system": (str,),
+        "options": (dict,),
+        "file": (str,),
     },
     "security": {"key_file": (str,)},
     "network": {"mode": (str,)},
@@ -220,6 +227,10 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         mocap_host=mocap.get("host", "127.0.0.1"),
         mocap_port=mocap.get("port", 0),
         mocap_body=mocap.get("body", "tb3_{id}"),
+        mocap_rate_hz=None if "rate_hz" not in mocap else float(mocap["rate_hz"]),
+        mocap_system=mocap.get("system", "vicon"),
+        mocap_options=mocap.get("options"),
+        mocap_file=_relative(mocap.get("file"), base),
     )
 
 
@@ -273,6 +284,10 @@ def dump_spec(spec, note: str = "") -> str:
             "host": spec.mocap_host,
             "port": spec.mocap_port,
             "body": spec.mocap_body,
+            **({"rate_hz": spec.mocap_rate_hz} if spec.mocap_rate_hz is not None else {}),
+            "system": spec.mocap_system,
+            **({"options": spec.mocap_options} if spec.mocap_options else {}),
+            **({"file": spec.mocap_file} if spec.mocap_file else {}),
         },
         "network": {"mode": spec.network},
         **({"security": {"key_file": spec.key_file}} if spec.key_file else {}),

@@ -17,5 +17,8 @@ MODELS = ("point_mass", "unicycle")
 # How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass), or
 # a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2).
 BACKENDS = ("zenswarm", "ros2")
-# Where the coordinator's poses come from: the sim server's truth, or a Qualisys QTM RT server.
-MOCAP_SOURCES = ("sim", "qtm")
+# Where the coordinator's poses come from: the sim server's truth, a Qualisys QTM RT server,
+# libmotioncapture (Vicon, OptiTrack, VRPN, ...) or a recorded mocap log.
+MOCAP_SOURCES = ("sim", "qtm", "motioncapture", "replay")
+# The sources a simulated run (`zenswarm launch`) can serve its own robots through.
+SIMULATED_MOCAP = ("sim", "qtm")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import socket
 import struct
 import threading
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -66,8 +67,13 @@ def parameters_xml(names: Sequence[str]) -> str:
 class QtmServer:
     """Serves the 6D bodies `names` on host:port; `frame` sends every streaming client a frame."""
 
-    def __init__(self, names: Sequence[str], host: str = "127.0.0.1", port: int = 22223):
+    def __init__(
+        self, names: Sequence[str], host: str = "127.0.0.1", port: int = 22223, frames: int = 0
+    ):
         self.names = list(names)
+        # When frame k began to go out (monotonic [s]), for the first `frames` frames: the
+        # start of the mocap-to-command latency.
+        self.sent_at = np.full(frames, np.nan)
         self.lock = threading.Lock()
         self.clients: dict[socket.socket, bool] = {}  # connection -> streaming
         self.last: bytes | None = None  # the newest data packet, for getcurrentframe
@@ -90,6 +96,8 @@ class QtmServer:
             + body_record(pos_m, heading_rad)
         )
         data = packet(PACKET_DATA, body)
+        if 0 <= number < len(self.sent_at):
+            self.sent_at[number] = time.monotonic()
         with self.lock:
             self.last = data
             streaming = [c for c, on in self.clients.items() if on]
@@ -106,6 +114,9 @@ class QtmServer:
             except OSError:
                 return
             conn.settimeout(ACCEPT_POLL_S)
+            # Each frame out at once: with Nagle's algorithm a frame written while the last is
+            # unacknowledged waits for the client's delayed ACK (up to tens of ms).
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self.lock:
                 self.clients[conn] = False
             t = threading.Thread(target=self._serve, args=(conn,), name="qtm-client", daemon=True)

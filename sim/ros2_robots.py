@@ -25,6 +25,8 @@ import zenoh
 from agent import messages as msg
 from agent import ros2
 
+MAX_ARRIVALS = 1_000_000  # cmd_vel arrival times kept (20 robots at 20 Hz: 40 min)
+
 
 class Ros2Robots:
     def __init__(
@@ -42,20 +44,29 @@ class Ros2Robots:
         self.seq = [msg.first_seq()] * n_robots
         self.dropped = {"not_cmd_vel": 0, "no_attachment": 0, "no_stamp": 0}
         self.keys = [ros2.cmd_vel_key(config, self.cmd, r) for r in range(n_robots)]
-        self.subs = [
-            session.declare_subscriber(key, self._callback(robot))
-            for robot, key in enumerate(self.keys)
-        ]
+        self.robot_of = {key: robot for robot, key in enumerate(self.keys)}
+        self.others = 0  # cmd_vel samples of robots outside this swarm: not ours, ignored
+        # For the mocap-to-cmd_vel latency, on this host's monotonic clock [s], bounded: when
+        # each cmd_vel came, and when its sender stamped it (realtime: the sender's wall clock
+        # of the publish, turned monotonic by the offset between the two clocks here).
+        self.arrived: list[float] = []
+        self.stamped: list[float] = []
+        self.wall_minus_monotonic_s = time.time() - time.monotonic()
+        # One subscriber for every robot's cmd_vel (one callback thread, not one a robot),
+        # each sample filed by its key.
+        self.sub = session.declare_subscriber(ros2.every_cmd_vel_key(config, self.cmd), self._on)
 
-    def _callback(self, robot: int):
-        def on_sample(sample: zenoh.Sample) -> None:
-            twist = self.take(robot, bytes(sample.payload.to_bytes()), sample.attachment)
-            if twist is not None:
-                self.file(robot, twist)
+    def _on(self, sample: zenoh.Sample) -> None:
+        arrived = time.monotonic()
+        robot = self.robot_of.get(str(sample.key_expr))
+        if robot is None:
+            self.others += 1
+            return
+        twist = self.take(robot, bytes(sample.payload.to_bytes()), sample.attachment, arrived)
+        if twist is not None:
+            self.file(robot, twist)
 
-        return on_sample
-
-    def take(self, robot: int, payload: bytes, att) -> bytes | None:
+    def take(self, robot: int, payload: bytes, att, arrived: float = 0.0) -> bytes | None:
         """The command record of one cmd_vel sample, or None (dropped and counted)."""
         try:
             v, w, stamp = self.cmd.decode(payload)
@@ -75,6 +86,9 @@ class Ros2Robots:
             tick = round(stamp / self.dt_ns)
         else:
             tick = 0  # realtime takes each robot's newest
+            if stamp is not None and len(self.arrived) < MAX_ARRIVALS:
+                self.arrived.append(arrived)
+                self.stamped.append(stamp * 1e-9 - self.wall_minus_monotonic_s)
         with self.lock:
             self.seq[robot] += 1
             seq = self.seq[robot]
@@ -86,5 +100,4 @@ class Ros2Robots:
         return None
 
     def close(self) -> None:
-        for sub in self.subs:
-            sub.undeclare()
+        self.sub.undeclare()

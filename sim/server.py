@@ -32,6 +32,7 @@ MISSES_LISTED = 100
 # Lockstep: how long the round of a planned restart's rejoin tick waits for the new agent process
 # to announce itself (fork, Zenoh session, subscriptions) before it goes on without it.
 REJOIN_WAIT_S = 30.0
+LATENCY_WARMUP_S = 2.0  # the start of a realtime run, left out of the latency figures
 WORST_LISTED = 5  # the realtime ticks the sim server stepped latest at, listed in runtime.json
 
 
@@ -53,6 +54,33 @@ def wait_for_tokens(
         if missing:
             time.sleep(0.05)
     return missing
+
+
+def answer_latency_ms(step_sent_s: np.ndarray, stamped_s: np.ndarray, arrived_s: np.ndarray):
+    """Mocap-to-cmd_vel latency: from the moment the frame of a control tick left the mocap
+    system to each command's send (its stamp: `mocap_to_cmd_vel_ms`, the command on the wire)
+    and to its arrival at the robot's subscriber (`mocap_to_robot_ms`), all [s] on one clock.
+    Each command is taken as the answer to the newest such frame sent before its stamp; a
+    robot that stepped on a later frame of its period (the first lost) is charged from the
+    first, so the figures err high. The first LATENCY_WARMUP_S (cold routes and caches) are
+    left out."""
+    sent = step_sent_s[np.isfinite(step_sent_s)]
+    if len(sent) < 2 or len(stamped_s) == 0:
+        return {}
+    keep = stamped_s >= sent[0] + LATENCY_WARMUP_S
+    stamped_s, arrived_s = stamped_s[keep], arrived_s[keep]
+    if len(stamped_s) == 0:
+        return {}
+    answered = sent[np.searchsorted(sent, stamped_s, side="right") - 1]  # after the first
+    figures = {"mocap_to_cmd_vel_count": len(stamped_s)}
+    for name, until in (("mocap_to_cmd_vel", stamped_s), ("mocap_to_robot", arrived_s)):
+        ms = (until - answered) * 1e3
+        figures |= {
+            f"{name}_ms_p50": float(np.percentile(ms, 50)),
+            f"{name}_ms_p99": float(np.percentile(ms, 99)),
+            f"{name}_ms_max": float(ms.max()),
+        }
+    return figures
 
 
 class SimServer:
@@ -117,22 +145,24 @@ class SimServer:
         if spec.mocap_source == "qtm":
             from sim.qtm_server import QtmServer
 
-            self.qtm = QtmServer(spec.body_names(), spec.mocap_host, spec.mocap_port)
+            frames = (spec.truth_ticks - 1) * spec.mocap_per_tick + 1
+            self.qtm = QtmServer(spec.body_names(), spec.mocap_host, spec.mocap_port, frames)
 
     def _start(self):
         """The robots' state at the run's initial positions, at rest."""
         return self.dynamics.initial(self.spec.initial_positions()[None], None, self.params)
 
-    def _step(self, state, got: dict[int, bytes], tick: int | None):
-        """One period: each robot's command in `got` (of `tick`, unless None), the robots
-        without one doing what their firmware does then (a point mass brakes, a Turtlebot3
-        keeps its last command). Returns the new state."""
+    def _step(self, state, got: dict[int, bytes], tick: int | None, frames: int = 1):
+        """One period, or 1/frames of one: each robot's command in `got` (of `tick`, unless
+        None), the robots without one doing what their firmware does then (a point mass
+        brakes as it would over a period, a Turtlebot3 keeps its last command). Returns the
+        new state."""
         dt = self.spec.scenario.dt_s
         u = self.dynamics.brake(state, self.params, dt)[0]
         self._apply_commands(got, u, tick=tick)
         if self.twists:  # the commands are the robots' (v, ω)
-            return self.dynamics.drive(state, u[None], self.params, dt)
-        return self.dynamics.step(state, u[None], self.params, dt)
+            return self.dynamics.drive(state, u[None], self.params, dt / frames)
+        return self.dynamics.step(state, u[None], self.params, dt / frames)
 
     def run(self) -> dict:
         spec = self.spec
@@ -197,13 +227,25 @@ class SimServer:
     def _publish_truth(self, t: int, stamp_s: float, state) -> None:
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
         pos, vel = self.dynamics.observe(state)
-        heading = getattr(self.dynamics, "heading", None)
-        heading = None if heading is None else heading(state)[0]
+        heading = self._heading(state)
         truth = msg.Truth(header, pos[0], vel[0], heading)
-        if self.qtm is not None:  # QTM's frame first: the coordinator's poses come from it
-            angles = np.zeros(len(pos[0])) if heading is None else heading
-            self.qtm.frame(t, int(stamp_s * 1e6), pos[0], angles)
+        # QTM's frame first: the coordinator's poses come from it
+        self._qtm_frame(t * self.spec.mocap_per_tick, stamp_s, state)
         self.pub.put(msg.seal(msg.encode(truth), self.signer))
+
+    def _heading(self, state) -> np.ndarray | None:
+        heading = getattr(self.dynamics, "heading", None)
+        return None if heading is None else heading(state)[0]
+
+    def _qtm_frame(self, frame: int, stamp_s: float, state) -> None:
+        """The simulated QTM's frame `frame` of the robots, stamped [µs] on this host's
+        monotonic clock (a real QTM stamps with its own)."""
+        if self.qtm is None:
+            return
+        pos = self.dynamics.observe(state)[0][0]
+        heading = self._heading(state)
+        angles = np.zeros(len(pos)) if heading is None else heading
+        self.qtm.frame(frame, int(stamp_s * 1e6), pos, angles)
 
     def _count_misses(self, t: int, commanded) -> None:
         missing = self.ids - set(commanded)
@@ -238,7 +280,11 @@ class SimServer:
             "live_faults": self.plan.live,
             "last_command_tick": [self.last_cmd_tick[r] for r in sorted(self.last_cmd_tick)],
             "unauthenticated_dropped": self.cmds.dropped + self.latest.dropped,
-            **({"ros2_dropped": dict(self.ros2.dropped)} if self.ros2 is not None else {}),
+            **(
+                {"ros2_dropped": dict(self.ros2.dropped), "ros2_other_robots": self.ros2.others}
+                if self.ros2 is not None
+                else {}
+            ),
             **({"qtm_frames_sent": self.qtm.frames_sent} if self.qtm is not None else {}),
         }
 
@@ -293,24 +339,34 @@ class SimServer:
     def run_realtime(self) -> dict:
         """Every 1/rate_hz s on an absolute schedule: integrate with each robot's newest command
         (one older than 3 periods counts as missing: the robot brakes), publish truth. `ticks`
-        steps, and truth_ticks poses published (the last one after the last step)."""
+        steps, and truth_ticks poses published (the last one after the last step). With a
+        mocap faster than control (mocap_per_tick frames), the robots are integrated frame by
+        frame, each frame with the newest commands, and the simulated QTM serves every frame;
+        the truth (the radio's and the run's record) stays at the control rate."""
         spec = self.spec
         period = 1.0 / spec.rate_hz
+        frames = spec.mocap_per_tick  # a mocap faster than control: its frames between ticks
         state = self._start()
         traj, late = [self.dynamics.observe(state)[0][0].copy()], []
         start = first_round_at = time.monotonic()
-        for t in range(spec.truth_ticks):
-            stall = self.plan.stall_s(t)
+        for f in range((spec.truth_ticks - 1) * frames + 1):
+            t, sub = divmod(f, frames)
+            stall = self.plan.stall_s(t) if sub == 0 else 0.0
             if stall > 0:  # a clock stall: the schedule slips by it
                 start += stall
-            scheduled = start + t * period
+            scheduled = start + f * period / frames
             if self.stop.wait(max(0.0, scheduled - time.monotonic())):
                 break
-            late.append(time.monotonic() - scheduled)
-            self.tick = t
-            if t > 0:  # the step from pose t − 1, which the commands answer, to pose t
+            if sub == 0:
+                late.append(time.monotonic() - scheduled)
+                self.tick = t
+            if f > 0:  # the step to frame f from the one before, with the newest commands
                 fresh = self.latest.fresh(3 * period)
-                state = self._step(state, fresh, tick=None)
+                state = self._step(state, fresh, tick=None, frames=frames)
+            if sub != 0:  # a frame between two ticks: the mocap system's alone
+                self._qtm_frame(f, time.monotonic(), state)
+                continue
+            if t > 0:  # pose t: the commands answered pose t − 1
                 self._count_misses(t - 1, fresh.keys())  # by the pose's tick, as in lockstep
                 self._say_faults_once_linked(fresh.keys())
                 traj.append(self.dynamics.observe(state)[0][0].copy())
@@ -319,6 +375,12 @@ class SimServer:
                 pos = self.dynamics.observe(state)[0][0]
                 steps = t - 1, spec.ticks, pos, self._alive, len(fresh), self.misses
                 self.progress.maybe(*steps)
+        if self.qtm is not None and self.ros2 is not None:
+            step_frames = self.qtm.sent_at[::frames]  # the frames the agents step on
+            ros2 = self.ros2
+            latency = answer_latency_ms(step_frames, np.array(ros2.stamped), np.array(ros2.arrived))
+        else:
+            latency = {}
         late_ms = np.array(late or [0.0]) * 1e3
         wall = max(time.monotonic() - start, 1e-9)  # the steps' periods
         return {
@@ -329,6 +391,8 @@ class SimServer:
             "first_round_at": first_round_at,
             "ticks_per_s": float((len(traj) - 1) / wall),
             "rate_hz": spec.rate_hz,
+            "mocap_rate_hz": spec.rate_hz * frames,
+            **latency,
             "sim_late_ms_p50": float(np.percentile(late_ms, 50)),
             "sim_late_ms_p99": float(np.percentile(late_ms, 99)),
             # The WORST_LISTED ticks it was latest at, [tick, ms], worst first: start-up, a

@@ -19,6 +19,7 @@ from sim.scenario import Scenario, draw_initial_positions, load_initial_position
 SPEC_SCHEMA = 1
 # One agent process per robot: at most this many on one host (each takes ~15 MB of memory).
 MAX_AGENTS = 1000
+MAX_MOCAP_RATE_HZ = 1000.0  # the fastest mocap systems stream at several hundred frames a second
 # A lockstep round's deadline [s]: below the lower bound no command makes it over loopback
 # Zenoh, above the upper one a silent robot stalls the run for minutes a round.
 WAIT_RANGE_S = (0.01, 60.0)
@@ -84,6 +85,17 @@ class RunSpec:
     mocap_host: str = "127.0.0.1"
     mocap_port: int = 0
     mocap_body: str = "tb3_{id}"
+    # The mocap system's frame rate [Hz], realtime only; None: one pose a control period. A
+    # whole multiple of rate_hz (QTM at 100 Hz under 20 Hz control: 5 frames a period): every
+    # frame reaches the agent's estimator, and the agent steps on the first frame of each
+    # period. Frames are numbered mocap_per_tick to a control tick.
+    mocap_rate_hz: float | None = None
+    # "motioncapture": libmotioncapture's system ("vicon", "optitrack", "qualisys", "vrpn",
+    # "mock", ...) and its connect options (strings; `hostname` defaults to mocap_host).
+    mocap_system: str = "vicon"
+    mocap_options: dict | None = None
+    # "replay": the mocap log to play (coordinator.replay).
+    mocap_file: str | None = None
 
     def __post_init__(self) -> None:
         Keys(self.swarm)  # a name that makes valid key expressions, or an error naming it
@@ -213,14 +225,57 @@ class RunSpec:
         port = self.mocap_port
         if not _integer(port) or not 0 <= port <= 65535:
             raise ConfigError(f"mocap: port {port!r} must be an integer in 0..65535")
-        if self.mocap_source == "qtm":
+        if self.mocap_source != "sim":
             if self.estimator != "kalman" and self.scenario.dynamics == "point_mass":
                 raise ConfigError(
-                    "mocap: QTM gives poses without velocity: a point mass needs estimator 'kalman'"
+                    f"mocap: source {self.mocap_source!r} gives poses without velocity: a point"
+                    " mass needs estimator 'kalman'"
                 )
             names = self.body_names()
             if len(set(names)) != len(names):
                 raise ConfigError(f"mocap: body {self.mocap_body!r} names two robots alike")
+        self._check_mocap_rate()
+        if not isinstance(self.mocap_system, str) or not self.mocap_system:
+            raise ConfigError(f"mocap: system {self.mocap_system!r} must name a mocap system")
+        options = self.mocap_options
+        if options is not None and (
+            not isinstance(options, dict)
+            or not all(isinstance(k, str) and isinstance(v, str) for k, v in options.items())
+        ):
+            raise ConfigError(f"mocap: options {options!r} must be a table of strings")
+        if self.mocap_source == "replay" and not self.mocap_file:
+            raise ConfigError("mocap: source 'replay' needs the log to play (mocap.file)")
+
+    def mocap_options_for_connect(self) -> dict[str, str]:
+        """libmotioncapture's connect options: mocap_options, hostname from mocap_host."""
+        return {"hostname": self.mocap_host, **(self.mocap_options or {})}
+
+    def _check_mocap_rate(self) -> None:
+        rate = self.mocap_rate_hz
+        if rate is None:
+            return
+        if not _number(rate) or not 0 < rate <= MAX_MOCAP_RATE_HZ:
+            raise ConfigError(f"mocap: rate_hz {rate!r} must lie in (0, {MAX_MOCAP_RATE_HZ:g}] Hz")
+        if self.clock != "realtime" and rate != self.rate_hz:
+            raise ConfigError(
+                f"mocap: rate_hz {rate:g} is realtime only (lockstep takes one pose a tick)"
+            )
+        ratio = rate / self.rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(
+                f"mocap: rate_hz {rate:g} must be a whole multiple of clock.rate_hz"
+                f" {self.rate_hz:g} (frames a control period: {ratio:.3g})"
+            )
+        if round(ratio) > 1 and self.mocap_source == "sim":
+            raise ConfigError(
+                f"mocap: rate_hz {rate:g} needs a mocap system of its own (source 'qtm',"
+                " 'motioncapture' or 'replay'); the 'sim' source gives one pose a control period"
+            )
+
+    @property
+    def mocap_per_tick(self) -> int:
+        """Mocap frames a control period (1 unless mocap_rate_hz says more)."""
+        return 1 if self.mocap_rate_hz is None else round(self.mocap_rate_hz / self.rate_hz)
 
     def body_names(self) -> list[str]:
         """Each robot's rigid-body name in the mocap system."""

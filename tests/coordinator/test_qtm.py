@@ -36,9 +36,8 @@ def test_a_qtm_frame_reaches_the_agents_as_poses_in_metres_with_their_heading():
         ):
             sub = robots.declare_subscriber(keys.all_robots("mocap"), on_pose)
             names = ["tb3_2", "tb3_0", "tb3_1"]  # robot i's body: the order is QTM's business
-            coord = Coordinator(
-                coordinator_session, keys, 3, 2, qtm=("127.0.0.1", server.port, names)
-            )
+            source = qtm.QtmSource("127.0.0.1", server.port, names, 2)
+            coord = Coordinator(coordinator_session, keys, 3, 2, source=source)
             try:
                 pos = np.array([[1.25, -2.0], [0.5, 0.75], [np.nan, np.nan]])  # tb3_2 lost
                 heading = np.array([0.3, -2.0, np.nan])

@@ -233,6 +233,30 @@ def test_launch_refuses_a_priority_the_kernel_has_not(capsys):
     )
 
 
+@pytest.mark.parametrize(
+    ("mocap", "message"),
+    [
+        (
+            "source = 'motioncapture'\nsystem = 'mock'",
+            "mocap: source 'motioncapture' reads a lab's mocap system",
+        ),
+        ("source = 'replay'\nfile = 'poses.csv'", "mocap: source 'replay' reads a lab's"),
+        ("source = 'qtm'\nhost = '10.11.12.13'", "mocap: host '10.11.12.13': a simulated run"),
+    ],
+)
+def test_launch_refuses_a_mocap_system_its_robots_are_not_in(tmp_path, capsys, mocap, message):
+    config = tmp_path / "lab.toml"
+    config.write_text(
+        "schema = 1\n[swarm]\nrobots = 4\ngroups = 2\n[robot]\nmodel = 'unicycle'\n"
+        f"backend = 'ros2'\n[mocap]\n{mocap}\n"
+    )
+    out = tmp_path / "run"
+    assert main(["launch", "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"zenswarm launch: error: {message}") and "\n" not in err
+    assert not out.exists()  # nothing started, nothing written
+
+
 def test_launch_refuses_hubs_in_direct_mode(capsys):
     argv = ["launch", "--robots", "4", "--groups", "2", "--radio", "direct", "--network", "hubs"]
     assert main(argv) == 2

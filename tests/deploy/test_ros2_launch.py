@@ -105,6 +105,31 @@ def test_turtlebot3s_segregate_on_poses_read_over_qualisys_protocol(tmp_path):
     assert res["result"]["summary"]["success_rate"] == 1.0
 
 
+def test_turtlebot3s_segregate_in_realtime_on_qualisys_at_100_hz_under_20_hz_control(tmp_path):
+    """As in a lab: QTM streams 100 frames a second, the agents step at 20 Hz on the first
+    frame of each period and take the other four into their estimators."""
+    from dataclasses import replace
+
+    sc = replace(Scenario(10, 2, dynamics="unicycle"), dt_s=1 / 20)
+    spec = RunSpec(
+        sc,
+        900,
+        str(policy_mod.shipped_path(2)),
+        seed=3,
+        backend="ros2",
+        clock="realtime",
+        mocap_source="qtm",
+        mocap_rate_hz=100.0,
+    )
+    res = launch(spec, tmp_path / "run", progress=False)
+    runtime = res["runtime"]
+    assert runtime["qtm_frames_sent"] == 5 * (spec.truth_ticks - 1) + 1
+    assert runtime["frames_per_step_p50"] == 5  # every frame reached the estimators
+    assert runtime["period_ms_p50"] == pytest.approx(50.0, abs=2.0)  # the steps kept 20 Hz
+    assert runtime["missed_commands"] <= 3 * spec.scenario.n_robots  # the start-up's at most
+    assert res["result"]["summary"]["success_rate"] == 1.0
+
+
 def test_a_plain_zenoh_subscriber_decodes_every_cmd_vel_of_a_run_with_rosbags(tmp_path):
     """An observer on the run's router, knowing nothing of zenswarm: every robot's command of
     every tick is there, on rmw_zenoh's key, with its attachment, and decodes as Jazzy's

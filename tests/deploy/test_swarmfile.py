@@ -130,6 +130,25 @@ robots = [3, 7]
             "robot.offset_m: -1.0",
         ),
         (
+            "schema = 1\n[swarm]\nrobots = 5\n[mocap]\nrate_hz = 100\nsource = 'qtm'\n"
+            "estimator = 'kalman'",
+            "rate_hz 100 is realtime only",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[mocap]\n"
+            "rate_hz = 90\nsource = 'qtm'\nestimator = 'kalman'",
+            "rate_hz 90 must be a whole multiple of clock.rate_hz 20 (frames a control"
+            " period: 4.5)",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[mocap]\nrate_hz = 100",
+            "needs a mocap system of its own",
+        ),
+        (
+            "schema = 1\n[swarm]\nrobots = 5\n[clock]\nmode = 'realtime'\n[mocap]\nrate_hz = -5",
+            "mocap: rate_hz -5.0 must lie in (0, 1000] Hz",
+        ),
+        (
             "schema = 1\n[swarm]\nrobots = 5\n[[faults]]\nkind = 'melt'\nat_tick = 1\nrobots = [1]",
             "faults[0]: kind",
         ),
@@ -147,9 +166,10 @@ def test_a_turtlebot3_swarm_file_reads_back_as_it_was_written(tmp_path):
     text = (
         "schema = 1\n[swarm]\nrobots = 6\ngroups = 2\n[robot]\nmodel = 'unicycle'\n"
         "backend = 'ros2'\noffset_m = 0.12\n[ros2]\ndistro = 'humble'\nnamespace = 'robot{id}'\n"
-        "domain_id = 3\n"
+        "domain_id = 3\n[clock]\nmode = 'realtime'\n[mocap]\nsource = 'qtm'\nrate_hz = 100\n"
     )
     spec = load_spec(write(tmp_path, text))
+    assert spec.mocap_per_tick == 5
     assert spec.scenario.dynamics == "unicycle" and dict(spec.scenario.robot) == {"offset_m": 0.12}
     assert spec.ros2_config.namespace_of(4) == "/robot4" and spec.ros2_config.domain_id == 3
     again = load_spec(write(tmp_path, dump_spec(spec)))
