@@ -204,15 +204,22 @@ class RealtimeAgent(LockstepAgent):
         elif self.roster is None and self.rx.newest > self.bundle_tick:
             self._take_bundle()
 
-    def _intake(self, payload: bytes, woke: float) -> None:
-        """A mocap frame between two steps: checked, and into the estimator; a pose for the
-        watchdog too."""
+    def _checked_pose(self, payload: bytes) -> msg.Mocap | None:
+        """The pose a payload holds, or None: malformed (dropped) or replayed (counted)."""
         pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=self.core.dim)
         if pose is None:
             self.counters["dropped"] += 1
-            return
+            return None
         if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
             self._count("replayed")
+            return None
+        return pose
+
+    def _intake(self, payload: bytes, woke: float) -> None:
+        """A mocap frame between two steps: checked, and into the estimator; a pose for the
+        watchdog too."""
+        pose = self._checked_pose(payload)
+        if pose is None:
             return
         self._estimate(pose)
         self.frames_taken += 1
@@ -245,12 +252,8 @@ class RealtimeAgent(LockstepAgent):
             self.seq += 1  # the tx record's
             pose, pose_stamp = None, msg.record_stamp(payload)
         else:
-            pose, _ = msg.decode(payload, "mocap", sender=msg.COORDINATOR, dim=core.dim)
+            pose = self._checked_pose(payload)
             if pose is None:
-                self.counters["dropped"] += 1
-                return
-            if not self.guard.accept(msg.COORDINATOR, pose.header.seq):
-                self._count("replayed")
                 return
             pose_stamp = pose.header.stamp_s
         if tick < r.start_tick:  # a restarted agent: not yet back

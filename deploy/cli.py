@@ -248,20 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
     ag.add_argument("--id", type=int, required=True, help="this robot's id, 0..N-1")
     ag.add_argument("--group", type=int, help="its group (default: from the swarm file)")
-    ag.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
-    ag.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
-    ag.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
-    ag.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
+    _add_network_flags(ag)
 
     gu = sub.add_parser(
         "guard", help="stop the robots whose agent is gone (a ROS 2 swarm; see docs/robots.md)"
     )
     gu.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
     gu.add_argument("--robots", type=int, nargs="*", help="the robots it guards (default: all)")
-    gu.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
-    gu.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
-    gu.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
-    gu.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
+    _add_network_flags(gu)
 
     mo = sub.add_parser(
         "mocap",
@@ -270,10 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mo.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
     mo.add_argument("--record", type=Path, help="write every frame to this mocap log (CSV)")
-    mo.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
-    mo.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
-    mo.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
-    mo.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
+    _add_network_flags(mo)
 
     fa = sub.add_parser("fault", help="inject a fault into a running swarm (asks its sim server)")
     fa.add_argument("kind", choices=[k.value for k in FaultKind])
@@ -448,6 +439,14 @@ def run_agent(args: argparse.Namespace) -> int:
     if not 0 <= group < spec.scenario.n_groups:
         raise ConfigError(f"group: {group} is not in 0..{spec.scenario.n_groups - 1}")
     return roles.run_one_agent(spec, args.id, group, _zenoh_from_flags(args))
+
+
+def _add_network_flags(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh flags of a process run on its own (`agent`, `guard`, `mocap`)."""
+    parser.add_argument("--zenoh-config", type=Path, help="a Zenoh config file (JSON5)")
+    parser.add_argument("--connect", action="append", default=[], help="endpoint, e.g. tcp/IP:7447")
+    parser.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
+    parser.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: client)")
 
 
 def _zenoh_from_flags(args: argparse.Namespace):

@@ -95,3 +95,18 @@ def test_the_stand_in_answers_as_qtm_does_for_what_it_does_not_serve():
         assert b"QTM Version" in asyncio.run(ask())
     finally:
         server.close()
+
+
+def test_the_latency_charges_each_command_to_the_newest_frame_before_it():
+    from sim.server import LATENCY_WARMUP_S, answer_latency_ms
+
+    sent = 100.0 + 0.05 * np.arange(100)  # a control tick's frame every 50 ms
+    stamped = np.concatenate([[100.001], sent[50:] + 0.004, [sent[80] + 0.049]])
+    arrived = stamped + 0.002
+    got = answer_latency_ms(sent, stamped, arrived)
+    assert got["mocap_to_cmd_vel_count"] == 51  # the first, inside the warm-up, left out
+    assert sent[50] - sent[0] >= LATENCY_WARMUP_S
+    assert got["mocap_to_cmd_vel_ms_p50"] == pytest.approx(4.0)
+    assert got["mocap_to_cmd_vel_ms_max"] == pytest.approx(49.0)  # late: still the frame before
+    assert got["mocap_to_robot_ms_p50"] == pytest.approx(6.0)
+    assert answer_latency_ms(sent, np.zeros(0), np.zeros(0)) == {}

@@ -36,16 +36,22 @@ class Frames:
             self.enough.set()
 
 
-def test_libmotioncapture_frames_reach_the_coordinator_in_metres_with_their_heading():
-    source = mc.MotionCaptureSource(
-        "mock", {"rigid_bodies": MOCK_BODIES, "frequency": "100"}, ["tb3_1", "tb3_0"], 2
-    )
+def twenty_frames(source) -> Frames:
+    """The first twenty frames a source hands on once attached; the source closed after."""
     frames = Frames(20)
     try:
         source.attach(frames)
         assert frames.enough.wait(5.0)
     finally:
         source.close()
+    return frames
+
+
+def test_libmotioncapture_frames_reach_the_coordinator_in_metres_with_their_heading():
+    source = mc.MotionCaptureSource(
+        "mock", {"rigid_bodies": MOCK_BODIES, "frequency": "100"}, ["tb3_1", "tb3_0"], 2
+    )
+    frames = twenty_frames(source)
     assert source.proc.poll() is not None  # the child is gone with the source
     numbers = [f[0] for f in frames.got]
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # counted, in order
@@ -90,13 +96,7 @@ def _log(tmp_path, frames: int = 20, period_s: float = 0.01):
 
 def test_a_recorded_log_plays_back_at_its_own_times(tmp_path):
     path = _log(tmp_path)
-    source = ReplaySource(path, ["tb3_1", "tb3_0"], 2)
-    frames = Frames(20)
-    try:
-        source.attach(frames)
-        assert frames.enough.wait(5.0)
-    finally:
-        source.close()
+    frames = twenty_frames(ReplaySource(path, ["tb3_1", "tb3_0"], 2))
     assert [f[0] for f in frames.got] == list(range(1000, 1020))  # the mocap's own numbers
     stamps = np.array([f[1] for f in frames.got])
     assert stamps[-1] - stamps[0] == pytest.approx(0.19, abs=0.05)  # at its own pace
