@@ -82,6 +82,9 @@ class TrainConfig:
     galilean: float = 0.0
     # The loss against clipped labels (sim.train.censored_mse) instead of plain MSE.
     censored_loss: bool = False
+    # The policy's velocity term fixed to the expert's −v_i, its network blind to absolute
+    # velocities (sim.train.fix_expert_damping).
+    expert_damping: bool = False
     validation: tuple[ValConfig, ...] = field(
         default_factory=lambda: (ValConfig(20, 5), ValConfig(100, 5))
     )
@@ -531,8 +534,16 @@ RECIPES["settings3d-input-group-relay"] = replace(
 # The curriculum the shipped policy of each dimension was trained with (docs/training.md): each
 # stage starts from the policy of the one before.
 CURRICULA = {
-    2: ("settings-ratio-input-group-relay", "settings-edges-finetune"),
-    3: ("settings3d-ratio-input-group-relay", "settings3d-r8-finetune"),
+    2: (
+        "settings-ratio-input-group-relay",
+        "settings-edges-finetune",
+        "settings-expert-damping-big-finetune",
+    ),
+    3: (
+        "settings3d-ratio-input-group-relay",
+        "settings3d-r8-finetune",
+        "settings3d-expert-damping-big-r8-finetune",
+    ),
 }
 # A damping stage (init_from the shipped policy of its dimension): −0.8·v_i added to the linear
 # path and held there (sim.train.add_damping), trained on the second stage's settings with the
@@ -581,4 +592,94 @@ RECIPES["settings-damping"] = replace(
 )
 RECIPES["settings3d-damping"] = replace(
     RECIPES["settings3d-r8-finetune"], damping_prior=0.5, episodes=0
+)
+# The expert's damping, fixed (init_from the shipped policy of its dimension): the network blind
+# to absolute velocities, the policy's velocity answer the expert's −v_i (sim.train
+# .fix_expert_damping), trained with the censored loss on the second stage's settings.
+RECIPES["settings-expert-damping-finetune"] = replace(
+    RECIPES["settings-damped-finetune"], damping_prior=0.0, expert_damping=True, censored_loss=True
+)
+RECIPES["settings3d-expert-damping-finetune"] = replace(
+    RECIPES["settings3d-r8-finetune"], expert_damping=True, censored_loss=True
+)
+# The same with plain MSE: what the censored loss does beside the fixed damping.
+RECIPES["settings-expert-damping-mse-finetune"] = replace(
+    RECIPES["settings-expert-damping-finetune"], censored_loss=False
+)
+# The fixed damping with the big swarms in every other round and in validation: (200, 8), the
+# paper's generalization test, (150, 6) and (100, 5), beside the edges, the paper's training
+# setting and small swarms; two passes over the mixture.
+_BIG = tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((200, 8), (150, 6), (100, 5)))
+_SMALL = tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((10, 2), (45, 9)))
+RECIPES["settings-expert-damping-big-finetune"] = replace(
+    RECIPES["settings-expert-damping-finetune"],
+    settings=(
+        _BIG[0],
+        EDGE_SETTINGS[0],
+        _BIG[1],
+        Setting(21, 3, 3.0, 5.0, 6.0, goal=False),
+        _BIG[2],
+        EDGE_SETTINGS[2],
+        _BIG[0],
+        EDGE_SETTINGS[3],
+        _BIG[1],
+        _SMALL[0],
+        _BIG[2],
+        EDGE_SETTINGS[4],
+        _BIG[0],
+        _SMALL[1],
+    ),
+    episodes=560,
+    validation=VALIDATION_SETTINGS
+    + AGGREGATION_VALIDATION
+    + (ValConfig(200, 8, trials=3, steps=3000),),
+)
+# The 3D counterpart: the second 3D stage's mixture with the paper's 3D generalization size
+# (60, 6) and (100, 5) in every third round, validated on (60, 6) too.
+_BIG_3D = tuple(Setting(n, w, goal=False, **TEST_DISTANCES) for n, w in ((60, 6), (100, 5)))
+RECIPES["settings3d-expert-damping-big-finetune"] = replace(
+    RECIPES["settings3d-expert-damping-finetune"],
+    settings=(
+        _BIG_3D[0],
+        R8_3D[0],
+        KEEP_3D[0],
+        _BIG_3D[1],
+        R8_3D[1],
+        KEEP_3D[1],
+        _BIG_3D[0],
+        R8_3D[2],
+        KEEP_3D[2],
+        _BIG_3D[1],
+        R8_3D[3],
+        KEEP_3D[3],
+    ),
+    episodes=480,
+    validation=RECIPES["settings3d-r8-finetune"].validation
+    + (ValConfig(60, 6, trials=5, steps=1500),),
+)
+# The same with 50 robots at R = 8 m (the test distances) in every third round, where the one
+# before loses half its trials, and validated there.
+_R8_50 = Setting(50, 5, 5.0, 10.0, 8.0, goal=False)
+RECIPES["settings3d-expert-damping-big-r8-finetune"] = replace(
+    RECIPES["settings3d-expert-damping-big-finetune"],
+    settings=(
+        _BIG_3D[0],
+        _R8_50,
+        KEEP_3D[0],
+        R8_3D[1],
+        _BIG_3D[1],
+        _R8_50,
+        KEEP_3D[1],
+        R8_3D[2],
+        _BIG_3D[0],
+        _R8_50,
+        KEEP_3D[2],
+        R8_3D[3],
+        _BIG_3D[1],
+        _R8_50,
+        KEEP_3D[3],
+    ),
+    episodes=600,
+    validation=RECIPES["settings3d-expert-damping-big-finetune"].validation
+    + (ValConfig(50, 5, trials=10, steps=1500, radius_m=8.0),),
 )

@@ -323,6 +323,37 @@ def add_damping(model, dim: int, kappa: float) -> None:
         weight.register_hook(lambda grad: grad * mask)
 
 
+def velocity_columns(dim: int, exchanges: int) -> torch.Tensor:
+    """The inputs that carry absolute velocities: the f6 block (v_i, and the neighbours' v_j
+    summed over each hop) of every block z^(0..K)."""
+    own, f = own_velocity(dim), feature_count(dim)
+    return torch.tensor(
+        [k * f + c for k in range(exchanges + 1) for c in range(own.start, own.stop)]
+    )
+
+
+def fix_expert_damping(model, dim: int, exchanges: int) -> None:
+    """Give the policy the expert's own answer to velocity and no other: the hidden layer
+    blind to every absolute velocity (velocity_columns, weights zero and frozen) and the
+    linear path's answer exactly −v_i. What the network learns then depends on relative
+    states alone, as the expert's forces do, so it cannot learn to answer a swarm that moves
+    as a whole with anything but the expert's braking (docs/training.md, "A swarm that does
+    not stop"). Idempotent: called again once the input scale is set."""
+    cols = velocity_columns(dim, exchanges)
+    own = torch.arange(own_velocity(dim).start, own_velocity(dim).stop)
+    with torch.no_grad():
+        model.hidden.weight[:, cols] = 0.0
+        model.linear.weight[:, cols] = 0.0
+        model.linear.weight[torch.arange(dim), own] = -model.in_scale[own]
+    if not getattr(model, "_blind_to_velocity", False):
+        for weight in (model.hidden.weight, model.linear.weight):
+            if weight.requires_grad:  # "mlp": the linear path is frozen already
+                mask = torch.ones_like(weight)
+                mask[:, cols] = 0.0
+                weight.register_hook(lambda grad, mask=mask: grad * mask)
+        model._blind_to_velocity = True
+
+
 def _comparable(config: dict) -> dict:
     """A run may be resumed with more episodes; any other change is another run."""
     return {k: v for k, v in config.items() if k != "episodes"}
@@ -345,6 +376,8 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         raise ConfigError("train: a stage of 0 episodes edits a policy: give it init_from")
     if cfg.init_from is not None:
         _start_from(model, cfg)
+    if cfg.expert_damping:
+        fix_expert_damping(model, cfg.dim, cfg.exchanges)
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
     history: list[dict] = []
     ckpt = out_dir / "checkpoint.pt"
@@ -391,6 +424,8 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
                     hi for _, hi in trained_range(cfg).values()
                 ]
             model.in_scale.copy_(torch.from_numpy(scale))
+            if cfg.expert_damping:
+                fix_expert_damping(model, cfg.dim, cfg.exchanges)
         round_index += 1
         buffer = [*buffer, (z, u)][-rounds_in_buffer:]
         zb = torch.from_numpy(np.concatenate([b[0] for b in buffer])).double()

@@ -199,3 +199,26 @@ def test_a_damping_stage_brakes_a_swarm_moving_as_a_whole_by_the_prior_it_adds(t
     assert not np.array_equal(trained.w_lin, damped.w_lin)  # the rest of the path did learn
     with pytest.raises(ConfigError, match="0 episodes edits a policy"):
         trainer.train(replace(edit, init_from=None), tmp_path / "none", progress=False)
+
+
+@pytest.mark.slow
+def test_a_policy_with_the_expert_s_damping_answers_velocity_as_the_expert_and_nothing_else(
+    tmp_path,
+):
+    """The network blind to absolute velocities (every hop's f6 block), the velocity answer
+    −v_i exactly: a common velocity added to a robot and all its neighbours changes the command
+    by −v, before training and after it."""
+    cfg = replace(tiny_config(), architecture="mlp+linear", expert_damping=True)
+    pol = policy_mod.load(trainer.train(cfg, tmp_path / "run", progress=False), dim=2)
+    rng = np.random.default_rng(3)
+    z = rng.normal(scale=0.3, size=(50, pol.w1.shape[1]))
+    drift = np.array([0.3, -0.2])
+    moved = z.copy()
+    for col in trainer.velocity_columns(2, cfg.exchanges).reshape(-1, 2):
+        moved[:, col.numpy()] += drift  # each hop's block of summed velocities moves too
+    answer = pol.act(moved) - pol.act(z)
+    unclipped = (np.abs(pol.act(moved)) < 1 - 1e-9).all(1) & (np.abs(pol.act(z)) < 1 - 1e-9).all(1)
+    assert unclipped.sum() >= 10
+    np.testing.assert_allclose(
+        answer[unclipped], np.broadcast_to(-drift, answer[unclipped].shape), atol=1e-9
+    )
