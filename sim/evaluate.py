@@ -392,7 +392,7 @@ def render(doc: dict) -> str:
     ]
     for group, title in (
         ("segregation", "## Segregation"),
-        ("generalization", "## Generalization (seeded, never trained on)"),
+        ("generalization", "## Generalization (seeded: sizes beyond the paper's training)"),
         ("paper setting", "## The paper's training and PyBullet setting (d = 3/5 m, R = 6 m)"),
     ):
         lines += _success_table(group, title, names, ctrls, by)

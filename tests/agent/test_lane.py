@@ -148,7 +148,8 @@ def test_the_lane_sends_what_the_general_path_sends_and_leaves_it_the_odd_messag
     # 23's with a byte too many (the good one that follows it it took).
     assert taken == {"pose": ticks - 1, "bundle": ticks - 5}
     cmds = [p for kind, p in lane_session.sent if kind == "cmd"]
-    assert len(cmds) == ticks - 1 and len({p[40:] for p in cmds}) > ticks // 2  # not all alike
+    # not all alike (a command at the clip bound ±a_max repeats, the others differ)
+    assert len(cmds) == ticks - 1 and len({p[40:] for p in cmds}) > ticks // 4
 
 
 def _lane(dim: int = 2):
