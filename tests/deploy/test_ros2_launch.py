@@ -126,8 +126,8 @@ def test_turtlebot3s_segregate_in_realtime_on_qualisys_at_100_hz_under_20_hz_con
     assert runtime["qtm_frames_sent"] == 5 * (spec.truth_ticks - 1) + 1
     assert runtime["frames_per_step_p50"] == 5  # every frame reached the estimators
     assert runtime["period_ms_p50"] == pytest.approx(50.0, abs=2.0)  # the steps kept 20 Hz
-    # Missed: the first ticks' (before the QTM link and each robot's first command are up: 19
-    # here, 33 on a fresh clone with cold caches), and what a stall of the host costs; at most 1%.
+    # Missed: the first ticks' (before the QTM link and each robot's first command are up; a few
+    # tens with cold caches), and what a stall of the host costs: at most 1% of the commands.
     assert runtime["missed_commands"] <= 0.01 * spec.ticks * spec.scenario.n_robots
     assert res["result"]["summary"]["success_rate"] == 1.0
 
