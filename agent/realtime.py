@@ -223,10 +223,14 @@ class RealtimeAgent(LockstepAgent):
             return
         self._estimate(pose)
         self.frames_taken += 1
+        if self.round.k > 0 and not self.round.braking:
+            self._pose_came(woke)
+
+    def _pose_came(self, woke: float) -> None:
+        """A pose came at `woke`: the watchdog's clock starts again from it."""
         r = self.round
-        if r.k > 0 and not r.braking:
-            r.last_pose_at = woke
-            r.brake_at = woke + self.settings.watchdog_ticks * self._period_s()
+        r.last_pose_at = woke
+        r.brake_at = woke + self.settings.watchdog_ticks * self._period_s()
 
     def _step_on_pose(self) -> None:
         """The newest pose: checked, through the fault gate and the estimator, the step and its
@@ -235,15 +239,14 @@ class RealtimeAgent(LockstepAgent):
         period = self._period_s()
         woke = time.monotonic()
         frame, payload = self.mocap.latest()
+        looked, r.pose_tick = r.pose_tick, frame
         per = s.mocap_per_tick
         if per > 1:  # every frame to the estimator; a step on the first of each period
-            for missed in self.mocap.between(r.pose_tick, frame):
+            for missed in self.mocap.between(looked, frame):
                 self._intake(missed, woke)
-            r.pose_tick = frame
             if frame // per <= self.last_pose_tick:  # its period has been stepped on
                 self._intake(payload, woke)
                 return
-        r.pose_tick = frame
         tick = frame // per
         lane = self.lane
         # The lane checks the pose and writes the tx record of its tick (the blocks of t − 1,
@@ -264,15 +267,14 @@ class RealtimeAgent(LockstepAgent):
             self.wake.set()
             return
         if gate == "silent":
-            r.last_pose_at = woke  # its watchdog is quiet too
-            r.brake_at = woke + s.watchdog_ticks * period
+            self._pose_came(woke)  # its watchdog is quiet too
             return
         r.k += 1
         if r.k == 1:
             r.sample_from = woke + s.warmup_s
         self.sampling = woke >= r.sample_from
-        r.braking, r.last_pose_at = False, woke
-        r.brake_at = woke + s.watchdog_ticks * period
+        r.braking = False
+        self._pose_came(woke)
         last_step, r.last_step = r.last_step, woke
         if pose is None:  # the lane's: its pose, and the tx record to send
             pos, vel, tx = lane.pos.copy(), lane.vel.copy(), bytes(lane.tx)

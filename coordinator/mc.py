@@ -16,6 +16,7 @@ fails with one line.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import os
@@ -35,6 +36,7 @@ CONNECT_TIMEOUT_S = 10.0
 HEAD = struct.Struct("<qd")
 FIELDS = 7  # x, y, z, qw, qx, qy, qz
 ERROR_PREFIX = "mocap: "
+ERROR_LINES = 20  # of the child's stderr, kept
 
 
 def available() -> bool:
@@ -64,8 +66,15 @@ class MotionCaptureSource(FrameSource):
             preexec_fn=lambda: _die_with(parent),
         )
         self.first = threading.Event()
-        self.thread = threading.Thread(target=self._read, name="motioncapture", daemon=True)
-        self.thread.start()
+        # The child's last lines on stderr, read as they come: a pipe nobody reads fills and
+        # blocks the child (libmotioncapture's backends warn there).
+        self.errors: collections.deque[str] = collections.deque(maxlen=ERROR_LINES)
+        self.threads = [
+            threading.Thread(target=self._read, name="motioncapture", daemon=True),
+            threading.Thread(target=self._read_errors, name="motioncapture-err", daemon=True),
+        ]
+        for thread in self.threads:
+            thread.start()
         if not self.first.wait(CONNECT_TIMEOUT_S):
             error = self._child_error()
             self._close()
@@ -74,12 +83,12 @@ class MotionCaptureSource(FrameSource):
                 or f"mocap: no {self.where} answered within {CONNECT_TIMEOUT_S:g} s"
                 " (libmotioncapture gave no frame)"
             )
-        if self.proc.poll() is not None and not self.frames_read:
+        if self.frames + self.unattached == 0:  # its output ended before a frame: it is ending
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=5.0)
             error = self._child_error()
             self._close()
             raise ConfigError(error or f"mocap: libmotioncapture's {self.system} ended at once")
-
-    frames_read = 0
 
     def _read(self) -> None:
         out = self.proc.stdout
@@ -90,18 +99,21 @@ class MotionCaptureSource(FrameSource):
                 return
             frame, stamp = HEAD.unpack_from(data)
             body = np.frombuffer(data, dtype="<f8", offset=HEAD.size).reshape(-1, FIELDS)
-            self.frames_read += 1
-            self.first.set()
             pos = body[:, : self.dim].copy()
             heading = heading_of_quaternion(body[:, 3], body[:, 4], body[:, 5], body[:, 6])
             self.deliver(frame, stamp, pos, heading)
+            self.first.set()
+
+    def _read_errors(self) -> None:
+        for line in self.proc.stderr:  # ends when the child does
+            self.errors.append(line.decode(errors="replace").strip())
 
     def _child_error(self) -> str | None:
         """The child's one-line error, once it has ended with one."""
         if self.proc.poll() is None:
             return None
-        text = self.proc.stderr.read().decode(errors="replace").strip().splitlines()
-        lines = [line for line in text if line.startswith(ERROR_PREFIX)]
+        self.threads[1].join(timeout=2.0)  # the lines it wrote before it ended
+        lines = [line for line in self.errors if line.startswith(ERROR_PREFIX)]
         return lines[-1] if lines else None
 
     def _close(self) -> None:
@@ -109,7 +121,8 @@ class MotionCaptureSource(FrameSource):
             self.proc.kill()  # by its PID: it may be blocked in a connect
         with contextlib.suppress(subprocess.TimeoutExpired):  # SIGKILL is not refused
             self.proc.wait(timeout=5.0)
-        self.thread.join(timeout=2.0)
+        for thread in self.threads:
+            thread.join(timeout=2.0)
         for pipe in (self.proc.stdout, self.proc.stderr):
             pipe.close()
 

@@ -178,12 +178,13 @@ def run_mocap(spec: RunSpec, zenoh: ZenohSettings, record: Path | None = None) -
     that is not there costs one line, and nothing is started."""
     from coordinator.replay import MocapLog
     from coordinator.sources import open_source
+    from sim.choices import LAB_MOCAP
     from sim.faults import Plan
 
-    if spec.mocap_source == "sim":
+    if spec.mocap_source not in LAB_MOCAP:
         raise ConfigError(
-            "mocap: source 'sim' is the simulator's truth; a lab's mocap needs source 'qtm',"
-            " 'motioncapture' or 'replay'"
+            f"mocap: source {spec.mocap_source!r} is the simulator's truth; a lab's mocap needs"
+            f" source {', '.join(map(repr, LAB_MOCAP))}"
         )
     stop = stop_event()
     source = open_source(spec)

@@ -20,5 +20,7 @@ BACKENDS = ("zenswarm", "ros2")
 # Where the coordinator's poses come from: the sim server's truth, a Qualisys QTM RT server,
 # libmotioncapture (Vicon, OptiTrack, VRPN, ...) or a recorded mocap log.
 MOCAP_SOURCES = ("sim", "qtm", "motioncapture", "replay")
-# The sources a simulated run (`zenswarm launch`) can serve its own robots through.
+# The sources a simulated run (`zenswarm launch`) can serve its own robots through, and those
+# that are a mocap system of their own (a lab's, `zenswarm mocap`).
 SIMULATED_MOCAP = ("sim", "qtm")
+LAB_MOCAP = tuple(s for s in MOCAP_SOURCES if s != "sim")

@@ -66,8 +66,9 @@ class Ros2Robots:
         if twist is not None:
             self.file(robot, twist)
 
-    def take(self, robot: int, payload: bytes, att, arrived: float = 0.0) -> bytes | None:
-        """The command record of one cmd_vel sample, or None (dropped and counted)."""
+    def take(self, robot: int, payload: bytes, att, arrived: float | None = None) -> bytes | None:
+        """The command record of one cmd_vel sample, or None (dropped and counted); with the
+        time it `arrived` (realtime), also its latency figures."""
         try:
             v, w, stamp = self.cmd.decode(payload)
         except ValueError:
@@ -86,7 +87,7 @@ class Ros2Robots:
             tick = round(stamp / self.dt_ns)
         else:
             tick = 0  # realtime takes each robot's newest
-            if stamp is not None and len(self.arrived) < MAX_ARRIVALS:
+            if arrived is not None and stamp is not None and len(self.arrived) < MAX_ARRIVALS:
                 self.arrived.append(arrived)
                 self.stamped.append(stamp * 1e-9 - self.wall_minus_monotonic_s)
         with self.lock:

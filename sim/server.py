@@ -230,20 +230,19 @@ class SimServer:
         heading = self._heading(state)
         truth = msg.Truth(header, pos[0], vel[0], heading)
         # QTM's frame first: the coordinator's poses come from it
-        self._qtm_frame(t * self.spec.mocap_per_tick, stamp_s, state)
+        self._qtm_frame(t * self.spec.mocap_per_tick, stamp_s, pos[0], heading)
         self.pub.put(msg.seal(msg.encode(truth), self.signer))
 
     def _heading(self, state) -> np.ndarray | None:
         heading = getattr(self.dynamics, "heading", None)
         return None if heading is None else heading(state)[0]
 
-    def _qtm_frame(self, frame: int, stamp_s: float, state) -> None:
-        """The simulated QTM's frame `frame` of the robots, stamped [µs] on this host's
-        monotonic clock (a real QTM stamps with its own)."""
+    def _qtm_frame(self, frame: int, stamp_s: float, pos, heading) -> None:
+        """The simulated QTM's frame `frame` of the robots (pos (N, D) [m], heading (N,) [rad]
+        or None), stamped [µs] on this host's monotonic clock (a real QTM stamps with its
+        own)."""
         if self.qtm is None:
             return
-        pos = self.dynamics.observe(state)[0][0]
-        heading = self._heading(state)
         angles = np.zeros(len(pos)) if heading is None else heading
         self.qtm.frame(frame, int(stamp_s * 1e6), pos, angles)
 
@@ -364,7 +363,8 @@ class SimServer:
                 fresh = self.latest.fresh(3 * period)
                 state = self._step(state, fresh, tick=None, frames=frames)
             if sub != 0:  # a frame between two ticks: the mocap system's alone
-                self._qtm_frame(f, time.monotonic(), state)
+                pos = self.dynamics.observe(state)[0][0]
+                self._qtm_frame(f, time.monotonic(), pos, self._heading(state))
                 continue
             if t > 0:  # pose t: the commands answered pose t − 1
                 self._count_misses(t - 1, fresh.keys())  # by the pose's tick, as in lockstep

@@ -12,7 +12,7 @@ import numpy as np
 from agent.errors import ConfigError
 from agent.estimation import ESTIMATORS
 from agent.keys import Keys
-from sim.choices import BACKENDS, CLOCKS, MOCAP_SOURCES, NETWORKS, RADIO_MODES
+from sim.choices import BACKENDS, CLOCKS, LAB_MOCAP, MOCAP_SOURCES, NETWORKS, RADIO_MODES
 from sim.faults import Plan, mocap_noise, parse
 from sim.scenario import Scenario, draw_initial_positions, load_initial_positions
 
@@ -268,8 +268,9 @@ class RunSpec:
             )
         if round(ratio) > 1 and self.mocap_source == "sim":
             raise ConfigError(
-                f"mocap: rate_hz {rate:g} needs a mocap system of its own (source 'qtm',"
-                " 'motioncapture' or 'replay'); the 'sim' source gives one pose a control period"
+                f"mocap: rate_hz {rate:g} needs a mocap system of its own (source"
+                f" {', '.join(map(repr, LAB_MOCAP))}); the 'sim' source gives one pose a control"
+                " period"
             )
 
     @property

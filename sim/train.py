@@ -317,9 +317,15 @@ def add_damping(model, dim: int, kappa: float) -> None:
     weight = model.linear.weight
     with torch.no_grad():
         weight[torch.arange(dim), idx] -= kappa * model.in_scale[idx]
-    if weight.requires_grad:  # "mlp": the whole linear path is frozen already
+    _hold(weight, (torch.arange(dim), idx))
+
+
+def _hold(weight: torch.Tensor, where) -> None:
+    """Keep a weight's entries at `where` (an index) as they are while the rest trains: their
+    gradient is zeroed. A weight that does not train ("mlp": the linear path) needs nothing."""
+    if weight.requires_grad:
         mask = torch.ones_like(weight)
-        mask[torch.arange(dim), idx] = 0.0
+        mask[where] = 0.0
         weight.register_hook(lambda grad: grad * mask)
 
 
@@ -347,10 +353,7 @@ def fix_expert_damping(model, dim: int, exchanges: int) -> None:
         model.linear.weight[torch.arange(dim), own] = -model.in_scale[own]
     if not getattr(model, "_blind_to_velocity", False):
         for weight in (model.hidden.weight, model.linear.weight):
-            if weight.requires_grad:  # "mlp": the linear path is frozen already
-                mask = torch.ones_like(weight)
-                mask[:, cols] = 0.0
-                weight.register_hook(lambda grad, mask=mask: grad * mask)
+            _hold(weight, (slice(None), cols))
         model._blind_to_velocity = True
 
 
