@@ -2,6 +2,7 @@
 zenoh-bridge-ros2dds expect them; a plain Zenoh subscriber reads what an agent publishes."""
 
 import threading
+import time
 
 import pytest
 
@@ -148,7 +149,13 @@ def test_a_plain_zenoh_subscriber_reads_an_agent_s_cmd_vel_with_rosbags():
         n_before = len(got)
         pub.close(2_550_000_000)
         assert arrived.wait(2.0)
-        after = [r for r in rx.liveliness().get("@ros2_lv/0/**", timeout=1.0) if r.ok]
+        # the router forgets undeclared tokens asynchronously: ask until they are gone (bounded)
+        deadline = time.monotonic() + 3.0
+        while True:
+            after = [r for r in rx.liveliness().get("@ros2_lv/0/**", timeout=1.0) if r.ok]
+            if not after or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         sub.undeclare()
     key, payload, att = got[0]
     assert key == f"0/tb3_3/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{STAMPED_HASH}"
@@ -157,16 +164,12 @@ def test_a_plain_zenoh_subscriber_reads_an_agent_s_cmd_vel_with_rosbags():
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (2, 500_000_000)
     seq, stamp, gid = ros2.parse_attachment(att)
     assert seq == 1 and stamp == 2_500_000_000 and len(gid) == 16
-    zid = str(tx.info.zid()) if False else tokens[0].split("/")[2]
-    assert (
-        sorted(t.split("/", 3)[3] for t in tokens)
-        == [
-            "0/0/NN/%/%tb3_3/zenswarm_agent_3",
-            "0/1/MP/%/%tb3_3/zenswarm_agent_3/%tb3_3%cmd_vel/geometry_msgs::msg::dds_::"
-            f"TwistStamped_/{STAMPED_HASH}/::,:,:,:,,",
-        ]
-        and zid
-    )
+    assert {t.split("/")[2] for t in tokens} == {zid}  # both tokens name the publisher's session
+    assert sorted(t.split("/", 3)[3] for t in tokens) == [
+        "0/0/NN/%/%tb3_3/zenswarm_agent_3",
+        "0/1/MP/%/%tb3_3/zenswarm_agent_3/%tb3_3%cmd_vel/geometry_msgs::msg::dds_::"
+        f"TwistStamped_/{STAMPED_HASH}/::,:,:,:,,",
+    ]
     last = store.deserialize_cdr(got[-1][1], "geometry_msgs/msg/TwistStamped")
     assert len(got) > n_before and (last.twist.linear.x, last.twist.angular.z) == (0.0, 0.0)
     assert not after  # the tokens went with the publisher
