@@ -62,8 +62,18 @@ class Readout(nn.Module):
         hidden: int = HIDDEN,
         a_max: float = 1.0,
         architecture: str = "mlp",
+        parity: torch.Tensor | None = None,
     ):
         super().__init__()
+        # Odd: the answer is ½(g(z) − g(P·z)), P the point reflection r → −r of the inputs
+        # (`parity`: −1 on every vector component, +1 on the scalars: group masses and the
+        # setting). The expert's forces flip with the configuration, and so does an odd
+        # policy's answer, exactly: a robot at rest that hears nobody gets zero, and two
+        # robots that hear only each other get opposite answers. A plain network answers the
+        # first with its biases and the second with a common part: the lone robot drives off
+        # and the pair flies away together (benchmarks/aggregation_drift.py).
+        self.odd = parity is not None
+        self.register_buffer("parity", torch.ones(in_features) if parity is None else parity)
         self.register_buffer("in_scale", torch.ones(in_features))
         self.hidden = nn.Linear(in_features, hidden)
         self.out = nn.Linear(hidden, dim)
@@ -75,10 +85,25 @@ class Readout(nn.Module):
     def raw(self, z: torch.Tensor) -> torch.Tensor:
         """Unclipped output, for training."""
         zs = z / self.in_scale
-        return self.out(torch.tanh(self.hidden(zs))) + self.linear(zs)
+        u = self.out(torch.tanh(self.hidden(zs))) + self.linear(zs)
+        if self.odd:
+            zp = zs * self.parity
+            u = 0.5 * (u - self.out(torch.tanh(self.hidden(zp))) - self.linear(zp))
+        return u
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.raw(z), -self.a_max, self.a_max)
+
+
+def parity(dim: int, exchanges: int, group_relay: bool, setting_inputs: bool) -> np.ndarray:
+    """How each policy input changes under the point reflection r → −r: −1 for a vector
+    component (every feature block, the group relay's w·(c − r_i)), +1 for a scalar (the group
+    relay's masses w, the setting)."""
+    blocks = -np.ones((exchanges + 1) * n_features(dim))
+    groups = -np.ones((exchanges * 2, dim + 1)) if group_relay else np.ones((0, dim + 1))
+    groups[:, dim] = 1.0
+    setting = np.ones(len(SETTING_INPUTS) if setting_inputs else 0)
+    return np.concatenate([blocks, groups.reshape(-1), setting])
 
 
 def n_inputs(dim: int, exchanges: int, group_relay: bool) -> int:
@@ -119,11 +144,19 @@ def build(
     hidden: int = HIDDEN,
     group_relay: bool = False,
     setting_inputs: bool = False,
+    odd: bool = False,
 ) -> Readout:
     if architecture not in ARCHITECTURES:
         raise ConfigError(f"architecture: unknown {architecture!r} (choose from {ARCHITECTURES})")
     inputs = n_inputs(dim, exchanges, group_relay) + (len(SETTING_INPUTS) if setting_inputs else 0)
-    model = Readout(inputs, dim, hidden=hidden, a_max=a_max)
+    sign = parity(dim, exchanges, group_relay, setting_inputs) if odd else None
+    model = Readout(
+        inputs,
+        dim,
+        hidden=hidden,
+        a_max=a_max,
+        parity=None if sign is None else torch.from_numpy(sign),
+    )
     model.linear.weight.requires_grad_(architecture == "mlp+linear")
     return model.double()
 
@@ -144,6 +177,7 @@ class Manifest:
     setting_inputs: bool = False  # takes the run's setting (SETTING_INPUTS) as inputs
     # The range of each setting (SETTING_INPUTS) it was trained over: {name: [lo, hi]}.
     trained_range: dict | None = None
+    odd: bool = False  # its answer flips with the inputs under point reflection (Readout)
 
     def outside(self, setting: Setting) -> str | None:
         """One line saying which of the setting's values lie outside the trained range."""
@@ -354,6 +388,11 @@ def load(
             f"policy: {str(path)!r} weights take {weights[1]} inputs and give "
             f"{outputs}, its manifest says {expected_inputs} and {manifest.dim}"
         )
+    if bool(getattr(module, "odd", False)) != manifest.odd:
+        raise ConfigError(
+            f"policy: {str(path)!r} manifest says odd {manifest.odd}, its module "
+            f"{bool(getattr(module, 'odd', False))}"
+        )
     pol = _policy(module.double(), manifest)
     return pol if setting is None else pol.at(setting)
 
@@ -366,22 +405,23 @@ def shipped_path(dim: int) -> Path:
 def _policy(module: torch.nn.Module, manifest: Manifest) -> Policy:
     state = {k: v.detach().double().numpy().copy() for k, v in module.state_dict().items()}
     scale, w1, w_lin = state["in_scale"], state["hidden.weight"], state["linear.weight"]
+    b1, w2, b2 = state["hidden.bias"], state["out.weight"], state["out.bias"]
+    if manifest.odd:
+        # ½(g(z) − g(P·z)) is a plain readout of twice the hidden units: the second half
+        # reads P·z, W2 halves with opposite signs, b2 cancels, the linear path keeps its
+        # vector columns (P = −1) and its scalar ones cancel.
+        sign = state["parity"] * np.ones_like(scale)
+        w1 = np.concatenate([w1, w1 * sign])
+        b1 = np.concatenate([b1, b1])
+        w2 = 0.5 * np.concatenate([w2, -w2], axis=1)
+        b2 = np.zeros_like(b2)
+        w_lin = 0.5 * w_lin * (1.0 - sign)
     w_setting = None
     if manifest.setting_inputs:  # the setting's columns apart, to fold into the biases
         s = len(SETTING_INPUTS)
         w_setting = np.concatenate([w1[:, -s:], w_lin[:, -s:]]) / scale[-s:]
         scale, w1, w_lin = scale[:-s], w1[:, :-s], w_lin[:, :-s]
-    return Policy(
-        module,
-        manifest,
-        scale,
-        w1,
-        state["hidden.bias"],
-        state["out.weight"],
-        state["out.bias"],
-        w_lin,
-        w_setting,
-    )
+    return Policy(module, manifest, scale, w1, b1, w2, b2, w_lin, w_setting)
 
 
 def from_module(model: Readout, manifest: Manifest) -> Policy:

@@ -47,6 +47,7 @@ def build_model(cfg: TrainConfig):
         hidden=cfg.hidden,
         group_relay=cfg.group_relay,
         setting_inputs=cfg.setting_inputs,
+        odd=cfg.odd,
     )
 
 
@@ -76,6 +77,7 @@ def manifest_for(cfg: TrainConfig, metrics: dict) -> policy_mod.Manifest:
         metrics=metrics,
         setting_inputs=cfg.setting_inputs,
         trained_range=trained_range(cfg),
+        odd=cfg.odd,
     )
 
 
@@ -291,13 +293,21 @@ def _start_from(model, cfg: TrainConfig) -> None:
     from agent.errors import ConfigError
 
     start = policy_mod.load(cfg.init_from, dim=cfg.dim)
-    if (start.manifest.group_relay, start.manifest.setting_inputs) != (
-        cfg.group_relay,
-        cfg.setting_inputs,
-    ) or start.manifest.architecture != cfg.architecture:
+    if (
+        (start.manifest.group_relay, start.manifest.setting_inputs)
+        != (
+            cfg.group_relay,
+            cfg.setting_inputs,
+        )
+        or start.manifest.architecture != cfg.architecture
+        or (start.manifest.odd and not cfg.odd)
+    ):
         raise ConfigError(f"train: init_from {cfg.init_from!r} is another architecture")
     try:
-        model.load_state_dict({k: v.double() for k, v in start.module.state_dict().items()})
+        weights = {k: v.double() for k, v in start.module.state_dict().items()}
+        if not start.manifest.odd:  # this stage's symmetry (or none) on the started weights
+            weights["parity"] = model.parity
+        model.load_state_dict(weights)
     except RuntimeError as exc:
         raise ConfigError(f"train: init_from {cfg.init_from!r} does not fit ({exc})") from None
     if cfg.damping_prior:

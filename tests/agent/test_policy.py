@@ -155,3 +155,57 @@ def test_a_setting_outside_the_trained_range_warns_in_one_line_naming_it(setting
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # inside the range: no warning
         policy.load(path, dim=2, setting=policy.Setting(8.0, 3.0, 5.0))
+
+
+def _odd_artifact(tmp_path, odd_manifest=True):
+    torch.manual_seed(2)
+    model = policy.build(
+        2, architecture="mlp+linear", group_relay=True, setting_inputs=True, odd=True
+    )
+    with torch.no_grad():
+        model.linear.weight.normal_()
+        model.hidden.bias.normal_()  # biases a plain network would answer zero inputs with
+        model.out.bias.normal_()
+    n_in = model.in_scale.numel()
+    trained = {"radius_m": [4.0, 12.0], "d_same_m": [2.0, 5.0], "d_diff_m": [4.0, 10.0]}
+    m = manifest(
+        architecture="mlp+linear",
+        group_relay=True,
+        setting_inputs=True,
+        trained_range=trained,
+        odd=odd_manifest,
+    )
+    return model, n_in, policy.export(model, m, tmp_path / "p.pt")
+
+
+def test_an_odd_policy_answers_a_reflected_neighbourhood_with_the_reflected_command(tmp_path):
+    model, n_in, path = _odd_artifact(tmp_path)
+    setting = policy.Setting(6.0, 3.0, 5.0)
+    pol = policy.load(path, dim=2, setting=setting)
+    sign = policy.parity(2, 3, True, False)  # a robot's inputs, without the setting
+    assert len(sign) == n_in - 3 and set(sign) == {-1.0, 1.0}
+    z = np.random.default_rng(3).normal(size=(40, n_in - 3))
+    with torch.no_grad():  # the numpy forms are the module's own answer
+        full = np.concatenate([z, np.broadcast_to(setting.values(), (40, 3))], axis=1)
+        expected = model(torch.from_numpy(full)).numpy()
+    np.testing.assert_allclose(pol.act(z), expected, atol=1e-12)
+    np.testing.assert_allclose(pol.act_torch(z), expected, atol=1e-12)
+    np.testing.assert_allclose(pol.act_into(z.copy(), {}), expected, atol=1e-12)
+    np.testing.assert_allclose(pol.act(z * sign), -pol.act(z), atol=1e-12)
+    assert np.abs(pol.act(z)).max() > 1e-2  # not an answer that is zero everywhere
+    # A robot at rest that hears nobody: every input zero. Its command is zero at any setting,
+    # though the network's biases are not.
+    for s in (setting, policy.Setting(12.0, 5.0, 10.0)):
+        assert np.abs(pol.at(s).act(np.zeros(n_in - 3))).max() < 1e-15
+
+
+def test_an_odd_policy_is_a_plain_readout_of_twice_the_hidden_units_for_the_agent(tmp_path):
+    _, n_in, path = _odd_artifact(tmp_path)
+    pol = policy.load(path, dim=2)
+    assert pol.w1.shape == (2 * policy.HIDDEN, n_in - 3) and not pol.b2.any()
+
+
+def test_a_manifest_that_misstates_the_readout_s_symmetry_is_refused(tmp_path):
+    _, _, path = _odd_artifact(tmp_path, odd_manifest=False)
+    with pytest.raises(ConfigError, match="odd"):
+        policy.load(path, dim=2)

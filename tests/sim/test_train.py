@@ -222,3 +222,20 @@ def test_a_policy_with_the_expert_s_damping_answers_velocity_as_the_expert_and_n
     np.testing.assert_allclose(
         answer[unclipped], np.broadcast_to(-drift, answer[unclipped].shape), atol=1e-9
     )
+
+
+def test_an_odd_stage_trains_a_plain_start_into_a_policy_that_flips_with_its_inputs(tmp_path):
+    from agent.errors import ConfigError
+
+    cfg = replace(tiny_config(), architecture="mlp+linear", group_relay=True)
+    first = trainer.train(cfg, tmp_path / "first", progress=False)
+    odd = replace(cfg, odd=True, init_from=str(first), lr=1e-2)
+    pol = policy_mod.load(trainer.train(odd, tmp_path / "odd", progress=False), dim=2)
+    assert pol.manifest.odd
+    sign = policy_mod.parity(2, cfg.exchanges, True, False)
+    z = np.random.default_rng(5).normal(scale=0.3, size=(50, len(sign)))
+    np.testing.assert_allclose(pol.act(z * sign), -pol.act(z), atol=1e-12)
+    assert np.abs(pol.act(np.zeros(len(sign)))).max() < 1e-15  # alone and at rest: still
+    assert np.abs(pol.act(z)).max() > 1e-3
+    with pytest.raises(ConfigError, match="another architecture"):  # an odd start stays odd
+        trainer.train(replace(cfg, init_from=str(tmp_path / "odd" / "policy.pt")), tmp_path / "x")
