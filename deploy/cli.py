@@ -162,8 +162,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--model",
         choices=MODELS,
         default="point_mass",
-        help="the robots' dynamics: point_mass, or unicycle (a Turtlebot3 Burger driven through"
-        " its offset point; 2D)",
+        help="the robots' dynamics: point_mass, unicycle (a Turtlebot3 Burger driven through"
+        " its offset point; 2D) or quadrotor (a Crazyflie 2.x under its PID; --dim 2 flies at"
+        " a fixed height)",
+    )
+    p.add_argument(
+        "--altitude",
+        type=float,
+        help="quadrotor: the fixed height in 2D, the lowest start height in 3D [m] (default: 1)",
     )
     p.add_argument(
         "--offset-m",

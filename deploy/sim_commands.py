@@ -42,12 +42,20 @@ def scenario_from_flags(args: argparse.Namespace):
 
 
 def _robot_model(args: argparse.Namespace) -> dict:
-    """The Scenario fields of --model and --offset-m (flags only `sim` has)."""
+    """The Scenario fields of --model, --offset-m and --altitude (flags only `sim` has)."""
     model = getattr(args, "model", "point_mass")
-    offset = getattr(args, "offset_m", None)
-    if offset is not None and model != "unicycle":
-        raise ConfigError(f"offset-m: {offset} given, but --model is {model}")
-    return {"dynamics": model, "robot": {} if offset is None else {"offset_m": offset}}
+    robot = {}
+    for flag, name, owner in (
+        ("offset-m", "offset_m", "unicycle"),
+        ("altitude", "altitude_m", "quadrotor"),
+    ):
+        value = getattr(args, flag.replace("-", "_"), None)
+        if value is None:
+            continue
+        if model != owner:
+            raise ConfigError(f"{flag}: {value} given, but --model is {model}")
+        robot[name] = value
+    return {"dynamics": model, "robot": robot}
 
 
 def run_sim(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ PRECISIONS = ("float64", "float32")  # arithmetic of the batched GNN
 DIMS = (2, 3)
 ZENOH_MODES = ("client", "peer")  # a standalone agent's Zenoh session
 # The robots' dynamics, the names of sim.dynamics.MODELS (a test keeps the two in step).
-MODELS = ("point_mass", "unicycle")
+MODELS = ("point_mass", "unicycle", "quadrotor")
 # How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass), or
 # a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2).
 BACKENDS = ("zenswarm", "ros2")

@@ -99,8 +99,14 @@ def result_document(run: Rollout, controller: str, config: dict) -> dict:
             "(decides success); clusters: the paper's greedy chain with tau = d_same"
         ),
         **summarize(run),
+        # the model's safety figures per trial (sim.dynamics.quadrotor.envelope), if it has any
+        **({"envelope": envelope} if (envelope := _envelope(run)) else {}),
         "curves": curves(run),
     }
+
+
+def _envelope(run: Rollout) -> dict:
+    return {k: np.round(v, 3).tolist() for k, v in run.extra.items() if k != "headings"}
 
 
 def write_result(run: Rollout, controller: str, config: dict, out_dir: Path) -> Path:

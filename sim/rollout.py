@@ -29,7 +29,8 @@ class Rollout:
     final_vel: np.ndarray  # (B, N, D) [m/s]
     horizon: int = 0
     # "headings": (T, N) heading of trial 0's robots at each sample [rad], for models that have
-    # one (sim.dynamics.unicycle)
+    # one (sim.dynamics.unicycle, quadrotor); and the model's envelope figures, (B,) each
+    # (sim.dynamics.quadrotor: lowest_altitude_m, largest_tilt_deg)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -98,7 +99,8 @@ def rollout(
         final_pos=dynamics.observe(state)[0],
         final_vel=dynamics.observe(state)[1],
         horizon=n_steps,
-        extra={"headings": np.stack(headings)} if headings else {},
+        extra=({"headings": np.stack(headings)} if headings else {})
+        | (dynamics.envelope(state) if hasattr(dynamics, "envelope") else {}),
     )
 
 

@@ -21,6 +21,7 @@ through a model of this registry, chosen by `Scenario.dynamics`. A model module 
 and optionally
 
     heading(state) -> (B, N)                where each robot faces [rad], for the snapshots
+    envelope(state) -> {name: (B,)}         per-trial safety figures of the run so far
 
 Adding a model is one module and one entry here (a test keeps the two in step).
 """
@@ -30,9 +31,13 @@ from __future__ import annotations
 from types import ModuleType
 
 from agent.errors import ConfigError
-from sim.dynamics import point_mass, unicycle
+from sim.dynamics import point_mass, quadrotor, unicycle
 
-MODELS: dict[str, ModuleType] = {"point_mass": point_mass, "unicycle": unicycle}
+MODELS: dict[str, ModuleType] = {
+    "point_mass": point_mass,
+    "unicycle": unicycle,
+    "quadrotor": quadrotor,
+}
 
 
 def model(name: str) -> ModuleType:

@@ -38,20 +38,26 @@ def test_every_model_keeps_the_registry_s_contract():
     """What every simulation path calls of a model: params, initial, observe, step, brake."""
     from sim.scenario import Scenario
 
+    # How far from its start and its rest a robot may begin: a quadrotor has taken off to it
+    # under its PID, the others are placed.
+    settled = {"quadrotor": (0.02, 0.01)}
     for name, dyn in MODELS.items():
         sc = Scenario(4, 2, dynamics=name)
         pos = np.random.default_rng(0).normal(size=(2, 4, 2))
         params = dyn.params(sc)
         state = dyn.initial(pos, None, params)
         seen, vel = dyn.observe(state)
-        np.testing.assert_allclose(seen, pos, atol=1e-12)
-        assert not vel.any(), f"{name}: not at rest"
+        near, still = settled.get(name, (1e-12, 0.0))
+        np.testing.assert_allclose(seen, pos, atol=near)
+        assert np.abs(vel).max() <= still, f"{name}: not at rest"
         moving = dyn.step(state, np.full((2, 4, 2), 0.5), params, sc.dt_s)
         assert dyn.observe(moving)[1].any(), f"{name}: an acceleration moved nothing"
         brake = dyn.brake(moving, params, sc.dt_s)
         after = dyn.observe(dyn.step(moving, brake, params, sc.dt_s))[1]
         if np.isfinite(brake).all():  # a firmware watchdog: the robot stops within a period
             assert np.abs(after).max() < 1e-12, f"{name}: braking did not stop it"
+        elif name == "quadrotor":  # the autopilot holds its last setpoint: it flies on
+            assert np.abs(after).min() > 1e-3, f"{name}: stopped without a watchdog"
         else:  # no watchdog: the robot keeps its last command (and so its speed)
             np.testing.assert_allclose(
                 np.linalg.norm(after, axis=-1), np.linalg.norm(dyn.observe(moving)[1], axis=-1)

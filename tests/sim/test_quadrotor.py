@@ -1,0 +1,116 @@
+"""The quadrotor model: a Crazyflie 2.x under its DSL PID flying the point-mass policy's loop."""
+
+import numpy as np
+import pytest
+
+from agent.errors import ConfigError
+from sim import cf2x
+from sim.dynamics import quadrotor as quad
+from sim.scenario import Scenario
+
+
+def _params(dim=2, **robot):
+    return quad.params(Scenario(4, 2, dim=dim, dynamics="quadrotor", robot=robot))
+
+
+START_2D = np.array([[[0.0, 0.0], [2.0, 0.0], [0.0, 2.0], [3.0, 3.0]]])
+
+
+def test_drones_take_off_to_their_start_points_and_hover_level_at_the_hover_speed():
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    pos, vel = quad.observe(state)
+    np.testing.assert_allclose(pos, START_2D, atol=1e-6)  # x, y held through the climb
+    np.testing.assert_allclose(state.body.pos[..., 2], 1.0, atol=0.01)
+    assert np.abs(vel).max() < 1e-3
+    np.testing.assert_allclose(state.body.rpm, cf2x.Quad().hover_rpm, rtol=0.01)  # 14 468 rpm
+    assert abs(cf2x.Quad().hover_rpm - 14468) < 1
+    # each holds its own yaw (the golden-angle spread), level
+    np.testing.assert_allclose(quad.heading(state)[0], quad.headings(4), atol=1e-3)
+    assert np.degrees(cf2x.tilt(state.body.rot)).max() < 0.1
+
+
+def test_a_constant_acceleration_is_flown_as_the_point_mass_flies_it():
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    x0 = state.body.pos[..., 0].copy()
+    for _ in range(40):  # 2 s at 0.5 m/s² along x
+        state = quad.step(state, np.tile([0.5, 0.0], (1, 4, 1)), p, 0.05)
+    np.testing.assert_allclose(state.body.pos[..., 0] - x0, 1.0, rtol=0.03)  # ½·a·t²
+    np.testing.assert_allclose(state.body.vel[..., 0], 1.0, rtol=0.06)
+    np.testing.assert_allclose(state.body.pos[..., 1], START_2D[..., 1], atol=0.02)
+    np.testing.assert_allclose(state.body.pos[..., 2], 1.0, atol=0.02)  # height held
+    env = quad.envelope(state)
+    assert 1.0 < env["largest_tilt_deg"][0] < 15.0  # it leaned into it, moderately
+
+
+def test_a_policy_that_brakes_stops_the_drones():
+    """The expert's −v_i: drones handed over at 1 m/s come to rest (a loop that re-predicted
+    the setpoint from the measured state each period would speed up instead)."""
+    p = _params()
+    state = quad.initial(START_2D, np.tile([1.0, -0.5], (1, 4, 1)), p)
+    for _ in range(100):  # 5 s
+        _, vel = quad.observe(state)
+        state = quad.step(state, -vel, p, 0.05)
+    assert np.linalg.norm(quad.observe(state)[1], axis=-1).max() < 0.05
+
+
+def test_a_drone_far_behind_its_setpoint_restarts_it_from_where_it_is():
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    state.body.pos[0, 1, 0] += 2.0  # drone 1 blown 2 m off, beyond reanchor_m
+    target, _ = quad.setpoints(state, np.zeros((1, 4, 2)), p, 0.05)
+    assert abs(target[0, 1, 0] - state.body.pos[0, 1, 0]) < 1e-9
+    np.testing.assert_allclose(target[0, 0, :2], state.target_pos[0, 0, :2])  # the others keep it
+
+
+def test_a_missing_command_holds_the_last_setpoint():
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    state = quad.step(state, np.full((1, 4, 2), 0.3), p, 0.05)
+    held = quad.step(state, quad.brake(state, p, 0.05), p, 0.05)
+    np.testing.assert_array_equal(held.target_pos, state.target_pos)
+    np.testing.assert_array_equal(held.target_vel, state.target_vel)
+
+
+def test_3d_flights_lift_a_trial_whose_start_lies_below_the_lowest_height_as_a_whole():
+    p = _params(dim=3)
+    start = np.array([[[0.0, 0.0, -1.0], [2.0, 0.0, 0.5], [0.0, 2.0, 3.0], [3.0, 3.0, 0.0]]])
+    state = quad.initial(start, None, p)
+    pos, _ = quad.observe(state)
+    np.testing.assert_allclose(pos - start, np.tile([0.0, 0.0, 2.0], (1, 4, 1)), atol=0.01)
+    high = start + [0.0, 0.0, 5.0]  # already above: flown where it is
+    np.testing.assert_allclose(quad.observe(quad.initial(high, None, p))[0], high, atol=0.01)
+
+
+def test_a_sharp_turn_stays_inside_the_safe_envelope():
+    """The policy's hardest command, full acceleration reversed every second for 6 s: the
+    drones stay above 0.2 m below their height and within 30° of level."""
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    for k in range(120):
+        sign = 1.0 if (k // 20) % 2 == 0 else -1.0
+        state = quad.step(state, np.tile([sign, -sign], (1, 4, 1)), p, 0.05)
+    env = quad.envelope(state)
+    assert env["lowest_altitude_m"][0] > 0.8 and env["largest_tilt_deg"][0] < 30.0
+
+
+@pytest.mark.parametrize(
+    ("robot", "needle"),
+    [
+        ({"mass_kg": -1.0}, "robot.mass_kg"),
+        ({"thrust_to_weight": 0.9}, "robot.thrust_to_weight"),
+        ({"pid_hz": 50.0}, "robot.physics_hz / robot.pid_hz"),
+        ({"physics_hz": 250.0}, "robot.physics_hz × the control period"),
+        ({"propellers": 6}, "robot.propellers: not a quadrotor constant"),
+        ({"altitude_m": "high"}, "robot"),
+    ],
+)
+def test_bad_constants_are_refused_naming_the_field(robot, needle):
+    with pytest.raises(ConfigError, match=needle.replace("×", ".").replace("(", r"\(")):
+        _params(**robot)
+
+
+def test_a_quadrotor_flies_in_2d_or_3d_only():
+    with pytest.raises(ConfigError, match="dim"):
+        quad.params(Scenario(4, 2, dim=1, dynamics="quadrotor"))
