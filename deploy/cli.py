@@ -213,18 +213,28 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="the paper's experiments for all controllers: report.md")
     e.add_argument(
         "--suite",
-        choices=["paper", "settings", "tb3"],
+        choices=["paper", "settings", "tb3", "quadrotor"],
         default="paper",
         help="paper: the paper's experiments on its inits; settings: segregation over every R,"
         " d_AA/d_AB pair and size a user sets (seeded inits); tb3: the paper's Turtlebot3"
-        " experiments (Gazebo and hardware settings), Turtlebot3 model beside the point mass",
+        " experiments (Gazebo and hardware settings), Turtlebot3 model beside the point mass;"
+        " quadrotor: the paper's PyBullet experiments on the Crazyflie model (fixed and varying"
+        " height)",
     )
     e.add_argument("--out", type=Path, default=Path("runs/eval"))
-    e.add_argument("--trials", type=_positive_int, help="per experiment (paper 40, settings 20)")
     e.add_argument(
-        "--steps-2d", type=_positive_int, help="2D horizon (paper 6000, settings 3000, tb3 8000)"
+        "--trials", type=_positive_int, help="per experiment (paper 40, settings and quadrotor 20)"
     )
-    e.add_argument("--steps-3d", type=_positive_int, help="3D horizon (paper 3000, settings 2000)")
+    e.add_argument(
+        "--steps-2d",
+        type=_positive_int,
+        help="2D horizon (paper 6000, settings and quadrotor 3000, tb3 8000)",
+    )
+    e.add_argument(
+        "--steps-3d",
+        type=_positive_int,
+        help="3D horizon (paper 3000, settings and quadrotor 2000)",
+    )
     e.add_argument("--policy-2d", type=Path, help="default: the shipped 2D policy")
     e.add_argument("--policy-3d", type=Path, help="default: the shipped 3D policy")
     e.add_argument("--precision", choices=PRECISIONS, default="float64", help=PRECISION_HELP)

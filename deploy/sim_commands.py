@@ -179,6 +179,7 @@ def run_eval(args: argparse.Namespace) -> int:
         "paper": (40, 6000, 3000),
         "settings": (20, 3000, 2000),
         "tb3": (40, evaluate.TB3_STEPS, None),
+        "quadrotor": (evaluate.QUADROTOR_TRIALS, 3000, 2000),
     }[args.suite]
     trials, steps_2d, steps_3d = (
         given if given is not None else default
@@ -191,7 +192,11 @@ def run_eval(args: argparse.Namespace) -> int:
             raise ConfigError(f"steps-3d: {args.steps_3d} given, but the tb3 suite is 2D only")
         experiments = evaluate.tb3_suite(steps_2d)
     else:
-        suite = evaluate.paper_suite if args.suite == "paper" else evaluate.settings_suite
+        suite = {
+            "paper": evaluate.paper_suite,
+            "settings": evaluate.settings_suite,
+            "quadrotor": evaluate.quadrotor_suite,
+        }[args.suite]
         experiments = suite(steps_2d, steps_3d)
     if args.only:
         experiments = [x for x in experiments if args.only in x.name]

@@ -184,6 +184,69 @@ def tb3_suite(steps: int = TB3_STEPS) -> list[Experiment]:
     return out
 
 
+# The paper's PyBullet experiments (Table 2) on the quadrotor model: d = 3/5 m (aggregation 5/3),
+# R = 6 m; fixed height (the 2D policy, 1 m) at its 50 / 5 and more sizes, varying height (the
+# 3D policy) at 30 / 5 and aggregation 20 / 5. Seeded inits, 20 trials.
+QUADROTOR_2D = ((20, 5), (50, 5), (100, 5))
+QUADROTOR_TRIALS = 20
+
+
+def quadrotor_suite(steps_2d: int = 3000, steps_3d: int = 2000) -> list[Experiment]:
+    common = {"radius_m": 6.0, "dynamics": "quadrotor"}
+    seg = {"d_same_m": 3.0, "d_diff_m": 5.0, **common}
+    agg = {"task": Task.AGGREGATION, "d_same_m": 5.0, "d_diff_m": 3.0, **common}
+    out = [
+        Experiment(
+            f"quadrotor 2D segregation ({n},{w})",
+            "quadrotor",
+            2,
+            n,
+            w,
+            steps=steps_2d,
+            seed=6000 + n,
+            **seg,
+        )
+        for n, w in QUADROTOR_2D
+    ]
+    out.append(
+        Experiment(
+            "quadrotor 2D aggregation (50,5)",
+            "quadrotor",
+            2,
+            50,
+            5,
+            steps=steps_2d,
+            seed=6150,
+            **agg,
+        )
+    )
+    out.append(
+        Experiment(
+            "quadrotor 3D segregation (30,5)",
+            "quadrotor",
+            3,
+            30,
+            5,
+            steps=steps_3d,
+            seed=6030,
+            **seg,
+        )
+    )
+    out.append(
+        Experiment(
+            "quadrotor 3D aggregation (20,5)",
+            "quadrotor",
+            3,
+            20,
+            5,
+            steps=steps_3d,
+            seed=6120,
+            **agg,
+        )
+    )
+    return out
+
+
 # The paper's training and PyBullet setting (d = 3/5 m, R = 6 m) at the sizes it trains and flies.
 # The paper published 3D inits drawn for R = 6 for three of them; the others are seeded.
 PAPER_SETTING_SIZES = ((20, 5), (21, 3), (30, 5), (50, 5))
@@ -361,6 +424,15 @@ def _row(e: Experiment, controller: str, run: Rollout, wall_s: float) -> dict:
         "final": f,
         "initial": {k: float(run.metrics[k][0].mean()) for k in ("r_avg_same", "r_avg_diff")},
         "wall_s": round(wall_s, 1),
+        **({"envelope": _worst(run.extra)} if "lowest_altitude_m" in run.extra else {}),
+    }
+
+
+def _worst(extra: dict) -> dict:
+    """A quadrotor run's envelope over all its trials: the lowest altitude, the largest tilt."""
+    return {
+        "lowest_altitude_m": round(float(np.min(extra["lowest_altitude_m"])), 3),
+        "largest_tilt_deg": round(float(np.max(extra["largest_tilt_deg"])), 1),
     }
 
 
@@ -397,31 +469,48 @@ def render(doc: dict) -> str:
     ):
         lines += _success_table(group, title, names, ctrls, by)
     lines += settings_tables(rows)
-    lines += _tb3_table(names, ctrls, by)
+    lines += _robot_table(
+        "tb3",
+        "## Turtlebot3 (d_a = 0.1 m; Gazebo: d = 5/10 m, R = 12 m; hardware: d = 2/4 m)",
+        "Aggregation rows add the final r_avgAA / r_avgAB [m].",
+        names,
+        ctrls,
+        by,
+    )
+    lines += _robot_table(
+        "quadrotor",
+        "## Quadrotors (Crazyflie 2.x under its PID; d = 3/5 m, aggregation 5/3 m, R = 6 m)",
+        "Aggregation rows add the final r_avgAA / r_avgAB [m]; every cell ends with the lowest"
+        " altitude [m] and the largest tilt [°] any drone of the experiment flew at.",
+        names,
+        ctrls,
+        by,
+    )
     return _render_rest(lines, names, ctrls, by)
 
 
-def _tb3_table(names, ctrls, by) -> list[str]:
-    """The Turtlebot3 suite: success, median steps and (aggregation) the final distances."""
-    rows = [n for n in names if _any(by, n, ctrls)["group"] == "tb3"]
+def _robot_table(group, title, note, names, ctrls, by) -> list[str]:
+    """A robot model's suite: success, median steps, (aggregation) the final distances and
+    (quadrotors) the envelope."""
+    rows = [n for n in names if _any(by, n, ctrls)["group"] == group]
     if not rows:
         return []
 
     def fmt(r):
         text = f"{r['success_rate']:.0%} / {_fmt(r['median_steps'])}"
-        return text + (f", {_distances(r)}" if r["task"] == "aggregation" else "")
+        text += f", {_distances(r)}" if r["task"] == "aggregation" else ""
+        if "envelope" in r:
+            env = r["envelope"]
+            text += f", ≥ {env['lowest_altitude_m']:.2f} m, ≤ {env['largest_tilt_deg']:.0f}°"
+        return text
 
     head = " | ".join(f"{c} success / median steps" for c in ctrls)
-    lines = _table(
-        "## Turtlebot3 (d_a = 0.1 m; Gazebo: d = 5/10 m, R = 12 m; hardware: d = 2/4 m)",
-        f"experiment | trials | horizon | {head}",
-        len(ctrls) + 3,
-    )
+    lines = _table(title, f"experiment | trials | horizon | {head}", len(ctrls) + 3)
     for n in rows:
         r = _any(by, n, ctrls)
         cells = _cells(by, n, ctrls, fmt)
         lines.append(f"| {n} | {r.get('trials', '—')} | {r['steps']} | " + " | ".join(cells) + " |")
-    return lines + ["", "Aggregation rows add the final r_avgAA / r_avgAB [m].", ""]
+    return [*lines, "", note, ""]
 
 
 def settings_tables(rows: list[dict]) -> list[str]:

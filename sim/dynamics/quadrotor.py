@@ -20,9 +20,12 @@ held for `settle_s`; the first control period starts after that.
 A missing command (a non-finite action row, what `brake` returns) leaves the drone on its last
 setpoint, as an autopilot does until its offboard-loss timeout.
 
-The swarm sees each drone's centre of mass (D coordinates of it) and velocity, as motion
-capture does. `envelope` reports how low and how tilted each trial's drones flew since the
-take-off.
+The swarm sees each drone's centre of mass (D coordinates of it), measured as motion capture
+does, and the velocity of the point it follows: the agent's own integrator, as the unicycle's
+agent takes its velocity from its own last command. (Feeding the measured velocity back instead
+puts the PID's lag inside the policy's damping and consensus terms; with the expert's gains,
+up to one per neighbour, that loop oscillates until drones flip.) `envelope` reports how low
+and how tilted each trial's drones flew since the take-off.
 """
 
 from __future__ import annotations
@@ -175,7 +178,7 @@ def initial(pos: np.ndarray, vel: np.ndarray | None, params: Params) -> State:
 
 def observe(state: State) -> tuple[np.ndarray, np.ndarray]:
     d = state.dim
-    return state.body.pos[..., :d], state.body.vel[..., :d]
+    return state.body.pos[..., :d], state.target_vel[..., :d]
 
 
 def heading(state: State) -> np.ndarray:

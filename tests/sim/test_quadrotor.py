@@ -52,7 +52,16 @@ def test_a_policy_that_brakes_stops_the_drones():
     for _ in range(100):  # 5 s
         _, vel = quad.observe(state)
         state = quad.step(state, -vel, p, 0.05)
-    assert np.linalg.norm(quad.observe(state)[1], axis=-1).max() < 0.05
+    assert np.linalg.norm(state.body.vel, axis=-1).max() < 0.05
+
+
+def test_the_swarm_sees_measured_positions_and_the_velocity_its_agents_commanded():
+    p = _params()
+    state = quad.step(quad.initial(START_2D, None, p), np.full((1, 4, 2), 1.0), p, 0.05)
+    pos, vel = quad.observe(state)
+    np.testing.assert_array_equal(pos, state.body.pos[..., :2])
+    np.testing.assert_allclose(vel, 0.05, atol=1e-3)  # v⁺ = v + T·u of the point it follows
+    assert np.abs(state.body.vel[..., :2]).max() < 0.04  # the drone itself lags behind it
 
 
 def test_a_drone_far_behind_its_setpoint_restarts_it_from_where_it_is():
