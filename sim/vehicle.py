@@ -1,0 +1,309 @@
+"""A vehicle emulator: quadrotors whose autopilots speak MAVLink 2 as a PX4 or an ArduPilot Copter
+does for offboard control from a companion computer, flying the Crazyflie model (sim.cf2x).
+
+One `Fleet` serves N vehicles, each on its own pymavlink endpoint (system id = robot id + 1,
+component 1). What each autopilot does here:
+
+- HEARTBEAT at 1 Hz: MAV_TYPE_QUADROTOR, the autopilot's id, base_mode with CUSTOM_MODE_ENABLED
+  (and SAFETY_ARMED when armed), custom_mode in the autopilot's own numbering (agent.mavlink),
+  system_status STANDBY or ACTIVE.
+- COMMAND_LONG → COMMAND_ACK with the command's id and a result by the autopilot's rules:
+  PX4 takes OFFBOARD only after setpoints have streamed for more than 1 s (else
+  TEMPORARILY_REJECTED) and arms only with a fused vision estimate (VISION_POSITION_ESTIMATE or
+  ODOMETRY within the last 0.5 s; else DENIED); ArduPilot arms in GUIDED and takes off with
+  MAV_CMD_NAV_TAKEOFF. Unknown commands: UNSUPPORTED.
+- SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, honouring its type mask: velocity only,
+  or position (+ velocity); the DSL PID tracks it.
+- The offboard-loss failsafe: PX4 switches to HOLD (or LAND, `failsafe`) when no setpoint came
+  for COM_OF_LOSS_T = 1 s; ArduPilot brakes after GUID_TIMEOUT = 3 s without a velocity
+  setpoint (a position target does not time out).
+- LOCAL_POSITION_NED and ATTITUDE at `telemetry_hz`, EXTENDED_SYS_STATE (on the ground / in the
+  air) at 1 Hz.
+
+With a signing key every frame sent is signed and a frame without a good signature is refused
+and counted (agent.mavlink.Refusals), before anything in it is read.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent import mavlink as ml
+from sim import cf2x
+
+mav = ml.mav
+OFFBOARD_STREAM_S = 1.0  # PX4: setpoints must have streamed this long before OFFBOARD
+COM_OF_LOSS_T_S = 1.0  # PX4's offboard-loss timeout (default)
+GUID_TIMEOUT_S = 3.0  # ArduPilot Copter's guided-command timeout (default)
+VISION_FRESH_S = 0.5  # PX4: a vision estimate this recent counts as fused
+LAND_SPEED_MPS = 0.5
+ON_GROUND_M = 0.02
+
+
+@dataclass
+class Autopilot:
+    """One vehicle's autopilot state."""
+
+    robot_id: int
+    kind: str  # "px4" | "ardupilot"
+    mode: str
+    armed: bool = False
+    streaming_since: float | None = None  # first setpoint of the current stream
+    last_setpoint: float | None = None
+    last_vision: float | None = None
+    vision_count: int = 0
+    setpoint_mask: int = ml.TYPE_MASK["full"]
+    refused: ml.Refusals = field(default_factory=ml.Refusals)
+    failsafes: list = field(default_factory=list)  # (time, from mode, to mode)
+    commands: list = field(default_factory=list)  # (command name, result name)
+
+    @property
+    def system(self) -> int:
+        return self.robot_id + 1
+
+
+class Fleet:
+    """N emulated vehicles: their MAVLink endpoints and their flight, stepped in real time."""
+
+    def __init__(
+        self,
+        urls: list[str],
+        kind: str = "px4",
+        start: np.ndarray | None = None,
+        key: bytes | None = None,
+        failsafe: str = "hold",
+        telemetry_hz: float = 30.0,
+        quad: cf2x.Quad | None = None,
+        pid_hz: float = 60.0,
+        physics_hz: float = 240.0,
+    ):
+        if kind not in ml.AUTOPILOTS:
+            raise ValueError(f"kind must be one of {ml.AUTOPILOTS}, got {kind!r}")
+        n = len(urls)
+        self.kind, self.failsafe, self.quad = kind, failsafe, quad or cf2x.Quad()
+        self.conns = [
+            ml.connect(u, i + 1, ml.AUTOPILOT_COMPONENT, key, inbound=True)
+            for i, u in enumerate(urls)
+        ]
+        ground = np.zeros((n, 3)) if start is None else np.array(start, dtype=float)
+        ground[:, 2] = 0.0
+        self.body = cf2x.resting(ground, np.zeros(n))
+        self.pid = cf2x.Pid.at(self.body)
+        self.target_pos = ground.copy()
+        self.target_vel = np.zeros((n, 3))
+        self.pid_dt, self.substeps = 1.0 / pid_hz, round(physics_hz / pid_hz)
+        first = "POSCTL" if kind == "px4" else "STABILIZE"
+        self.autopilots = [Autopilot(i, kind, first) for i in range(n)]
+        self.telemetry_dt = 1.0 / telemetry_hz
+        self.started = time.monotonic()
+        self._next_heartbeat = self._next_telemetry = self._next_state = 0.0
+        self._last_step = self.started
+
+    # -- time and flight --------------------------------------------------------------------
+    def now(self) -> float:
+        return time.monotonic() - self.started
+
+    def _fly(self) -> None:
+        """One PID period of every vehicle; disarmed ones stand with their rotors still."""
+        armed = np.array([a.armed for a in self.autopilots])
+        rpm = cf2x.pid_rpm(
+            self.body,
+            self.pid,
+            self.target_pos,
+            self.target_vel,
+            np.zeros(len(armed)),
+            self.quad,
+            self.pid_dt,
+        )
+        rpm[~armed] = 0.0
+        for _ in range(self.substeps):
+            cf2x.physics_step(self.body, rpm, self.quad, self.pid_dt / self.substeps)
+
+    def step(self, until: float) -> None:
+        """Serve and fly until the fleet's clock reads `until` [s]."""
+        while True:
+            t = self.now()
+            if t >= until:
+                return
+            self.serve(min(until - t, self.pid_dt))
+            while self._last_step + self.pid_dt <= time.monotonic():
+                self._last_step += self.pid_dt
+                self._fly()
+            self._timeouts()
+            self._telemetry()
+
+    # -- messages ---------------------------------------------------------------------------
+    def serve(self, wait_s: float) -> None:
+        """Handle every message that has arrived, waiting up to wait_s for the first."""
+        ports = {c.port.fileno(): i for i, c in enumerate(self.conns) if hasattr(c, "port")}
+        if ports:
+            select.select(list(ports), [], [], max(0.0, wait_s))
+        for i, conn in enumerate(self.conns):
+            for _ in range(1000):  # bounded: a flood cannot hold the loop
+                msg = conn.recv_msg()
+                if msg is None:
+                    break
+                self._handle(i, msg)
+
+    def _handle(self, i: int, msg) -> None:
+        ap = self.autopilots[i]
+        if ap.refused.count(msg):
+            return
+        kind = msg.get_type()
+        if kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+            ap.last_vision, ap.vision_count = self.now(), ap.vision_count + 1
+            return
+        if getattr(msg, "target_system", None) != ap.system:
+            return  # BAD_DATA, heartbeats and what another vehicle is told
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint(i, msg)
+        elif kind == "COMMAND_LONG":
+            result = self._command(i, msg)
+            ap.commands.append((_name("MAV_CMD", msg.command), _name("MAV_RESULT", result)))
+            self.conns[i].mav.command_ack_send(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+
+    def _setpoint(self, i: int, msg) -> None:
+        ap, t = self.autopilots[i], self.now()
+        if ap.last_setpoint is None or t - ap.last_setpoint > 0.5:  # a new stream (> 2 Hz)
+            ap.streaming_since = t
+        ap.last_setpoint, ap.setpoint_mask = t, msg.type_mask
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or not self._flying(ap):
+            return
+        pos_given = not msg.type_mask & 0x7
+        vel_given = not msg.type_mask & 0x38
+        if pos_given:
+            self.target_pos[i] = ml.from_ned(np.array([msg.x, msg.y, msg.z]))
+        if vel_given:
+            self.target_vel[i] = ml.from_ned(np.array([msg.vx, msg.vy, msg.vz]))
+        else:
+            self.target_vel[i] = 0.0
+        if vel_given and not pos_given:  # velocity control: no position error
+            self.target_pos[i] = self.body.pos[i]
+
+    def _flying(self, ap: Autopilot) -> bool:
+        return ap.armed and ap.mode == ml.FLY_MODE[ap.kind]
+
+    def _command(self, i: int, msg) -> int:
+        ap, t = self.autopilots[i], self.now()
+        if msg.command == mav.MAV_CMD_DO_SET_MODE:
+            wanted = next(
+                (
+                    n
+                    for n, p in ml.MODES[ap.kind].items()
+                    if tuple(int(x) for x in (msg.param2, msg.param3)[: len(p)]) == p
+                ),
+                None,
+            )
+            if wanted is None:
+                return mav.MAV_RESULT_UNSUPPORTED
+            if ap.kind == "px4" and wanted == "OFFBOARD":
+                streamed = ap.streaming_since is not None and t - ap.last_setpoint < 0.5
+                if not streamed or t - ap.streaming_since < OFFBOARD_STREAM_S:
+                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
+            self._enter(i, wanted)
+            return mav.MAV_RESULT_ACCEPTED
+        if msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 0:
+                ap.armed = False
+                return mav.MAV_RESULT_ACCEPTED
+            if ap.kind == "px4" and (ap.last_vision is None or t - ap.last_vision > VISION_FRESH_S):
+                return mav.MAV_RESULT_DENIED  # no position estimate
+            if ap.kind == "ardupilot" and ap.mode != "GUIDED":
+                return mav.MAV_RESULT_DENIED
+            ap.armed = True
+            self.target_pos[i], self.target_vel[i] = self.body.pos[i], 0.0
+            self.pid.int_pos[i] = self.pid.int_rot[i] = 0.0
+            return mav.MAV_RESULT_ACCEPTED
+        if msg.command == mav.MAV_CMD_NAV_TAKEOFF:
+            if ap.kind != "ardupilot" or not ap.armed or ap.mode != "GUIDED":
+                return mav.MAV_RESULT_DENIED
+            self.target_pos[i] = [*self.body.pos[i, :2], msg.param7]
+            ap.last_setpoint = t  # the take-off is a position target: no guided timeout
+            ap.setpoint_mask = ml.TYPE_MASK["full"]
+            return mav.MAV_RESULT_ACCEPTED
+        if msg.command == mav.MAV_CMD_NAV_LAND:
+            self._enter(i, "LAND")
+            return mav.MAV_RESULT_ACCEPTED
+        if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return mav.MAV_RESULT_ACCEPTED
+        return mav.MAV_RESULT_UNSUPPORTED
+
+    def _enter(self, i: int, mode: str) -> None:
+        """Mode change; holding and landing start from where the vehicle is."""
+        self.autopilots[i].mode = mode
+        if mode in ("HOLD", "BRAKE", "LOITER", "LAND"):
+            self.target_pos[i], self.target_vel[i] = self.body.pos[i], 0.0
+
+    def _timeouts(self) -> None:
+        t = self.now()
+        for i, ap in enumerate(self.autopilots):
+            if ap.mode == "LAND" and ap.armed:  # descend, then disarm on the ground
+                self.target_vel[i] = [0.0, 0.0, -LAND_SPEED_MPS]
+                self.target_pos[i, 2] = max(0.0, self.body.pos[i, 2] - LAND_SPEED_MPS * 0.2)
+                if self.body.pos[i, 2] < ON_GROUND_M:
+                    ap.armed = False
+            if not self._flying(ap) or ap.last_setpoint is None:
+                continue
+            quiet = t - ap.last_setpoint
+            if ap.kind == "px4" and quiet > COM_OF_LOSS_T_S:
+                to = "LAND" if self.failsafe == "land" else "HOLD"
+            elif ap.kind == "ardupilot" and quiet > GUID_TIMEOUT_S and ap.setpoint_mask & 0x7:
+                to = "BRAKE"  # a velocity or acceleration command went stale
+            else:
+                continue
+            ap.failsafes.append((round(t, 3), ap.mode, to))
+            self._enter(i, to)
+
+    def _telemetry(self) -> None:
+        t = self.now()
+        stamp = int(t * 1000) & 0xFFFFFFFF
+        if t >= self._next_heartbeat:
+            self._next_heartbeat = t + 1.0
+            for ap, conn in zip(self.autopilots, self.conns, strict=True):
+                base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                base |= mav.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0
+                status = mav.MAV_STATE_ACTIVE if ap.armed else mav.MAV_STATE_STANDBY
+                conn.mav.heartbeat_send(
+                    mav.MAV_TYPE_QUADROTOR,
+                    ml.AUTOPILOT_IDS[ap.kind],
+                    base,
+                    ml.custom_mode(ap.kind, ap.mode),
+                    status,
+                )
+                landed = self.body.pos[ap.robot_id, 2] < ON_GROUND_M
+                conn.mav.extended_sys_state_send(
+                    0, mav.MAV_LANDED_STATE_ON_GROUND if landed else mav.MAV_LANDED_STATE_IN_AIR
+                )
+        if t >= self._next_telemetry:
+            self._next_telemetry = t + self.telemetry_dt
+            pos, vel = ml.to_ned(self.body.pos), ml.to_ned(self.body.vel)
+            rpy = cf2x.euler(self.body.rot)
+            for i, conn in enumerate(self.conns):
+                conn.mav.local_position_ned_send(stamp, *map(float, pos[i]), *map(float, vel[i]))
+                roll, pitch, yaw = (float(a) for a in rpy[i])
+                conn.mav.attitude_send(stamp, roll, -pitch, ml.yaw_to_ned(yaw), 0.0, 0.0, 0.0)
+
+    def close(self) -> None:
+        for conn in self.conns:
+            conn.close()
+
+
+def _name(enum: str, value: int) -> str:
+    entry = mav.enums[enum].get(value)
+    return entry.name if entry is not None else str(value)
+
+
+def vision_rate_ok(ap: Autopilot, elapsed_s: float) -> bool:
+    """Whether the vision stream reached the rate the autopilot's EKF needs to fuse it."""
+    return elapsed_s > 0 and ap.vision_count / elapsed_s >= ml.VISION_MIN_HZ[ap.kind] * 0.9
+
+
+def heading_deg(rot: np.ndarray) -> float:
+    return math.degrees(float(cf2x.euler(rot)[2]))
