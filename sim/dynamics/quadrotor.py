@@ -1,21 +1,23 @@
 """Quadrotors (Crazyflie 2.x by default) under the point-mass policy: the paper's PyBullet
 transfer loop (SPEC i) on the numpy model of sim.cf2x.
 
-Each drone follows a point mass that its policy drives: each control period the policy's
-acceleration u (computed from the drone's own measured state, as on the robot) advances that
-point, r⁺ = r + T·v + ½T²·u and v⁺ = v + T·u, and the drone's DSL PID tracks (r⁺, v⁺), held for
-the period, at `pid_hz` while its body is integrated at `physics_hz`; both are whole multiples
-of the control rate. The point restarts from the drone's own state whenever the drone falls
+Each drone follows a point mass that its policy drives (agent.quadrotor, what its agent
+computes): each control period the policy's acceleration u advances that point, r⁺ = r + T·v +
+½T²·u and v⁺ = v + T·u (`command`), and the drone's DSL PID tracks (r⁺, v⁺), held for the
+period, at `pid_hz` while its body is integrated at `physics_hz` (`drive`); both rates are
+whole multiples of the control rate. The point restarts at the drone when the drone falls
 `reanchor_m` behind it. (Predicting r⁺ from the drone's measured r and v each period instead
 makes the PID chase a target always T·v ahead: its position gain exceeds its velocity gain, so
-that loop feeds velocity back positively and a swarm told to brake speeds up.)
+that loop feeds velocity back positively and a swarm told to brake speeds up.) A run over
+MAVLink (sim.server with robot.backend "mavlink") flies the setpoints the agents sent with
+`drive`.
 
 In 2D (fixed height) the policy moves x, y and the setpoint holds z at `altitude_m` with
 v_z = 0; in 3D (varying height) it moves all three, and a trial whose lowest start lies below
 `altitude_m` is lifted as a whole so that it starts there (the swarm's shape, all the policy
 sees, is unchanged). Drones start on the ground below their start points and take off to them
 first under the same PID, facing their `headings`: the setpoint climbs at `climb_mps` and is
-held for `settle_s`; the first control period starts after that.
+held for `settle_s`; the policy then takes over, its point starting where each drone hovers.
 
 A missing command (a non-finite action row, what `brake` returns) leaves the drone on its last
 setpoint, as an autopilot does until its offboard-loss timeout.
@@ -36,6 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agent import quadrotor as quad_point
 from agent.errors import ConfigError
 from sim import cf2x
 
@@ -168,9 +171,14 @@ def initial(pos: np.ndarray, vel: np.ndarray | None, params: Params) -> State:
         state.target_pos[..., 2] = np.where(rising, climb * k * dt, start[..., 2])
         state.target_vel[..., 2] = np.where(rising, climb, 0.0)
         state = _fly(state, params)
+    # The policy takes over: the point the drone follows starts where the drone is, at rest
+    # (or handed over moving at vel), as an agent starts it from its first pose.
+    d = params.dim
+    state.target_pos[..., :d] = quad_point.as_sent(state.body.pos[..., :d])
+    state.target_vel[..., :d] = 0.0
     if vel is not None:
-        state.body.vel[..., : params.dim] = vel
-        state.target_vel[..., : params.dim] = vel
+        state.body.vel[..., :d] = vel
+        state.target_vel[..., :d] = quad_point.as_sent(vel)
     state.lowest_m[...] = state.body.pos[..., 2]
     state.most_tilt_rad[...] = cf2x.tilt(state.body.rot)
     return state
@@ -186,27 +194,41 @@ def heading(state: State) -> np.ndarray:
     return cf2x.euler(state.body.rot)[..., 2]
 
 
-def setpoints(state: State, action: np.ndarray, params: Params, dt_s: float):
-    """The PID's setpoint (r⁺, v⁺) (B, N, 3) for the policy's action (B, N, D) [m/s²]; the last
-    setpoint where the action is missing."""
+def command(state: State, action: np.ndarray, params: Params, dt_s: float) -> np.ndarray:
+    """Each drone's setpoint (B, N, 6), world position and velocity, for the policy's action
+    (B, N, D) [m/s²]: the point it follows advanced (agent.quadrotor); NaN rows where the
+    action is missing."""
     d = params.dim
-    pos, vel = state.target_pos[..., :d], state.target_vel[..., :d]
-    behind = np.linalg.norm(state.body.pos - state.target_pos, axis=-1, keepdims=True)
-    lost = behind > params.flight.reanchor_m
-    if lost.any():
-        pos = np.where(lost, state.body.pos[..., :d], pos)
-        vel = np.where(lost, state.body.vel[..., :d], vel)
     u = np.clip(action, -params.a_max, params.a_max)
-    target_pos, target_vel = state.target_pos.copy(), state.target_vel.copy()
-    new_pos = pos + dt_s * vel + (0.5 * dt_s * dt_s) * u
-    new_vel = vel + dt_s * u
-    ok = np.isfinite(action).all(-1, keepdims=True)
-    target_pos[..., :d] = np.where(ok, new_pos, target_pos[..., :d])
-    target_vel[..., :d] = np.where(ok, new_vel, target_vel[..., :d])
-    if d == 2:  # fixed height
-        target_pos[..., 2] = params.flight.altitude_m
-        target_vel[..., 2] = 0.0
-    return target_pos, target_vel
+    pos, vel = quad_point.advance(
+        state.target_pos[..., :d],
+        state.target_vel[..., :d],
+        state.body.pos[..., :d],
+        u,
+        dt_s,
+        params.flight.reanchor_m,
+    )
+    target = np.concatenate(quad_point.setpoint(pos, vel, params.flight.altitude_m), axis=-1)
+    return np.where(np.isfinite(action).all(-1, keepdims=True), target, np.nan)
+
+
+def drive(state: State, cmd: np.ndarray, params: Params, dt_s: float) -> State:
+    """One control period of flight toward the setpoints cmd (B, N, 6) that arrive at its start
+    (NaN rows: none came; the autopilot keeps the last)."""
+    if abs(dt_s - params.dt_s) > 1e-12:
+        raise ConfigError(f"dt_s: {dt_s!r} is not the period the rates were checked for")
+    arrived = np.isfinite(cmd).all(-1, keepdims=True)
+    held = State(
+        state.body,
+        state.pid,
+        np.where(arrived, cmd[..., :3], state.target_pos),
+        np.where(arrived, cmd[..., 3:], state.target_vel),
+        state.yaw,
+        state.dim,
+        state.lowest_m,
+        state.most_tilt_rad,
+    )
+    return _fly(held, params)
 
 
 def _fly(state: State, params: Params) -> State:
@@ -235,24 +257,11 @@ def _fly(state: State, params: Params) -> State:
 
 def step(state: State, action: np.ndarray, params: Params, dt_s: float) -> State:
     """The setpoint from the policy's action, then one period of flight toward it."""
-    if abs(dt_s - params.dt_s) > 1e-12:
-        raise ConfigError(f"dt_s: {dt_s!r} is not the period the rates were checked for")
-    target_pos, target_vel = setpoints(state, action, params, dt_s)
-    held = State(
-        state.body,
-        state.pid,
-        target_pos,
-        target_vel,
-        state.yaw,
-        state.dim,
-        state.lowest_m,
-        state.most_tilt_rad,
-    )
-    return _fly(held, params)
+    return drive(state, command(state, action, params, dt_s), params, dt_s)
 
 
 def brake(state: State, params: Params, dt_s: float) -> np.ndarray:
-    """No command: the autopilot keeps the last setpoint (NaN actions, see `setpoints`)."""
+    """No command: the autopilot keeps the last setpoint (NaN actions, see `drive`)."""
     return np.full(state.body.pos.shape[:-1] + (state.dim,), np.nan)
 
 

@@ -68,9 +68,10 @@ def test_a_drone_far_behind_its_setpoint_restarts_it_from_where_it_is():
     p = _params()
     state = quad.initial(START_2D, None, p)
     state.body.pos[0, 1, 0] += 2.0  # drone 1 blown 2 m off, beyond reanchor_m
-    target, _ = quad.setpoints(state, np.zeros((1, 4, 2)), p, 0.05)
-    assert abs(target[0, 1, 0] - state.body.pos[0, 1, 0]) < 1e-9
+    target = quad.command(state, np.zeros((1, 4, 2)), p, 0.05)
+    assert abs(target[0, 1, 0] - state.body.pos[0, 1, 0]) < 1e-6  # float32, as sent
     np.testing.assert_allclose(target[0, 0, :2], state.target_pos[0, 0, :2])  # the others keep it
+    assert (target[0, :, 2] == 1.0).all() and not target[0, :, 3:].any()  # at height, at rest
 
 
 def test_a_missing_command_holds_the_last_setpoint():

@@ -1,0 +1,49 @@
+"""The point a quadrotor follows: what its agent computes from the policy's acceleration and sends
+to the autopilot as its setpoint (SPEC i). The simulated drones (sim.dynamics.quadrotor) and the
+MAVLink back end (agent.mavlink_drive) both take it from here.
+
+The point is a point mass the policy drives: r⁺ = r + T·v + ½T²·u, v⁺ = v + T·u from the point's
+own last state, not from the drone's measured one (a PID chasing a target always T·v ahead of
+the drone feeds velocity back positively). It restarts, at rest, at the drone's measured
+position when the drone has fallen `reanchor_m` behind it. Its values are kept in float32, the
+precision a MAVLink setpoint carries and an autopilot holds, so that a setpoint sent and the
+point it came from are the same numbers.
+
+In 2D (fixed height) the point moves in x, y and the setpoint's z is the flight altitude with
+v_z = 0; in 3D all three axes move.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_sent(x: np.ndarray) -> np.ndarray:
+    """x rounded to float32 (as float64): what a MAVLink setpoint field holds."""
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+def advance(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    measured: np.ndarray,
+    u: np.ndarray,
+    dt_s: float,
+    reanchor_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The point's next position and velocity (..., D) from its own (pos, vel), the drone's
+    measured position and the policy's acceleration u (already clipped) [m, m/s, m/s²]."""
+    lost = np.linalg.norm(measured - pos, axis=-1, keepdims=True) > reanchor_m
+    if lost.any():
+        pos = np.where(lost, measured, pos)
+        vel = np.where(lost, 0.0, vel)
+    return as_sent(pos + dt_s * vel + (0.5 * dt_s * dt_s) * u), as_sent(vel + dt_s * u)
+
+
+def setpoint(pos: np.ndarray, vel: np.ndarray, altitude_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The autopilot's world-frame setpoint (..., 3) for a point (..., D): in 2D at the fixed
+    altitude, not climbing."""
+    if pos.shape[-1] == 3:
+        return pos, vel
+    z = np.full((*pos.shape[:-1], 1), as_sent(altitude_m))
+    return np.concatenate([pos, z], axis=-1), np.concatenate([vel, np.zeros_like(z)], axis=-1)
