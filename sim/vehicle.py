@@ -67,82 +67,58 @@ class Autopilot:
         return self.robot_id + 1
 
 
-class Fleet:
-    """N emulated vehicles: their MAVLink endpoints and their flight, stepped in real time."""
+class Autopilots:
+    """The autopilots of N vehicles on their MAVLink endpoints: messages, modes, arming,
+    failsafes and telemetry, and the setpoint each one tracks now (`target_pos`,
+    `target_vel`, (N, 3) world frame). What flies the vehicles is the owner's: `Fleet` here, the
+    sim server's model in a simulated run (sim.mavlink_vehicles). `bodies()` gives the
+    vehicles' state (pos, vel (N, 3), rot (N, 3, 3)); `on_setpoint(i, time_boot_ms)` is told of
+    each setpoint a flying vehicle took.
+
+    `hovering`: the vehicles start in the air, armed in position hold (POSCTL / LOITER), as a
+    pilot hands a hovering swarm to its companion computers; else on the ground, disarmed."""
 
     def __init__(
         self,
         urls: list[str],
-        kind: str = "px4",
-        start: np.ndarray | None = None,
+        kind: str,
+        bodies,
         key: bytes | None = None,
         failsafe: str = "hold",
         telemetry_hz: float = 30.0,
-        quad: cf2x.Quad | None = None,
-        pid_hz: float = 60.0,
-        physics_hz: float = 240.0,
+        hovering: bool = False,
+        on_setpoint=None,
     ):
         if kind not in ml.AUTOPILOTS:
             raise ValueError(f"kind must be one of {ml.AUTOPILOTS}, got {kind!r}")
-        n = len(urls)
-        self.kind, self.failsafe, self.quad = kind, failsafe, quad or cf2x.Quad()
+        self.kind, self.failsafe, self.bodies = kind, failsafe, bodies
+        self.on_setpoint = on_setpoint
         self.conns = [
             ml.connect(u, i + 1, ml.AUTOPILOT_COMPONENT, key, inbound=True)
             for i, u in enumerate(urls)
         ]
-        ground = np.zeros((n, 3)) if start is None else np.array(start, dtype=float)
-        ground[:, 2] = 0.0
-        self.body = cf2x.resting(ground, np.zeros(n))
-        self.pid = cf2x.Pid.at(self.body)
-        self.target_pos = ground.copy()
-        self.target_vel = np.zeros((n, 3))
-        self.pid_dt, self.substeps = 1.0 / pid_hz, round(physics_hz / pid_hz)
-        first = "POSCTL" if kind == "px4" else "STABILIZE"
-        self.autopilots = [Autopilot(i, kind, first) for i in range(n)]
+        first = "POSCTL" if kind == "px4" else ("LOITER" if hovering else "STABILIZE")
+        self.autopilots = [Autopilot(i, kind, first, armed=hovering) for i in range(len(urls))]
+        pos = bodies()[0]
+        self.target_pos, self.target_vel = np.array(pos, dtype=float), np.zeros((len(urls), 3))
         self.telemetry_dt = 1.0 / telemetry_hz
         self.started = time.monotonic()
-        self._next_heartbeat = self._next_telemetry = self._next_state = 0.0
-        self._last_step = self.started
+        self._next_heartbeat = self._next_telemetry = 0.0
 
-    # -- time and flight --------------------------------------------------------------------
     def now(self) -> float:
         return time.monotonic() - self.started
 
-    def _fly(self) -> None:
-        """One PID period of every vehicle; disarmed ones stand with their rotors still."""
-        armed = np.array([a.armed for a in self.autopilots])
-        rpm = cf2x.pid_rpm(
-            self.body,
-            self.pid,
-            self.target_pos,
-            self.target_vel,
-            np.zeros(len(armed)),
-            self.quad,
-            self.pid_dt,
-        )
-        rpm[~armed] = 0.0
-        for _ in range(self.substeps):
-            cf2x.physics_step(self.body, rpm, self.quad, self.pid_dt / self.substeps)
-
-    def step(self, until: float) -> None:
-        """Serve and fly until the fleet's clock reads `until` [s]."""
-        while True:
-            t = self.now()
-            if t >= until:
-                return
-            self.serve(min(until - t, self.pid_dt))
-            while self._last_step + self.pid_dt <= time.monotonic():
-                self._last_step += self.pid_dt
-                self._fly()
-            self._timeouts()
-            self._telemetry()
+    def flying(self, i: int) -> bool:
+        """Whether vehicle i flies its agent's setpoints (armed, in OFFBOARD / GUIDED)."""
+        ap = self.autopilots[i]
+        return ap.armed and ap.mode == ml.FLY_MODE[ap.kind]
 
     # -- messages ---------------------------------------------------------------------------
     def serve(self, wait_s: float) -> None:
         """Handle every message that has arrived, waiting up to wait_s for the first."""
-        ports = {c.port.fileno(): i for i, c in enumerate(self.conns) if hasattr(c, "port")}
+        ports = [c.port.fileno() for c in self.conns if hasattr(c, "port")]
         if ports:
-            select.select(list(ports), [], [], max(0.0, wait_s))
+            select.select(ports, [], [], max(0.0, wait_s))
         for i, conn in enumerate(self.conns):
             for _ in range(1000):  # bounded: a flood cannot hold the loop
                 msg = conn.recv_msg()
@@ -174,7 +150,7 @@ class Fleet:
         if ap.last_setpoint is None or t - ap.last_setpoint > 0.5:  # a new stream (> 2 Hz)
             ap.streaming_since = t
         ap.last_setpoint, ap.setpoint_mask = t, msg.type_mask
-        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or not self._flying(ap):
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or not self.flying(i):
             return
         pos_given = not msg.type_mask & 0x7
         vel_given = not msg.type_mask & 0x38
@@ -185,10 +161,9 @@ class Fleet:
         else:
             self.target_vel[i] = 0.0
         if vel_given and not pos_given:  # velocity control: no position error
-            self.target_pos[i] = self.body.pos[i]
-
-    def _flying(self, ap: Autopilot) -> bool:
-        return ap.armed and ap.mode == ml.FLY_MODE[ap.kind]
+            self.target_pos[i] = self.bodies()[0][i]
+        if self.on_setpoint is not None:
+            self.on_setpoint(i, msg.time_boot_ms)
 
     def _command(self, i: int, msg) -> int:
         ap, t = self.autopilots[i], self.now()
@@ -217,14 +192,14 @@ class Fleet:
                 return mav.MAV_RESULT_DENIED  # no position estimate
             if ap.kind == "ardupilot" and ap.mode != "GUIDED":
                 return mav.MAV_RESULT_DENIED
+            if not ap.armed:  # from the ground: hold where it stands
+                self.target_pos[i], self.target_vel[i] = self.bodies()[0][i], 0.0
             ap.armed = True
-            self.target_pos[i], self.target_vel[i] = self.body.pos[i], 0.0
-            self.pid.int_pos[i] = self.pid.int_rot[i] = 0.0
             return mav.MAV_RESULT_ACCEPTED
         if msg.command == mav.MAV_CMD_NAV_TAKEOFF:
             if ap.kind != "ardupilot" or not ap.armed or ap.mode != "GUIDED":
                 return mav.MAV_RESULT_DENIED
-            self.target_pos[i] = [*self.body.pos[i, :2], msg.param7]
+            self.target_pos[i] = [*self.bodies()[0][i, :2], msg.param7]
             ap.last_setpoint = t  # the take-off is a position target: no guided timeout
             ap.setpoint_mask = ml.TYPE_MASK["full"]
             return mav.MAV_RESULT_ACCEPTED
@@ -239,17 +214,18 @@ class Fleet:
         """Mode change; holding and landing start from where the vehicle is."""
         self.autopilots[i].mode = mode
         if mode in ("HOLD", "BRAKE", "LOITER", "LAND"):
-            self.target_pos[i], self.target_vel[i] = self.body.pos[i], 0.0
+            self.target_pos[i], self.target_vel[i] = self.bodies()[0][i], 0.0
 
-    def _timeouts(self) -> None:
-        t = self.now()
+    def timeouts(self) -> None:
+        """The failsafes and the landings, at the autopilots' own clock."""
+        t, pos = self.now(), self.bodies()[0]
         for i, ap in enumerate(self.autopilots):
             if ap.mode == "LAND" and ap.armed:  # descend, then disarm on the ground
                 self.target_vel[i] = [0.0, 0.0, -LAND_SPEED_MPS]
-                self.target_pos[i, 2] = max(0.0, self.body.pos[i, 2] - LAND_SPEED_MPS * 0.2)
-                if self.body.pos[i, 2] < ON_GROUND_M:
+                self.target_pos[i, 2] = max(0.0, pos[i, 2] - LAND_SPEED_MPS * 0.2)
+                if pos[i, 2] < ON_GROUND_M:
                     ap.armed = False
-            if not self._flying(ap) or ap.last_setpoint is None:
+            if not self.flying(i) or ap.last_setpoint is None:
                 continue
             quiet = t - ap.last_setpoint
             if ap.kind == "px4" and quiet > COM_OF_LOSS_T_S:
@@ -261,7 +237,8 @@ class Fleet:
             ap.failsafes.append((round(t, 3), ap.mode, to))
             self._enter(i, to)
 
-    def _telemetry(self) -> None:
+    def telemetry(self) -> None:
+        """HEARTBEAT and EXTENDED_SYS_STATE at 1 Hz, position and attitude at telemetry_hz."""
         t = self.now()
         stamp = int(t * 1000) & 0xFFFFFFFF
         if t >= self._next_heartbeat:
@@ -277,14 +254,14 @@ class Fleet:
                     ml.custom_mode(ap.kind, ap.mode),
                     status,
                 )
-                landed = self.body.pos[ap.robot_id, 2] < ON_GROUND_M
+                landed = self.bodies()[0][ap.robot_id, 2] < ON_GROUND_M
                 conn.mav.extended_sys_state_send(
                     0, mav.MAV_LANDED_STATE_ON_GROUND if landed else mav.MAV_LANDED_STATE_IN_AIR
                 )
         if t >= self._next_telemetry:
             self._next_telemetry = t + self.telemetry_dt
-            pos, vel = ml.to_ned(self.body.pos), ml.to_ned(self.body.vel)
-            rpy = cf2x.euler(self.body.rot)
+            body_pos, body_vel, rot = self.bodies()
+            pos, vel, rpy = ml.to_ned(body_pos), ml.to_ned(body_vel), cf2x.euler(rot)
             for i, conn in enumerate(self.conns):
                 conn.mav.local_position_ned_send(stamp, *map(float, pos[i]), *map(float, vel[i]))
                 roll, pitch, yaw = (float(a) for a in rpy[i])
@@ -293,6 +270,75 @@ class Fleet:
     def close(self) -> None:
         for conn in self.conns:
             conn.close()
+
+
+class Fleet(Autopilots):
+    """Emulated vehicles flown here, in real time: the Crazyflie model under its PID tracking
+    each autopilot's setpoint (a disarmed one stands with its rotors still). `start` (N, 3):
+    where they stand (on the ground below it) or, `hovering`, hover."""
+
+    def __init__(
+        self,
+        urls: list[str],
+        kind: str = "px4",
+        start: np.ndarray | None = None,
+        key: bytes | None = None,
+        failsafe: str = "hold",
+        telemetry_hz: float = 30.0,
+        quad: cf2x.Quad | None = None,
+        pid_hz: float = 60.0,
+        physics_hz: float = 240.0,
+        hovering: bool = False,
+    ):
+        n = len(urls)
+        self.quad = quad or cf2x.Quad()
+        where = np.zeros((n, 3)) if start is None else np.array(start, dtype=float)
+        if not hovering:
+            where[:, 2] = 0.0
+        self.body = cf2x.resting(where, np.zeros(n))
+        if hovering:
+            self.body.rpm[:] = self.quad.hover_rpm
+        self.pid = cf2x.Pid.at(self.body)
+        self.pid_dt, self.substeps = 1.0 / pid_hz, round(physics_hz / pid_hz)
+        super().__init__(
+            urls,
+            kind,
+            lambda: (self.body.pos, self.body.vel, self.body.rot),
+            key,
+            failsafe,
+            telemetry_hz,
+            hovering,
+        )
+        self._last_step = self.started
+
+    def _fly(self) -> None:
+        """One PID period of every vehicle; disarmed ones stand with their rotors still."""
+        armed = np.array([a.armed for a in self.autopilots])
+        rpm = cf2x.pid_rpm(
+            self.body,
+            self.pid,
+            self.target_pos,
+            self.target_vel,
+            np.zeros(len(armed)),
+            self.quad,
+            self.pid_dt,
+        )
+        rpm[~armed] = 0.0
+        for _ in range(self.substeps):
+            cf2x.physics_step(self.body, rpm, self.quad, self.pid_dt / self.substeps)
+
+    def step(self, until: float) -> None:
+        """Serve and fly until the fleet's clock reads `until` [s]."""
+        while True:
+            t = self.now()
+            if t >= until:
+                return
+            self.serve(min(until - t, self.pid_dt))
+            while self._last_step + self.pid_dt <= time.monotonic():
+                self._last_step += self.pid_dt
+                self._fly()
+            self.timeouts()
+            self.telemetry()
 
 
 def _name(enum: str, value: int) -> str:
