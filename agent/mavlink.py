@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.errors import ConfigError
+from agent.errors import AutopilotError, ConfigError
 
 # MAVLink 2 must be chosen before pymavlink's mavutil is first imported anywhere in the process.
 os.environ.setdefault("MAVLINK20", "1")
@@ -76,10 +76,6 @@ FLY_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 STOP_MODE = {("px4", "hold"): "HOLD", ("px4", "land"): "LAND"}
 STOP_MODE |= {("ardupilot", "hold"): "BRAKE", ("ardupilot", "land"): "LAND"}
 RESULTS = {v.name: k for k, v in mav.enums["MAV_RESULT"].items()}
-
-
-class AutopilotError(RuntimeError):
-    """The autopilot did not answer, or refused what the agent asked: the vehicle is not flown."""
 
 
 @dataclass(frozen=True)
@@ -226,6 +222,7 @@ class Autopilot:
         self.started = time.monotonic()
         self.mode: str | None = None
         self.armed = False
+        self.landed: bool | None = None  # EXTENDED_SYS_STATE's, once heard
 
     # -- receiving --------------------------------------------------------------------------
     def _recv(self, until: float, want: set[str]):
@@ -247,6 +244,8 @@ class Autopilot:
             kind = msg.get_type()
             if kind == "HEARTBEAT" and msg.get_srcComponent() == AUTOPILOT_COMPONENT:
                 self._heard(msg)
+            elif kind == "EXTENDED_SYS_STATE":
+                self.landed = msg.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
             if kind in want:
                 return msg
 
@@ -286,18 +285,20 @@ class Autopilot:
             )
 
     # -- commands ---------------------------------------------------------------------------
-    def command(self, command: int, *params: float) -> None:
-        """COMMAND_LONG and its COMMAND_ACK; anything but ACCEPTED is an AutopilotError."""
+    def command(self, command: int, *params: float, timeout_s: float | None = None) -> None:
+        """COMMAND_LONG and its COMMAND_ACK (within timeout_s, default the config's); anything
+        but ACCEPTED is an AutopilotError."""
         p = [*params, *[0.0] * (7 - len(params))]
         self.conn.mav.command_long_send(self.system, AUTOPILOT_COMPONENT, command, 0, *p)
         name = mav.enums["MAV_CMD"][command].name
-        until = time.monotonic() + self.config.timeout_s
+        wait = self.config.timeout_s if timeout_s is None else timeout_s
+        until = time.monotonic() + wait
         while True:
             ack = self._recv(until, {"COMMAND_ACK"})
             if ack is None:
                 raise AutopilotError(
                     f"mavlink: robot {self.robot_id}'s autopilot did not acknowledge {name}"
-                    f" within {self.config.timeout_s:g} s"
+                    f" within {wait:g} s"
                 )
             if ack.command == command:
                 break
@@ -307,9 +308,10 @@ class Autopilot:
                 f"mavlink: robot {self.robot_id}'s autopilot refused {name}: {result}"
             )
 
-    def set_mode(self, name: str) -> None:
+    def set_mode(self, name: str, timeout_s: float | None = None) -> None:
         params = MODES[self.config.autopilot][name]
-        self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *params)
+        flag = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        self.command(mav.MAV_CMD_DO_SET_MODE, flag, *params, timeout_s=timeout_s)
 
     # -- streams ----------------------------------------------------------------------------
     def time_boot_ms(self) -> int:
@@ -349,25 +351,36 @@ class Autopilot:
         )
 
     # -- the sequences ----------------------------------------------------------------------
-    def engage(self, hold_pos: np.ndarray, stream_s: float = 1.2, rate_hz: float = 10.0) -> None:
-        """From a vehicle on the ground or hovering to one flying the agent's setpoints."""
+    def engage(
+        self,
+        hold_pos: np.ndarray,
+        stream_s: float = 1.2,
+        rate_hz: float = 10.0,
+        time_boot_ms: int | None = None,
+    ) -> None:
+        """From a vehicle on the ground or hovering to one flying the agent's setpoints: PX4
+        streams setpoints holding hold_pos (world, (3,)) for stream_s, then OFFBOARD and arm;
+        ArduPilot GUIDED, arm, and a take-off to takeoff_m if it stands on the ground."""
         ap = self.config.autopilot
         zero = np.zeros(3)
         if ap == "px4":  # PX4 takes OFFBOARD only once setpoints have streamed for > 1 s
             for _ in range(max(1, round(stream_s * rate_hz))):
-                self.setpoint(hold_pos, zero, zero)
+                self.setpoint(hold_pos, zero, zero, time_boot_ms=time_boot_ms)
                 self.drain()
                 time.sleep(1.0 / rate_hz)
             self.set_mode("OFFBOARD")
             self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        else:
-            self.set_mode("GUIDED")
-            self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            return
+        if self.landed is None:  # whether it stands: the vehicle says so once a second
+            self._recv(time.monotonic() + self.config.timeout_s, {"EXTENDED_SYS_STATE"})
+        self.set_mode("GUIDED")
+        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if self.landed is not False:
             self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.config.takeoff_m)
 
-    def stop(self) -> None:
+    def stop(self, timeout_s: float | None = None) -> None:
         """Hold or land, as on_stop says."""
-        self.set_mode(STOP_MODE[(self.config.autopilot, self.config.on_stop)])
+        self.set_mode(STOP_MODE[(self.config.autopilot, self.config.on_stop)], timeout_s)
 
     def close(self) -> None:
         self.conn.close()

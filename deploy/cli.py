@@ -17,7 +17,7 @@ import time
 import warnings
 from pathlib import Path
 
-from agent.errors import ConfigError
+from agent.errors import AutopilotError, ConfigError
 from agent.estimation import ESTIMATORS
 from deploy.sim_commands import run_eval, run_sim, run_train, scenario_from_flags
 from sim.choices import (
@@ -586,7 +586,7 @@ def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = _one_line_warning  # a user reads what, not where in the code
     try:
         return COMMANDS[args.command](args)
-    except ConfigError as exc:
+    except (ConfigError, AutopilotError) as exc:
         print(f"zenswarm {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

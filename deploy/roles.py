@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.errors import ConfigError
+from agent.errors import AutopilotError, ConfigError
 from agent.keys import Keys
 from agent.transport import ZenohSettings, open_session
 from deploy.processes import die_with_parent
@@ -380,7 +380,23 @@ def _agent_loop(
 
 
 def _drive(spec: RunSpec, robot: int, session):
-    """The agent's drive for its robot's back end (agent.drive), or None (a point mass)."""
+    """The agent's drive for its robot's back end (agent.drive, agent.mavlink_drive), or None
+    (a point mass, a quadrotor by its acceleration)."""
+    if spec.backend == "mavlink":
+        from agent.mavlink_drive import MavlinkDrive
+        from sim.dynamics import quadrotor
+
+        sc = spec.scenario
+        flight = quadrotor.params(sc).flight
+        return MavlinkDrive(
+            spec.mavlink_config,
+            robot,
+            sc.dt_s,
+            sc.a_max,
+            flight.altitude_m,
+            flight.reanchor_m,
+            sim_time=spec.clock == "lockstep",
+        )
     if spec.backend != "ros2":
         return None
     from agent.drive import UnicycleDrive
@@ -472,6 +488,9 @@ def run_agents(spec: RunSpec, zenoh: ZenohSettings, out: Path) -> int:
                     (out / "agents").mkdir(exist_ok=True)
                     np.savez(out / "agents" / f"{robot}.npz", **agent.samples)
             code = 0
+        except (ConfigError, AutopilotError) as exc:  # a robot that cannot be flown: one line
+            print(f"agents: robot {robot}: {exc}", file=sys.stderr)
+            sys.stderr.flush()
         except BaseException:  # the child's traceback to the log, then the exit code
             traceback.print_exc()
             sys.stderr.flush()

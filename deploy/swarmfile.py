@@ -16,10 +16,15 @@ launched from flags can be run again, or changed and shared, as a file.
               clock.rate_hz), system and options (libmotioncapture's), file (a log to replay)
     [network] mode ("hubs" | "router": how the launcher links the processes; default hubs with
               the radio, router in direct mode)
-    [robot]   model ("point_mass" | "unicycle"), backend ("zenswarm" | "ros2"), and the
-              model's constants (unicycle: offset_m, wheel_separation_m, wheel_speed_mps,
-              cmd_step_mps, cmd_step_radps, motor_period_s)
+    [robot]   model ("point_mass" | "unicycle" | "quadrotor"), backend ("zenswarm" | "ros2" |
+              "mavlink"), and the model's constants (unicycle: offset_m, wheel_separation_m,
+              wheel_speed_mps, cmd_step_mps, cmd_step_radps, motor_period_s; quadrotor:
+              mass_kg, arm_m, ixx, iyy, izz, kf, km, thrust_to_weight, rotor_tau_s,
+              altitude_m, physics_hz, pid_hz, climb_mps, settle_s, reanchor_m)
     [ros2]    distro, domain_id, namespace, keys ("rmw_zenoh" | "bridge"), stamped, frame_id
+    [mavlink] url (a pymavlink connection string with {id} or {N+id}), autopilot ("px4" |
+              "ardupilot"), setpoint ("velocity" | "full"), signing_key_file, on_stop
+              ("hold" | "land"), vision_hz, takeoff_m, timeout_s
     [security] key_file                (the swarm key for message authentication; a path)
     [[faults]] kind, at_tick, robots
 
@@ -49,14 +54,20 @@ _TOML_TYPES = {
     (bool,): "true or false",
     (dict,): "a table",
 }
-ROBOT_CONSTANTS = (
-    "offset_m",
-    "wheel_separation_m",
-    "wheel_speed_mps",
-    "cmd_step_mps",
-    "cmd_step_radps",
-    "motor_period_s",
-)
+
+
+def _robot_constants() -> tuple[str, ...]:
+    """Every model's constants a [robot] table may set (unicycle, quadrotor)."""
+    from dataclasses import fields
+
+    from agent.unicycle import Robot
+    from sim.cf2x import Quad
+    from sim.dynamics.quadrotor import Flight
+
+    return tuple(f.name for cls in (Robot, Quad, Flight) for f in fields(cls))
+
+
+ROBOT_CONSTANTS = _robot_constants()
 # section -> key -> accepted types
 FIELDS: dict[str, dict[str, tuple]] = {
     "swarm": {
@@ -108,6 +119,16 @@ FIELDS: dict[str, dict[str, tuple]] = {
         "keys": (str,),
         "stamped": (bool,),
         "frame_id": (str,),
+    },
+    "mavlink": {
+        "url": (str,),
+        "autopilot": (str,),
+        "setpoint": (str,),
+        "signing_key_file": (str,),
+        "on_stop": (str,),
+        "vision_hz": _NUMBER,
+        "takeoff_m": _NUMBER,
+        "timeout_s": _NUMBER,
     },
 }
 
@@ -223,6 +244,7 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         network=doc.get("network", {}).get("mode"),
         backend=robot.get("backend", "zenswarm"),
         ros2=doc.get("ros2"),
+        mavlink=_mavlink_table(doc.get("mavlink"), base),
         mocap_source=mocap.get("source", "sim"),
         mocap_host=mocap.get("host", "127.0.0.1"),
         mocap_port=mocap.get("port", 0),
@@ -232,6 +254,13 @@ def spec_from_doc(doc: dict[str, Any], where: str, base: Path, load_policy: bool
         mocap_options=mocap.get("options"),
         mocap_file=_relative(mocap.get("file"), base),
     )
+
+
+def _mavlink_table(table: dict | None, base: Path) -> dict | None:
+    """The [mavlink] table with its key file's path taken from the swarm file's folder."""
+    if table is None or "signing_key_file" not in table:
+        return table
+    return {**table, "signing_key_file": _relative(table["signing_key_file"], base)}
 
 
 def dump_spec(spec, note: str = "") -> str:
@@ -257,6 +286,7 @@ def dump_spec(spec, note: str = "") -> str:
         },
         "robot": {"model": sc.dynamics, "backend": spec.backend, **dict(sc.robot)},
         **({"ros2": spec.ros2} if spec.ros2 is not None else {}),
+        **({"mavlink": spec.mavlink} if spec.mavlink is not None else {}),
         "params": {"d_same_m": sc.d_same_m, "d_diff_m": sc.d_diff_m, "radius_m": sc.radius_m},
         "policy": {"file": spec.policy},
         "clock": {

@@ -14,9 +14,10 @@ DIMS = (2, 3)
 ZENOH_MODES = ("client", "peer")  # a standalone agent's Zenoh session
 # The robots' dynamics, the names of sim.dynamics.MODELS (a test keeps the two in step).
 MODELS = ("point_mass", "unicycle", "quadrotor")
-# How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass), or
-# a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2).
-BACKENDS = ("zenswarm", "ros2")
+# How an agent's command reaches its robot: an acceleration on cmd/<id> (a point mass, or a
+# simulated quadrotor), a ROS 2 cmd_vel over Zenoh (a unicycle; agent.ros2), or MAVLink 2
+# setpoints to its autopilot (a quadrotor; agent.mavlink).
+BACKENDS = ("zenswarm", "ros2", "mavlink")
 # Where the coordinator's poses come from: the sim server's truth, a Qualisys QTM RT server,
 # libmotioncapture (Vicon, OptiTrack, VRPN, ...) or a recorded mocap log.
 MOCAP_SOURCES = ("sim", "qtm", "motioncapture", "replay")

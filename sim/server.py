@@ -102,7 +102,11 @@ class SimServer:
         # Robots driven through ROS 2 take their cmd_vel (sim.ros2_robots), the others their
         # acceleration on cmd/<id>.
         self.twists = spec.backend == "ros2"
-        self.ros2 = None
+        # Quadrotors over MAVLink take their setpoints from their (simulated) autopilots
+        # (sim.mavlink_vehicles): six numbers a command, flown with the model's `drive`.
+        self.mavlink_backend = spec.backend == "mavlink"
+        self.cmd_width = 6 if self.mavlink_backend else sc.dim
+        self.ros2 = self.mavlink = None
         if self.twists:
             from sim.ros2_robots import Ros2Robots
 
@@ -110,6 +114,8 @@ class SimServer:
             self.ros2 = Ros2Robots(
                 session, spec.ros2_config, sc.n_robots, sc.dt_s, filed, sim_time=not realtime
             )
+            self.sub = None
+        elif self.mavlink_backend:
             self.sub = None
         else:
             on_cmd = (
@@ -139,6 +145,19 @@ class SimServer:
         self.guard = msg.SeqGuard()  # commands: replayed or reordered -> ignored
         self.dynamics = model(sc.dynamics)
         self.params = self.dynamics.params(sc)
+        self.state = self._start()  # the robots now (the simulated autopilots read it)
+        if self.mavlink_backend:
+            from sim.mavlink_vehicles import MavlinkVehicles
+
+            filed = self.latest.file if realtime else self.cmds.file
+            self.mavlink = MavlinkVehicles(
+                spec.mavlink_config,
+                sc.n_robots,
+                sc.dt_s,
+                filed,
+                sim_time=not realtime,
+                bodies=self._bodies,
+            )
         # A simulated QTM (mocap source "qtm"): the robots as its 6-DOF bodies, one frame with
         # every truth (sim.qtm_server); the coordinator reads it over QTM's protocol.
         self.qtm = None
@@ -152,21 +171,34 @@ class SimServer:
         """The robots' state at the run's initial positions, at rest."""
         return self.dynamics.initial(self.spec.initial_positions()[None], None, self.params)
 
+    def _bodies(self):
+        """The quadrotors' position, velocity and rotation now (N, ...), for their autopilots."""
+        body = self.state.body
+        return body.pos[0], body.vel[0], body.rot[0]
+
     def _step(self, state, got: dict[int, bytes], tick: int | None, frames: int = 1):
         """One period, or 1/frames of one: each robot's command in `got` (of `tick`, unless
         None), the robots without one doing what their firmware does then (a point mass
         brakes as it would over a period, a Turtlebot3 keeps its last command). Returns the
         new state."""
         dt = self.spec.scenario.dt_s
-        u = self.dynamics.brake(state, self.params, dt)[0]
+        if self.mavlink is not None:  # setpoints: none (NaN) keeps the last one
+            u = np.full((self.spec.scenario.n_robots, self.cmd_width), np.nan)
+        else:
+            u = self.dynamics.brake(state, self.params, dt)[0]
         self._apply_commands(got, u, tick=tick)
-        if self.twists:  # the commands are the robots' (v, ω)
-            return self.dynamics.drive(state, u[None], self.params, dt / frames)
-        return self.dynamics.step(state, u[None], self.params, dt / frames)
+        if self.mavlink is not None:
+            for robot, setpoint in self.mavlink.overrides().items():
+                u[robot] = setpoint
+        if self.twists or self.mavlink is not None:  # the robots' (v, ω), or setpoints
+            self.state = self.dynamics.drive(state, u[None], self.params, dt / frames)
+        else:
+            self.state = self.dynamics.step(state, u[None], self.params, dt / frames)
+        return self.state
 
     def run(self) -> dict:
         spec = self.spec
-        state = self._start()
+        state = self.state
         traj = [self.dynamics.observe(state)[0][0].copy()]
         first_round_at = time.monotonic()
         rounds_at_deadline = 0  # rounds that waited out their deadline for a missing command
@@ -285,6 +317,7 @@ class SimServer:
                 else {}
             ),
             **({"qtm_frames_sent": self.qtm.frames_sent} if self.qtm is not None else {}),
+            **(self.mavlink.stats() if self.mavlink is not None else {}),
         }
 
     def _on_fault(self, query) -> None:
@@ -310,7 +343,7 @@ class SimServer:
         every payload has a command's size (msg.decode_cmd_batch), else one by one."""
         sc = self.spec.scenario
         robots = np.fromiter(got, dtype=np.int64, count=len(got))
-        batch = msg.decode_cmd_batch(list(got.values()), robots, tick, sc.dim)
+        batch = msg.decode_cmd_batch(list(got.values()), robots, tick, self.cmd_width)
         if batch is None:
             for robot, payload in got.items():
                 accel = self._command(robot, payload, tick=tick)
@@ -326,7 +359,7 @@ class SimServer:
         """The acceleration a command payload gives, or None: bad, of another tick, from no
         robot of this swarm, or replayed (its seq below the last one taken)."""
         sc = self.spec.scenario
-        cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=sc.dim)
+        cmd, _ = msg.decode(payload, "cmd", sender=robot, dim=self.cmd_width)
         if cmd is None or not 0 <= robot < sc.n_robots:
             return None
         if tick is not None and cmd.header.tick != tick:
@@ -345,7 +378,7 @@ class SimServer:
         spec = self.spec
         period = 1.0 / spec.rate_hz
         frames = spec.mocap_per_tick  # a mocap faster than control: its frames between ticks
-        state = self._start()
+        state = self.state
         traj, late = [self.dynamics.observe(state)[0][0].copy()], []
         start = first_round_at = time.monotonic()
         for f in range((spec.truth_ticks - 1) * frames + 1):
@@ -411,5 +444,7 @@ class SimServer:
             self.sub.undeclare()
         if self.ros2 is not None:
             self.ros2.close()
+        if self.mavlink is not None:
+            self.mavlink.close()
         if self.qtm is not None:
             self.qtm.close()

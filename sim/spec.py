@@ -77,6 +77,7 @@ class RunSpec:
     # in `ros2`).
     backend: str = "zenswarm"
     ros2: dict | None = None
+    mavlink: dict | None = None  # the [mavlink] table of backend "mavlink" (agent.mavlink)
     # Where the coordinator's poses come from (MOCAP_SOURCES): "sim" (the sim server's truth)
     # or "qtm" (a Qualisys QTM RT server at mocap_host:mocap_port, its 6-DOF bodies named by
     # mocap_body with {id}; in a simulated run the sim server serves one, coordinator.qtm).
@@ -196,12 +197,24 @@ class RunSpec:
             raise ConfigError(
                 f"robot: backend {self.backend!r} (choose from {', '.join(BACKENDS)})"
             )
-        if (model == "unicycle") != (self.backend == "ros2"):
+        if (model == "unicycle") != (self.backend == "ros2") or (
+            self.backend == "mavlink" and model != "quadrotor"
+        ):
             raise ConfigError(
                 f"robot: backend {self.backend!r} with model {model!r}: a unicycle is driven"
-                " through its cmd_vel (backend 'ros2'), a point mass by its acceleration"
+                " through its cmd_vel (backend 'ros2'), a quadrotor through its autopilot"
+                " (backend 'mavlink') or by its acceleration, a point mass by its acceleration"
                 " (backend 'zenswarm')"
             )
+        if self.backend != "mavlink" and self.mavlink is not None:
+            raise ConfigError("mavlink: a [mavlink] table needs robot.backend = 'mavlink'")
+        if self.backend == "mavlink":
+            self.mavlink_config  # noqa: B018 (the table's own checks)
+            if self.estimator != "measured":
+                raise ConfigError(
+                    f"estimator: {self.estimator!r} with MAVLink (a drone's velocity is its"
+                    " agent's setpoint's)"
+                )
         if self.backend != "ros2":
             if self.ros2 is not None:
                 raise ConfigError("ros2: a [ros2] table needs robot.backend = 'ros2'")
@@ -293,6 +306,13 @@ class RunSpec:
         from agent.ros2 import Ros2Config
 
         return Ros2Config.from_table(self.ros2 or {})
+
+    @property
+    def mavlink_config(self):
+        """The [mavlink] table as an agent.mavlink.MavlinkConfig (defaults where it is silent)."""
+        from agent.mavlink import MavlinkConfig
+
+        return MavlinkConfig.from_table(self.mavlink or {})
 
     @property
     def truth_ticks(self) -> int:

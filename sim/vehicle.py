@@ -188,6 +188,8 @@ class Autopilots:
             if msg.param1 == 0:
                 ap.armed = False
                 return mav.MAV_RESULT_ACCEPTED
+            if ap.armed:  # already: nothing to check
+                return mav.MAV_RESULT_ACCEPTED
             if ap.kind == "px4" and (ap.last_vision is None or t - ap.last_vision > VISION_FRESH_S):
                 return mav.MAV_RESULT_DENIED  # no position estimate
             if ap.kind == "ardupilot" and ap.mode != "GUIDED":

@@ -1,0 +1,116 @@
+"""The sim server's side of quadrotors driven over MAVLink (robot.backend "mavlink").
+
+Each simulated drone's autopilot listens where its agent's connection string points (an agent's
+`udpout:HOST:PORT` is answered by `udpin:HOST:PORT` here, on loopback) and speaks MAVLink 2 as
+sim.vehicle.Autopilots does: heartbeats, modes, arming, COMMAND_ACKs, signing, the
+offboard-loss failsafe, telemetry. The drones start hovering at their start points, armed in
+position hold, as a pilot hands a hovering swarm to its companion computers; each agent
+engages its own (PX4: setpoints streamed, OFFBOARD; ArduPilot: GUIDED).
+
+Each setpoint a flying vehicle takes is filed as that robot's command record (agent.records'
+cmd with six numbers: the world-frame position and velocity it now tracks), so the sim
+server's rounds, misses and replay checks treat it as any command:
+
+- lockstep: under the tick its time_boot_ms names, the simulated boot time (tick + 1)·dt (0,
+  before the run: the engage stream, filed nowhere);
+- realtime: as the robot's newest command.
+
+A vehicle that is not flying its agent's setpoints (holding after a failsafe, landing) flies
+its autopilot's own (`overrides`). Nothing in the agents knows the vehicles are simulated.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from agent import mavlink as ml
+from agent import messages as msg
+from sim.vehicle import Autopilots
+
+SERVE_S = 0.01  # the serving thread's wait for a message before its timers run [s]
+
+
+def vehicle_url(agent_url: str) -> str:
+    """Where the vehicle listens for an agent that connects to agent_url."""
+    kind, _, rest = agent_url.partition(":")
+    if kind not in ("udpout", "udp", "udpin"):
+        raise ValueError(f"a simulated vehicle answers UDP connection strings, not {agent_url!r}")
+    return f"udpin:{rest}"
+
+
+class MavlinkVehicles:
+    def __init__(
+        self,
+        config: ml.MavlinkConfig,
+        n_robots: int,
+        dt_s: float,
+        file: Callable[[int, bytes], None],
+        sim_time: bool,
+        bodies: Callable,
+    ):
+        self.dt_ms, self.file, self.sim_time = dt_s * 1e3, file, sim_time
+        self.lock = threading.Lock()
+        self.seq = [msg.first_seq()] * n_robots
+        urls = [vehicle_url(config.url_for(r)) for r in range(n_robots)]
+        self.autopilots = Autopilots(
+            urls,
+            config.autopilot,
+            bodies,
+            key=config.key,
+            failsafe="land" if config.on_stop == "land" else "hold",
+            hovering=True,
+            on_setpoint=self._filed,
+        )
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, name="mavlink-vehicles", daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while not self.stop.is_set():  # bounded by close()
+            self.autopilots.serve(SERVE_S)
+            self.autopilots.timeouts()
+            self.autopilots.telemetry()
+
+    def _filed(self, robot: int, time_boot_ms: int) -> None:
+        ap = self.autopilots
+        target = np.concatenate([ap.target_pos[robot], ap.target_vel[robot]])
+        if self.sim_time:
+            tick = round(time_boot_ms / self.dt_ms) - 1
+            if tick < 0:  # before the run: the engage stream
+                return
+        else:
+            tick = 0  # realtime takes each robot's newest
+        with self.lock:
+            self.seq[robot] += 1
+            seq = self.seq[robot]
+        self.file(robot, msg.encode_cmd(robot, tick, time.monotonic(), seq, target))
+
+    def overrides(self) -> dict[int, np.ndarray]:
+        """The setpoints (6,) of the vehicles that fly their autopilot's own (not flying their
+        agent's: holding, landing, or not engaged yet)."""
+        ap = self.autopilots
+        return {
+            i: np.concatenate([ap.target_pos[i], ap.target_vel[i]])
+            for i in range(len(ap.autopilots))
+            if not ap.flying(i)
+        }
+
+    def stats(self) -> dict:
+        aps = self.autopilots.autopilots
+        return {
+            "mavlink_refused": {
+                "unsigned": sum(a.refused.unsigned for a in aps),
+                "bad_signature": sum(a.refused.bad_signature for a in aps),
+            },
+            "mavlink_failsafes": [[a.robot_id, *f] for a in aps for f in a.failsafes],
+            "mavlink_modes": [a.mode for a in aps],
+        }
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2.0)
+        self.autopilots.close()
