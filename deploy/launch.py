@@ -227,11 +227,31 @@ def check_simulated_mocap(spec: RunSpec) -> None:
         )
 
 
-def _resolved(host: str) -> str:
+def check_simulated_vehicles(spec: RunSpec) -> None:
+    """A simulated run's autopilots listen on this host, over UDP: robot 0's connection string
+    must be a UDP one to a loopback address (the others differ only in the port)."""
+    if spec.backend != "mavlink":
+        return
+    url = spec.mavlink_config.url_for(0)
+    kind, _, rest = url.partition(":")
+    host = rest.rpartition(":")[0]
+    if kind not in ("udpout", "udp", "udpin") or not host:
+        raise ConfigError(
+            f"mavlink: url {url!r}: a simulated run's autopilots answer UDP on this host"
+            " (udpout:127.0.0.1:PORT); a lab's vehicles are reached by `zenswarm agent`"
+        )
+    if not ipaddress.ip_address(_resolved(host, "mavlink")).is_loopback:
+        raise ConfigError(
+            f"mavlink: url {url!r}: a simulated run's autopilots listen on this host"
+            " (127.0.0.1); a lab's vehicles are reached by `zenswarm agent`"
+        )
+
+
+def _resolved(host: str, section: str = "mocap") -> str:
     try:
         return socket.gethostbyname(host)
     except OSError:
-        raise ConfigError(f"mocap: host {host!r} does not resolve") from None
+        raise ConfigError(f"{section}: host {host!r} does not resolve") from None
 
 
 def launch(
@@ -249,6 +269,7 @@ def launch(
     Signer.from_environment(spec.key_file)  # a bad or missing key file: one line, nothing started
     priority.check_allowed(spec.rt_priority)  # the same for real-time scheduling
     check_simulated_mocap(spec)
+    check_simulated_vehicles(spec)
     out.mkdir(parents=True, exist_ok=True)
     if spec.mocap_source == "qtm" and spec.mocap_port == 0:  # the sim server's QTM: a free port
         spec = dataclasses.replace(spec, mocap_port=free_tcp_port())

@@ -106,7 +106,9 @@ class MavlinkVehicles:
                 "unsigned": sum(a.refused.unsigned for a in aps),
                 "bad_signature": sum(a.refused.bad_signature for a in aps),
             },
+            # [robot, time [s], from mode, to mode], on the autopilots' clock
             "mavlink_failsafes": [[a.robot_id, *f] for a in aps for f in a.failsafes],
+            "mavlink_last_setpoint_s": [a.last_setpoint for a in aps],
             "mavlink_modes": [a.mode for a in aps],
         }
 

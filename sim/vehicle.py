@@ -236,7 +236,7 @@ class Autopilots:
                 to = "BRAKE"  # a velocity or acceleration command went stale
             else:
                 continue
-            ap.failsafes.append((round(t, 3), ap.mode, to))
+            ap.failsafes.append((t, ap.mode, to))
             self._enter(i, to)
 
     def telemetry(self) -> None:
