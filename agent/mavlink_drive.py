@@ -48,7 +48,7 @@ class MavlinkDrive:
         self.pos: np.ndarray | None = None  # the point the drone follows (D,)
         self.vel: np.ndarray | None = None
         self.measured: np.ndarray | None = None  # the last pose's position (D,)
-        self.last_vision_s = -math.inf
+        self.vision_due_s = -math.inf  # when the next pose goes to the autopilot [s]
 
     def _stamp(self, tick: int | None) -> int | None:
         if not self.sim_time:
@@ -65,8 +65,9 @@ class MavlinkDrive:
         self.measured = np.asarray(pos, dtype=float)
         yaw = 0.0 if heading is None else math.atan2(heading[1], heading[0])
         now = self.autopilot.time_boot_ms() / 1000
-        if now - self.last_vision_s >= 1.0 / self.config.vision_hz - 1e-3:
-            self.last_vision_s = now
+        if now >= self.vision_due_s:  # at most vision_hz on average, from poses as they come
+            period = 1.0 / self.config.vision_hz
+            self.vision_due_s = max(self.vision_due_s + period, now - period)
             where = point.setpoint(self.measured, self.measured, self.altitude_m)[0]
             self.autopilot.vision(where, yaw)
         if self.pos is None:

@@ -32,6 +32,7 @@ from agent import messages as msg
 from sim.vehicle import Autopilots
 
 SERVE_S = 0.01  # the serving thread's wait for a message before its timers run [s]
+MAX_ARRIVALS = 1_000_000  # setpoint arrival times kept (50 drones at 20 Hz: 16 min)
 
 
 def vehicle_url(agent_url: str) -> str:
@@ -55,6 +56,10 @@ class MavlinkVehicles:
         self.dt_ms, self.file, self.sim_time = dt_s * 1e3, file, sim_time
         self.lock = threading.Lock()
         self.seq = [msg.first_seq()] * n_robots
+        # When each filed setpoint came, on this host's monotonic clock, and whose (bounded):
+        # the setpoint rates and the mocap-to-setpoint latency of realtime runs.
+        self.arrived: list[float] = []
+        self.arrived_robot: list[int] = []
         urls = [vehicle_url(config.url_for(r)) for r in range(n_robots)]
         self.autopilots = Autopilots(
             urls,
@@ -84,10 +89,14 @@ class MavlinkVehicles:
                 return
         else:
             tick = 0  # realtime takes each robot's newest
+        now = time.monotonic()
         with self.lock:
             self.seq[robot] += 1
             seq = self.seq[robot]
-        self.file(robot, msg.encode_cmd(robot, tick, time.monotonic(), seq, target))
+            if len(self.arrived) < MAX_ARRIVALS:
+                self.arrived.append(now)
+                self.arrived_robot.append(robot)
+        self.file(robot, msg.encode_cmd(robot, tick, now, seq, target))
 
     def overrides(self) -> dict[int, np.ndarray]:
         """The setpoints (6,) of the vehicles that fly their autopilot's own (not flying their
@@ -98,6 +107,17 @@ class MavlinkVehicles:
             for i in range(len(ap.autopilots))
             if not ap.flying(i)
         }
+
+    def setpoint_hz(self) -> list[float]:
+        """Each vehicle's rate of setpoints taken, over the span they came in [Hz]."""
+        with self.lock:
+            at, who = np.array(self.arrived), np.array(self.arrived_robot)
+        out = []
+        for robot in range(len(self.seq)):
+            mine = at[who == robot] if len(at) else at
+            span = mine[-1] - mine[0] if len(mine) > 1 else 0.0
+            out.append(round(float((len(mine) - 1) / span), 2) if span > 0 else 0.0)
+        return out
 
     def stats(self) -> dict:
         aps = self.autopilots.autopilots
@@ -110,6 +130,7 @@ class MavlinkVehicles:
             "mavlink_failsafes": [[a.robot_id, *f] for a in aps for f in a.failsafes],
             "mavlink_last_setpoint_s": [a.last_setpoint for a in aps],
             "mavlink_modes": [a.mode for a in aps],
+            **({"mavlink_setpoint_hz": self.setpoint_hz()} if not self.sim_time else {}),
         }
 
     def close(self) -> None:

@@ -565,3 +565,25 @@ RECIPES["settings-odd-finetune"] = replace(
 RECIPES["settings3d-odd-finetune"] = replace(
     RECIPES["settings3d-expert-damping-big-r8-finetune"], odd=True
 )
+# The odd 3D policy again (init_from a settings3d-odd-finetune policy), with 50 robots at the
+# small distances and radius (2/4 m, R = 4 m), where the first odd stage loses them, beside 50
+# at R = 8 m and the big swarms; validated on both.
+_SMALL_R_50 = Setting(50, 5, 2.0, 4.0, 4.0, goal=False)
+RECIPES["settings3d-odd-small-r-finetune"] = replace(
+    RECIPES["settings3d-odd-finetune"],
+    settings=(
+        _SMALL_R_50,
+        _R8_50,
+        SMALL_R_3D[1],
+        _BIG_3D[0],
+        SMALL_R_3D[0],
+        KEEP_3D[0],
+        _SMALL_R_50,
+        _R8_50,
+        SMALL_R_3D[3],
+        KEEP_3D[1],
+    ),
+    episodes=400,
+    validation=RECIPES["settings3d-odd-finetune"].validation
+    + (ValConfig(50, 5, trials=10, steps=1500, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),),
+)

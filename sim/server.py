@@ -34,6 +34,7 @@ MISSES_LISTED = 100
 REJOIN_WAIT_S = 30.0
 LATENCY_WARMUP_S = 2.0  # the start of a realtime run, left out of the latency figures
 WORST_LISTED = 5  # the realtime ticks the sim server stepped latest at, listed in runtime.json
+MAX_TRUTH_TIMES = 1_000_000  # truth publish times kept for the latency figures
 
 
 def wait_for_tokens(
@@ -146,6 +147,7 @@ class SimServer:
         self.dynamics = model(sc.dynamics)
         self.params = self.dynamics.params(sc)
         self.state = self._start()  # the robots now (the simulated autopilots read it)
+        self.truth_sent_at: list[float] = []  # when each pose's truth went out (monotonic)
         if self.mavlink_backend:
             from sim.mavlink_vehicles import MavlinkVehicles
 
@@ -257,6 +259,8 @@ class SimServer:
         return len(self.live.expected(self.ids))
 
     def _publish_truth(self, t: int, stamp_s: float, state) -> None:
+        if len(self.truth_sent_at) < MAX_TRUTH_TIMES:
+            self.truth_sent_at.append(time.monotonic())
         header = msg.Header(msg.SIM_SERVER, t, stamp_s, self.seq0 + t)
         pos, vel = self.dynamics.observe(state)
         heading = self._heading(state)
@@ -412,6 +416,15 @@ class SimServer:
             step_frames = self.qtm.sent_at[::frames]  # the frames the agents step on
             ros2 = self.ros2
             latency = answer_latency_ms(step_frames, np.array(ros2.stamped), np.array(ros2.arrived))
+        elif self.mavlink is not None:  # from each pose to the setpoints answering it
+            arrived = np.array(self.mavlink.arrived)
+            posed = self.qtm.sent_at[::frames] if self.qtm is not None else self.truth_sent_at
+            figures = answer_latency_ms(np.array(posed), arrived, arrived)
+            latency = {
+                k.replace("mocap_to_robot", "mocap_to_setpoint"): v
+                for k, v in figures.items()
+                if k.startswith("mocap_to_robot")
+            }
         else:
             latency = {}
         late_ms = np.array(late or [0.0]) * 1e3

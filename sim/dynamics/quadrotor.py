@@ -213,10 +213,9 @@ def command(state: State, action: np.ndarray, params: Params, dt_s: float) -> np
 
 
 def drive(state: State, cmd: np.ndarray, params: Params, dt_s: float) -> State:
-    """One control period of flight toward the setpoints cmd (B, N, 6) that arrive at its start
-    (NaN rows: none came; the autopilot keeps the last)."""
-    if abs(dt_s - params.dt_s) > 1e-12:
-        raise ConfigError(f"dt_s: {dt_s!r} is not the period the rates were checked for")
+    """dt_s (a control period, or a whole part of one: physics_steps) of flight toward the
+    setpoints cmd (B, N, 6) that arrive at its start (NaN rows: none came; the autopilot keeps
+    the last)."""
     arrived = np.isfinite(cmd).all(-1, keepdims=True)
     held = State(
         state.body,
@@ -228,17 +227,31 @@ def drive(state: State, cmd: np.ndarray, params: Params, dt_s: float) -> State:
         state.lowest_m,
         state.most_tilt_rad,
     )
-    return _fly(held, params)
+    return _fly(held, params, dt_s)
 
 
-def _fly(state: State, params: Params) -> State:
-    """One control period of flight toward the state's setpoint."""
-    per_period, per_pid = substeps(params)
+def physics_steps(params: Params, dt_s: float) -> int:
+    """How many physics steps dt_s is: a control period, or a whole part of one that holds
+    whole PID periods (a mocap frame of a faster mocap system)."""
+    _, per_pid = substeps(params)
+    steps = dt_s * params.flight.physics_hz
+    if abs(steps - round(steps)) > 1e-6 or round(steps) < 1 or round(steps) % per_pid:
+        raise ConfigError(
+            f"dt_s: {dt_s!r} s is not a whole number of the quadrotor's PID periods"
+            f" (1/{params.flight.pid_hz:g} s)"
+        )
+    return round(steps)
+
+
+def _fly(state: State, params: Params, dt_s: float | None = None) -> State:
+    """dt_s of flight toward the state's setpoint (default: one control period)."""
+    _, per_pid = substeps(params)
+    steps = physics_steps(params, params.dt_s if dt_s is None else dt_s)
     body, pid = state.body.copy(), state.pid.copy()
     dt_phys = 1.0 / params.flight.physics_hz
     lowest, tilt = state.lowest_m.copy(), state.most_tilt_rad.copy()
     rpm_cmd = body.rpm
-    for k in range(per_period):
+    for k in range(steps):
         if k % per_pid == 0:
             rpm_cmd = cf2x.pid_rpm(
                 body,
