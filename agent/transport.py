@@ -37,6 +37,28 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def free_udp_ports(n: int, host: str = "127.0.0.1", tries: int = 200) -> int:
+    """A port P with P .. P + n − 1 all free for UDP on host a moment ago (a simulated swarm's
+    autopilots, one port a vehicle)."""
+    import random
+
+    for _ in range(tries):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for port in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((host, port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError(f"no {n} consecutive free UDP ports on {host} in {tries} tries")
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
     mode: str = "client"

@@ -425,6 +425,7 @@ class SimServer:
                 for k, v in figures.items()
                 if k.startswith("mocap_to_robot")
             }
+            latency["mocap_to_setpoint_count"] = figures.get("mocap_to_cmd_vel_count", 0)
         else:
             latency = {}
         late_ms = np.array(late or [0.0]) * 1e3

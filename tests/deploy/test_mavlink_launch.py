@@ -2,9 +2,7 @@
 setpoints; the sim server's drones answer as PX4 or ArduPilot (slow: `make test` runs them)."""
 
 import os
-import random
 import signal
-import socket
 import threading
 import time
 from dataclasses import replace
@@ -14,6 +12,7 @@ import pytest
 
 from agent import policy as policy_mod
 from agent.errors import ConfigError
+from agent.transport import free_udp_ports
 from deploy.launch import launch
 from sim.metrics import evaluate
 from sim.scenario import Scenario
@@ -24,32 +23,13 @@ from .helpers import deviation_from_in_process
 KEY = bytes(range(1, 33))
 
 
-def free_udp_base(n: int) -> int:
-    """A port P with P .. P + n − 1 all free for UDP on loopback."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no run of free UDP ports")
-
-
 def drone_spec(robots, groups, ticks, dim=2, clock="lockstep", **mavlink) -> RunSpec:
     sc = Scenario(
         robots, groups, dim=dim, dynamics="quadrotor", d_same_m=3.0, d_diff_m=5.0, radius_m=6.0
     )
     if clock == "realtime":
         sc = replace(sc, dt_s=1 / 20)
-    table = {"url": f"udpout:127.0.0.1:{{{free_udp_base(robots)}+id}}", **mavlink}
+    table = {"url": f"udpout:127.0.0.1:{{{free_udp_ports(robots)}+id}}", **mavlink}
     pol = str(policy_mod.shipped_path(dim))
     return RunSpec(sc, ticks, pol, seed=3, backend="mavlink", mavlink=table, clock=clock)
 
