@@ -111,7 +111,12 @@ FIELDS: dict[str, dict[str, tuple]] = {
     },
     "security": {"key_file": (str,)},
     "network": {"mode": (str,)},
-    "robot": {"model": (str,), "backend": (str,), **{k: _NUMBER for k in ROBOT_CONSTANTS}},
+    "robot": {
+        "model": (str,),
+        "backend": (str,),
+        "physics": (str,),
+        **{k: _NUMBER for k in ROBOT_CONSTANTS},
+    },
     "ros2": {
         "distro": (str,),
         "domain_id": (int,),

@@ -69,6 +69,10 @@ class Params:
     dim: int
     a_max: float  # the policy's acceleration bound [m/s²]
     dt_s: float  # the control period the rates divide
+    physics: str = "numpy"  # PHYSICS: sim.cf2x's integration, or PyBullet's (sim.pybullet_quad)
+
+
+PHYSICS = ("numpy", "pybullet")
 
 
 @dataclass(frozen=True)
@@ -81,15 +85,22 @@ class State:
     dim: int
     lowest_m: np.ndarray  # (B, N) lowest altitude since the take-off ended [m]
     most_tilt_rad: np.ndarray  # (B, N) largest tilt from level since then [rad]
+    # With physics "pybullet": the PyBullet world that holds the bodies' true state (a state
+    # is then stepped once: the one a step returns is the one to step next).
+    engine: object | None = None
 
 
-def _split(table: dict) -> tuple[cf2x.Quad, Flight]:
+def _split(table: dict) -> tuple[cf2x.Quad, Flight, str]:
     quad_names = [f.name for f in fields(cf2x.Quad)]
     flight_names = [f.name for f in fields(Flight)]
+    physics = table.pop("physics", "numpy")
+    if physics not in PHYSICS:
+        raise ConfigError(f"robot.physics: {physics!r} (choose from {', '.join(PHYSICS)})")
     for key in table:
         if key not in quad_names + flight_names:
             raise ConfigError(
-                f"robot.{key}: not a quadrotor constant (choose from {quad_names + flight_names})"
+                f"robot.{key}: not a quadrotor constant (choose from"
+                f" {[*quad_names, *flight_names, 'physics']})"
             )
     try:
         values = {k: float(v) for k, v in table.items()}
@@ -101,7 +112,7 @@ def _split(table: dict) -> tuple[cf2x.Quad, Flight]:
         value = getattr(flight, f.name)
         if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"robot.{f.name}: {value!r} must be a number > 0")
-    return quad, flight
+    return quad, flight, physics
 
 
 def _whole(ratio: float, what: str) -> int:
@@ -114,8 +125,12 @@ def _whole(ratio: float, what: str) -> int:
 def params(scenario: Scenario) -> Params:
     if scenario.dim not in (2, 3):
         raise ConfigError(f"dim: {scenario.dim} is not a quadrotor's (2: fixed height, 3)")
-    quad, flight = _split(dict(scenario.robot))
-    p = Params(quad, flight, scenario.dim, scenario.a_max, scenario.dt_s)
+    quad, flight, physics = _split(dict(scenario.robot))
+    p = Params(quad, flight, scenario.dim, scenario.a_max, scenario.dt_s, physics)
+    if physics == "pybullet":
+        from sim import pybullet_quad
+
+        pybullet_quad.check(quad)
     substeps(p)  # the rates' checks
     return p
 
@@ -154,6 +169,11 @@ def initial(pos: np.ndarray, vel: np.ndarray | None, params: Params) -> State:
     ground = start.copy()
     ground[..., 2] = 0.0
     body = cf2x.resting(ground, yaw)
+    engine = None
+    if params.physics == "pybullet":
+        from sim.pybullet_quad import PybulletBodies
+
+        engine = PybulletBodies(body, params.quad, 1.0 / params.flight.physics_hz)
     state = State(
         body,
         cf2x.Pid.at(body),
@@ -163,6 +183,7 @@ def initial(pos: np.ndarray, vel: np.ndarray | None, params: Params) -> State:
         params.dim,
         np.zeros(yaw.shape),
         np.zeros(yaw.shape),
+        engine,
     )
     climb, dt = params.flight.climb_mps, params.dt_s
     climbing = int(np.ceil(start[..., 2].max() / (climb * dt)))
@@ -226,6 +247,7 @@ def drive(state: State, cmd: np.ndarray, params: Params, dt_s: float) -> State:
         state.dim,
         state.lowest_m,
         state.most_tilt_rad,
+        state.engine,
     )
     return _fly(held, params, dt_s)
 
@@ -262,10 +284,23 @@ def _fly(state: State, params: Params, dt_s: float | None = None) -> State:
                 params.quad,
                 per_pid * dt_phys,
             )
-        cf2x.physics_step(body, rpm_cmd, params.quad, dt_phys)
+        if state.engine is None:
+            cf2x.physics_step(body, rpm_cmd, params.quad, dt_phys)
+        else:
+            state.engine.step(body, rpm_cmd, params.quad)
         np.minimum(lowest, body.pos[..., 2], out=lowest)
         np.maximum(tilt, cf2x.tilt(body.rot), out=tilt)
-    return State(body, pid, state.target_pos, state.target_vel, state.yaw, state.dim, lowest, tilt)
+    return State(
+        body,
+        pid,
+        state.target_pos,
+        state.target_vel,
+        state.yaw,
+        state.dim,
+        lowest,
+        tilt,
+        state.engine,
+    )
 
 
 def step(state: State, action: np.ndarray, params: Params, dt_s: float) -> State:

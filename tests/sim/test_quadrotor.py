@@ -124,3 +124,29 @@ def test_bad_constants_are_refused_naming_the_field(robot, needle):
 def test_a_quadrotor_flies_in_2d_or_3d_only():
     with pytest.raises(ConfigError, match="dim"):
         quad.params(Scenario(4, 2, dim=1, dynamics="quadrotor"))
+
+
+def test_pybullet_flies_the_same_commands_within_centimetres_of_the_numpy_model():
+    """The cross-check: the same take-off, 2 s of acceleration and 3 s of braking, with
+    PyBullet's rigid-body solver on the shipped URDF and with the numpy integration."""
+    pytest.importorskip("pybullet")
+    ends = {}
+    for physics in quad.PHYSICS:
+        p = _params(physics=physics)
+        state = quad.initial(START_2D, None, p)
+        for k in range(100):
+            _, vel = quad.observe(state)
+            u = np.tile([0.5, -0.3], (1, 4, 1)) if k < 40 else -vel
+            state = quad.step(state, u, p, 0.05)
+        ends[physics] = state.body.pos.copy()
+        if state.engine is not None:
+            state.engine.close()
+    assert np.abs(ends["numpy"][..., :2] - START_2D).max() > 0.5  # they flew somewhere
+    np.testing.assert_allclose(ends["pybullet"], ends["numpy"], atol=0.02)
+
+
+def test_an_unknown_physics_engine_is_refused_naming_the_choices():
+    with pytest.raises(
+        ConfigError, match=r"robot.physics: 'mujoco' \(choose from numpy, pybullet\)"
+    ):
+        _params(physics="mujoco")
