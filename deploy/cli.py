@@ -273,6 +273,21 @@ def build_parser() -> argparse.ArgumentParser:
     gu.add_argument("--robots", type=int, nargs="*", help="the robots it guards (default: all)")
     _add_network_flags(gu)
 
+    ve = sub.add_parser(
+        "vehicle",
+        help="emulated PX4 / ArduPilot quadrotors for a MAVLink swarm (docs/quadrotors.md)",
+    )
+    ve.add_argument("--config", type=Path, required=True, help="the swarm file (TOML)")
+    ve.add_argument("--robots", type=int, nargs="*", help="the vehicles it emulates (default: all)")
+    ve.add_argument(
+        "--hover",
+        action="store_true",
+        help="start hovering, armed in position hold (default: on the ground)",
+    )
+    ve.add_argument(
+        "--seconds", type=float, help="stop after this long (default: at SIGTERM / Ctrl-C)"
+    )
+
     mo = sub.add_parser(
         "mocap",
         help="a lab's motion capture to its agents (qtm, motioncapture or replay; see"
@@ -496,6 +511,26 @@ def run_guard(args: argparse.Namespace) -> int:
     return roles.run_guard(spec, robots, _zenoh_from_flags(args))
 
 
+def run_vehicle(args: argparse.Namespace) -> int:
+    """Emulated vehicles until SIGTERM or Ctrl-C (or --seconds)."""
+    from deploy.roles import stop_event
+    from deploy.swarmfile import load_spec
+    from sim.vehicle import serve_swarm
+
+    spec = load_spec(args.config)
+    if spec.backend != "mavlink":
+        raise ConfigError(f"robot: backend {spec.backend!r}: the vehicles are a MAVLink swarm's")
+    n = spec.scenario.n_robots
+    robots = list(range(n)) if args.robots is None else args.robots
+    bad = [r for r in robots if not 0 <= r < n]
+    if bad:
+        raise ConfigError(f"robots: {bad} are not robots of this swarm (0..{n - 1})")
+    if args.seconds is not None and not args.seconds > 0:
+        raise ConfigError(f"seconds: {args.seconds!r} must be > 0")
+    serve_swarm(spec, robots, args.hover, stop_event(), args.seconds)
+    return 0
+
+
 def run_mocap(args: argparse.Namespace) -> int:
     """The lab's motion capture on its own, until SIGTERM or Ctrl-C."""
     from deploy import roles
@@ -571,6 +606,7 @@ COMMANDS = {
     "demo": run_demo,
     "agent": run_agent,
     "guard": run_guard,
+    "vehicle": run_vehicle,
     "mocap": run_mocap,
     "fault": run_fault,
     **{role: run_role for role in ("router", "coordinator", "radio", "agents", "sim-server")},

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent import mavlink as ml
+from agent.errors import ConfigError
 from sim import cf2x
 
 mav = ml.mav
@@ -43,6 +44,7 @@ GUID_TIMEOUT_S = 3.0  # ArduPilot Copter's guided-command timeout (default)
 VISION_FRESH_S = 0.5  # PX4: a vision estimate this recent counts as fused
 LAND_SPEED_MPS = 0.5
 ON_GROUND_M = 0.02
+STATUS_S = 2.0  # `zenswarm vehicle`'s status line period [s]
 
 
 @dataclass
@@ -88,17 +90,19 @@ class Autopilots:
         telemetry_hz: float = 30.0,
         hovering: bool = False,
         on_setpoint=None,
+        robot_ids: list[int] | None = None,
     ):
         if kind not in ml.AUTOPILOTS:
             raise ValueError(f"kind must be one of {ml.AUTOPILOTS}, got {kind!r}")
         self.kind, self.failsafe, self.bodies = kind, failsafe, bodies
         self.on_setpoint = on_setpoint
+        ids = list(range(len(urls))) if robot_ids is None else list(robot_ids)
         self.conns = [
-            ml.connect(u, i + 1, ml.AUTOPILOT_COMPONENT, key, inbound=True)
-            for i, u in enumerate(urls)
+            ml.connect(u, r + 1, ml.AUTOPILOT_COMPONENT, key, inbound=True)
+            for r, u in zip(ids, urls, strict=True)
         ]
         first = "POSCTL" if kind == "px4" else ("LOITER" if hovering else "STABILIZE")
-        self.autopilots = [Autopilot(i, kind, first, armed=hovering) for i in range(len(urls))]
+        self.autopilots = [Autopilot(r, kind, first, armed=hovering) for r in ids]
         pos = bodies()[0]
         self.target_pos, self.target_vel = np.array(pos, dtype=float), np.zeros((len(urls), 3))
         self.telemetry_dt = 1.0 / telemetry_hz
@@ -245,7 +249,7 @@ class Autopilots:
         stamp = int(t * 1000) & 0xFFFFFFFF
         if t >= self._next_heartbeat:
             self._next_heartbeat = t + 1.0
-            for ap, conn in zip(self.autopilots, self.conns, strict=True):
+            for i, (ap, conn) in enumerate(zip(self.autopilots, self.conns, strict=True)):
                 base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                 base |= mav.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0
                 status = mav.MAV_STATE_ACTIVE if ap.armed else mav.MAV_STATE_STANDBY
@@ -256,7 +260,7 @@ class Autopilots:
                     ml.custom_mode(ap.kind, ap.mode),
                     status,
                 )
-                landed = self.bodies()[0][ap.robot_id, 2] < ON_GROUND_M
+                landed = self.bodies()[0][i, 2] < ON_GROUND_M
                 conn.mav.extended_sys_state_send(
                     0, mav.MAV_LANDED_STATE_ON_GROUND if landed else mav.MAV_LANDED_STATE_IN_AIR
                 )
@@ -268,6 +272,20 @@ class Autopilots:
                 conn.mav.local_position_ned_send(stamp, *map(float, pos[i]), *map(float, vel[i]))
                 roll, pitch, yaw = (float(a) for a in rpy[i])
                 conn.mav.attitude_send(stamp, roll, -pitch, ml.yaw_to_ned(yaw), 0.0, 0.0, 0.0)
+
+    def status(self) -> dict:
+        """How many are armed, how many in each mode, what was refused."""
+        modes: dict[str, int] = {}
+        for ap in self.autopilots:
+            modes[ap.mode] = modes.get(ap.mode, 0) + 1
+        return {
+            "armed": sum(ap.armed for ap in self.autopilots),
+            "modes": modes,
+            "refused": {
+                "unsigned": sum(ap.refused.unsigned for ap in self.autopilots),
+                "bad_signature": sum(ap.refused.bad_signature for ap in self.autopilots),
+            },
+        }
 
     def close(self) -> None:
         for conn in self.conns:
@@ -291,6 +309,7 @@ class Fleet(Autopilots):
         pid_hz: float = 60.0,
         physics_hz: float = 240.0,
         hovering: bool = False,
+        robot_ids: list[int] | None = None,
     ):
         n = len(urls)
         self.quad = quad or cf2x.Quad()
@@ -310,6 +329,7 @@ class Fleet(Autopilots):
             failsafe,
             telemetry_hz,
             hovering,
+            robot_ids=robot_ids,
         )
         self._last_step = self.started
 
@@ -341,6 +361,39 @@ class Fleet(Autopilots):
                 self._fly()
             self.timeouts()
             self.telemetry()
+
+
+def serve_swarm(spec, robots: list[int], hovering: bool, stop, seconds: float | None = None):
+    """`zenswarm vehicle`: the swarm file's vehicles `robots` emulated here (where each agent's
+    connection string points), at their start points on the ground (or hovering), until `stop`
+    is set or `seconds` have passed; a status line every STATUS_S. Returns the last status."""
+    from sim.dynamics import quadrotor
+    from sim.mavlink_vehicles import vehicle_url
+
+    cfg = spec.mavlink_config
+    try:
+        urls = [vehicle_url(cfg.url_for(r)) for r in robots]
+    except ValueError as exc:
+        raise ConfigError(f"mavlink.url: {exc}") from None
+    params = quadrotor.params(spec.scenario)
+    start = quadrotor.start_points(spec.initial_positions()[None], params)[0][robots]
+    failsafe = "land" if cfg.on_stop == "land" else "hold"
+    fleet = Fleet(
+        urls, cfg.autopilot, start, cfg.key, failsafe, hovering=hovering, robot_ids=robots
+    )
+    status = {}
+    try:
+        while not stop.is_set() and (seconds is None or fleet.now() < seconds):
+            fleet.step(fleet.now() + STATUS_S)
+            status = fleet.status()
+            print(
+                f"vehicle: {status['armed']}/{len(robots)} armed, modes {status['modes']},"
+                f" refused {status['refused']}",
+                flush=True,
+            )
+    finally:
+        fleet.close()
+    return status
 
 
 def _name(enum: str, value: int) -> str:

@@ -231,3 +231,41 @@ def test_a_signing_key_file_holds_32_bytes_or_64_hex_digits(tmp_path):
     assert ml.read_key(raw) == KEY and ml.read_key(text) == KEY
     with pytest.raises(ConfigError, match="holds 3 bytes; a key is 32 bytes"):
         ml.read_key(short)
+
+
+def test_zenswarm_vehicle_answers_an_agent_and_stops_on_sigterm(tmp_path):
+    """The emulator as its own process (stopped by its PID, also when the test fails)."""
+    import signal
+    import subprocess
+    import sys
+
+    from agent.transport import free_udp_ports
+
+    base = free_udp_ports(2)
+    swarm = tmp_path / "drones.toml"
+    swarm.write_text(
+        "schema = 1\n[swarm]\nrobots = 2\ngroups = 2\n"
+        '[robot]\nmodel = "quadrotor"\nbackend = "mavlink"\n'
+        f'[mavlink]\nurl = "udpout:127.0.0.1:{{{base}+id}}"\nautopilot = "ardupilot"\n'
+    )
+    cmd = [sys.executable, "-m", "deploy.cli", "vehicle", "--config", str(swarm), "--robots", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ap = ml.Autopilot(
+            ml.MavlinkConfig(url=f"udpout:127.0.0.1:{{{base}+id}}", autopilot="ardupilot"), 1
+        )
+        try:
+            ap.wait_heartbeat()  # robot 1's autopilot, system 2, on base + 1
+            assert ap.mode == "STABILIZE" and not ap.armed
+            ap.engage(np.zeros(3))
+            assert _wait(lambda: (ap.drain(), ap.armed)[1], 3.0)
+        finally:
+            ap.close()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert "1/1 armed" in out and "'GUIDED': 1" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
