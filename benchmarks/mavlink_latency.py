@@ -21,6 +21,7 @@ vehicles. Writes benchmarks/results/mavlink_latency.json.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import tempfile
 from dataclasses import replace
@@ -28,7 +29,7 @@ from pathlib import Path
 
 from agent import policy as policy_mod
 from agent.transport import free_udp_ports
-from benchmarks.timing import write_result
+from benchmarks.timing import rounds_of_cases, write_result
 from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
@@ -96,23 +97,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
-    cases = [(n, prio) for prio in args.rt_priority for n in args.vehicles]
-    runs: dict[str, list[dict]] = {label(*case): [] for case in cases}
-    for r in range(args.rounds):
-        for n, prio in cases:
-            got = one_run(spec_for(n, args.seconds, prio))
-            runs[label(n, prio)].append(got)
-            print(
-                f"round {r + 1}/{args.rounds}, {label(n, prio)}: mocap→setpoint p50"
-                f" {got['mocap_to_setpoint_ms_p50']:.2f} ms, p99"
-                f" {got['mocap_to_setpoint_ms_p99']:.2f} ms; setpoints"
-                f" {got['setpoint_hz_min']:.1f}..{got['setpoint_hz_median']:.1f} Hz a vehicle",
-                flush=True,
-            )
-    medians = {
-        case: {k: statistics.median(run[k] for run in got) for k in FIGURES}
-        for case, got in runs.items()
+    cases = {
+        label(n, prio): functools.partial(spec_for, n, args.seconds, prio)
+        for prio in args.rt_priority
+        for n in args.vehicles
     }
+
+    def say(r: int, name: str, got: dict) -> None:
+        print(
+            f"round {r + 1}/{args.rounds}, {name}: mocap→setpoint p50"
+            f" {got['mocap_to_setpoint_ms_p50']:.2f} ms, p99"
+            f" {got['mocap_to_setpoint_ms_p99']:.2f} ms; setpoints"
+            f" {got['setpoint_hz_min']:.1f}..{got['setpoint_hz_median']:.1f} Hz a vehicle",
+            flush=True,
+        )
+
+    runs, medians = rounds_of_cases(cases, args.rounds, one_run, FIGURES, say)
     fields = {
         "setting": {
             "control_hz": RATE_HZ,

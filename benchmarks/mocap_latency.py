@@ -26,13 +26,13 @@ Vicon). Writes benchmarks/results/mocap_latency.json.
 from __future__ import annotations
 
 import argparse
-import statistics
+import functools
 import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 from agent import policy as policy_mod
-from benchmarks.timing import write_result
+from benchmarks.timing import rounds_of_cases, write_result
 from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
@@ -100,24 +100,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
-    cases = [(hz, prio) for prio in args.rt_priority for hz in args.mocap_hz]
-    runs: dict[str, list[dict]] = {label(*case): [] for case in cases}
-    for r in range(args.rounds):
-        for hz, prio in cases:
-            spec = spec_for(args.robots, args.groups, args.seconds, hz, prio)
-            got = one_run(spec)
-            runs[label(hz, prio)].append(got)
-            print(
-                f"round {r + 1}/{args.rounds}, {label(hz, prio)}: mocap→cmd_vel p50"
-                f" {got['mocap_to_cmd_vel_ms_p50']:.2f} ms, p99"
-                f" {got['mocap_to_cmd_vel_ms_p99']:.2f} ms ({got['mocap_to_cmd_vel_count']}"
-                f" commands), frames a step {got['frames_per_step_p50']:g}",
-                flush=True,
-            )
-    medians = {
-        rate: {k: statistics.median(run[k] for run in got) for k in FIGURES}
-        for rate, got in runs.items()
+    cases = {
+        label(hz, prio): functools.partial(
+            spec_for, args.robots, args.groups, args.seconds, hz, prio
+        )
+        for prio in args.rt_priority
+        for hz in args.mocap_hz
     }
+
+    def say(r: int, name: str, got: dict) -> None:
+        print(
+            f"round {r + 1}/{args.rounds}, {name}: mocap→cmd_vel p50"
+            f" {got['mocap_to_cmd_vel_ms_p50']:.2f} ms, p99"
+            f" {got['mocap_to_cmd_vel_ms_p99']:.2f} ms ({got['mocap_to_cmd_vel_count']}"
+            f" commands), frames a step {got['frames_per_step_p50']:g}",
+            flush=True,
+        )
+
+    runs, medians = rounds_of_cases(cases, args.rounds, one_run, FIGURES, say)
     fields = {
         "setting": {
             "robots": args.robots,

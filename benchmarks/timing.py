@@ -92,3 +92,23 @@ def write_result(out: Path, benchmark: str, fields: dict, probe_steps: int = PRO
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1))
     return doc
+
+
+def rounds_of_cases(cases: dict, rounds: int, run, figures, say) -> tuple[dict, dict]:
+    """Every case run once in each round, one right after the other, so that they see the same
+    machine: cases {label: spec}, run(spec) -> {figure: value}, say(round, label, got) prints
+    a line. Returns the runs {label: [figures of each round]} and each figure's median over
+    the rounds {label: {figure: median}}."""
+    import statistics
+
+    runs: dict[str, list[dict]] = {name: [] for name in cases}
+    for r in range(rounds):
+        for name, make in cases.items():
+            got = run(make())
+            runs[name].append(got)
+            say(r, name, got)
+    medians = {
+        name: {k: statistics.median(run_[k] for run_ in got) for k in figures}
+        for name, got in runs.items()
+    }
+    return runs, medians

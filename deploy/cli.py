@@ -503,12 +503,17 @@ def run_guard(args: argparse.Namespace) -> int:
     spec = load_spec(args.config)
     if spec.backend != "ros2":
         raise ConfigError(f"robot: backend {spec.backend!r}: the guard is for a ROS 2 swarm")
+    return roles.run_guard(spec, _robots_flag(spec, args.robots), _zenoh_from_flags(args))
+
+
+def _robots_flag(spec, given: list[int] | None) -> list[int]:
+    """--robots: the robots named (each one of the swarm's), or all of them."""
     n = spec.scenario.n_robots
-    robots = list(range(n)) if args.robots is None else args.robots
+    robots = list(range(n)) if given is None else given
     bad = [r for r in robots if not 0 <= r < n]
     if bad:
         raise ConfigError(f"robots: {bad} are not robots of this swarm (0..{n - 1})")
-    return roles.run_guard(spec, robots, _zenoh_from_flags(args))
+    return robots
 
 
 def run_vehicle(args: argparse.Namespace) -> int:
@@ -520,11 +525,7 @@ def run_vehicle(args: argparse.Namespace) -> int:
     spec = load_spec(args.config)
     if spec.backend != "mavlink":
         raise ConfigError(f"robot: backend {spec.backend!r}: the vehicles are a MAVLink swarm's")
-    n = spec.scenario.n_robots
-    robots = list(range(n)) if args.robots is None else args.robots
-    bad = [r for r in robots if not 0 <= r < n]
-    if bad:
-        raise ConfigError(f"robots: {bad} are not robots of this swarm (0..{n - 1})")
+    robots = _robots_flag(spec, args.robots)
     if args.seconds is not None and not args.seconds > 0:
         raise ConfigError(f"seconds: {args.seconds!r} must be > 0")
     serve_swarm(spec, robots, args.hover, stop_event(), args.seconds)

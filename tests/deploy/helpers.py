@@ -92,3 +92,28 @@ def inject_live(
         threading.Thread(target=ask, daemon=True).start()
 
     return on_poll
+
+
+def kill_one_agent(killed: dict, n_agents: int, after_s: float, index: int = 3):
+    """An on_poll for `launch`: once all n_agents agent processes have run after_s, SIGKILL one
+    of them (the index-th by PID), by its PID; killed["at"] is then its monotonic time."""
+    import os
+    import signal
+    import time
+
+    import psutil
+
+    def on_poll(group) -> None:
+        if "at" in killed or "agents" not in group.procs:
+            return
+        try:
+            agents = sorted(p.pid for p in psutil.Process(group.procs["agents"].pid).children())
+        except psutil.Error:
+            return
+        if len(agents) == n_agents:
+            killed.setdefault("seen", time.monotonic())
+            if time.monotonic() - killed["seen"] > after_s:
+                os.kill(agents[index], signal.SIGKILL)
+                killed["at"] = time.monotonic()
+
+    return on_poll

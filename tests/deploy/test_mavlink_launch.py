@@ -1,10 +1,7 @@
 """Quadrotors driven over MAVLink 2: each agent engages its drone's autopilot and streams
 setpoints; the sim server's drones answer as PX4 or ArduPilot (slow: `make test` runs them)."""
 
-import os
-import signal
 import threading
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +15,7 @@ from sim.metrics import evaluate
 from sim.scenario import Scenario
 from sim.spec import RunSpec
 
-from .helpers import deviation_from_in_process
+from .helpers import deviation_from_in_process, kill_one_agent
 
 KEY = bytes(range(1, 33))
 
@@ -60,24 +57,10 @@ def test_drones_segregate_in_realtime_over_mavlink_and_a_killed_agent_s_drone_ho
     """Realtime at 20 Hz: the swarm segregates; SIGKILL one agent once it has (30 s): its
     autopilot sees the setpoints stop and holds within COM_OF_LOSS_T + 0.2 s where it is, and
     the others fly on."""
-    import psutil
-
     spec = drone_spec(10, 2, 900, clock="realtime")
     killed: dict = {}
 
-    def on_poll(group):
-        if "at" in killed or "agents" not in group.procs:
-            return
-        try:
-            agents = sorted(p.pid for p in psutil.Process(group.procs["agents"].pid).children())
-        except psutil.Error:
-            return
-        if len(agents) == 10:
-            killed.setdefault("seen", time.monotonic())
-            if time.monotonic() - killed["seen"] > 30.0:
-                os.kill(agents[3], signal.SIGKILL)
-                killed["at"] = time.monotonic()
-
+    on_poll = kill_one_agent(killed, 10, 30.0)
     res = launch(spec, tmp_path / "run", progress=False, on_poll=on_poll)
     runtime = res["runtime"]
     assert "at" in killed

@@ -9,7 +9,7 @@ from deploy.launch import launch
 from sim.scenario import Scenario
 from sim.spec import RunSpec
 
-from .helpers import deviation_from_in_process
+from .helpers import deviation_from_in_process, kill_one_agent
 
 pytestmark = pytest.mark.slow
 
@@ -50,12 +50,8 @@ def _moving_after(traj: np.ndarray, robot: int, tick: int, dt_s: float) -> float
 def test_the_guard_stops_a_turtlebot3_whose_agent_is_killed(tmp_path):
     """A Turtlebot3 drives on with its last command; SIGKILL one agent mid-run (realtime, 20 Hz):
     the guard sees its liveliness token go and its robot stands still within 0.5 s."""
-    import os
-    import signal
     import time
     from dataclasses import replace
-
-    import psutil
 
     sc = replace(Scenario(10, 2, dynamics="unicycle"), dt_s=1 / 20)
     spec = RunSpec(
@@ -63,19 +59,7 @@ def test_the_guard_stops_a_turtlebot3_whose_agent_is_killed(tmp_path):
     )
     killed: dict = {}
 
-    def on_poll(group):  # once all ten agents have run 6 s: SIGKILL one of them, by its PID
-        if "at" in killed or "agents" not in group.procs:
-            return
-        try:
-            agents = sorted(p.pid for p in psutil.Process(group.procs["agents"].pid).children())
-        except psutil.Error:
-            return
-        if len(agents) == 10:
-            killed.setdefault("seen", time.monotonic())
-            if time.monotonic() - killed["seen"] > 6.0:
-                os.kill(agents[3], signal.SIGKILL)
-                killed["at"] = time.monotonic()
-
+    on_poll = kill_one_agent(killed, 10, 6.0)
     started = time.monotonic()  # the launch's own start is a moment later
     res = launch(spec, tmp_path / "run", progress=False, on_poll=on_poll)
     traj = np.load(tmp_path / "run" / "trajectory.npz")["trajectory"]
