@@ -37,6 +37,10 @@ KD_TORQUE = np.array([20000.0, 20000.0, 12000.0])
 TORQUE_LIMIT_PWM = 3200.0
 POS_INTEGRAL_LIMIT = np.array([2.0, 2.0, 0.15])  # [m·s]
 ROT_INTEGRAL_LIMIT = np.array([1.0, 1.0, 1500.0])
+# The thrust direction's limits (limit_tilt): PX4's defaults for MPC_TILTMAX_AIR and, as a
+# share of the weight, about its MPC_THR_MIN.
+MAX_TILT_RAD = math.radians(45.0)
+MIN_LIFT = 0.12
 # PWM per unit of roll, pitch and yaw torque, one row per rotor (CF2X).
 MIXER = np.array([[0.5, -0.5, -1.0], [0.5, 0.5, 1.0], [-0.5, 0.5, -1.0], [-0.5, -0.5, 1.0]])
 
@@ -180,10 +184,23 @@ def physics_step(body: Body, rpm_cmd: np.ndarray, quad: Quad, dt_s: float) -> Bo
     body.omega += dt_s * torque / j
     body.rot = body.rot @ _exp_so3(dt_s * body.omega)
     below = body.pos[..., 2] < 0.0
-    if below.any():  # standing on the ground: no further down, no sliding
+    if below.any():  # on the ground: no further down, no sliding, no spinning
         body.pos[..., 2] = np.where(below, 0.0, body.pos[..., 2])
         body.vel[below] = 0.0
+        body.omega[below] = 0.0
     return body
+
+
+def limit_tilt(force: np.ndarray, weight_n: float) -> None:
+    """The position stage's force (..., 3) [N] held, in place, to a thrust direction within
+    MAX_TILT_RAD of vertical and a vertical part of at least MIN_LIFT of the weight, as PX4's
+    position controller holds it (MPC_TILTMAX_AIR, MPC_THR_MIN). DSLPIDControl has no such
+    limit: a setpoint a metre or more away would have it lean past 60° and fall."""
+    np.maximum(force[..., 2], MIN_LIFT * weight_n, out=force[..., 2])
+    horizontal = np.linalg.norm(force[..., :2], axis=-1)
+    most = force[..., 2] * math.tan(MAX_TILT_RAD)
+    scale = np.where(horizontal > most, most / np.maximum(horizontal, 1e-12), 1.0)
+    force[..., :2] *= scale[..., None]
 
 
 def pid_rpm(
@@ -202,6 +219,7 @@ def pid_rpm(
     pid.int_pos = np.clip(pid.int_pos + pos_e * dt_s, -POS_INTEGRAL_LIMIT, POS_INTEGRAL_LIMIT)
     force = KP_FORCE * pos_e + KI_FORCE * pid.int_pos + KD_FORCE * vel_e
     force[..., 2] += quad.weight_n
+    limit_tilt(force, quad.weight_n)
     z_body = body.rot[..., :, 2]
     scalar = np.maximum(0.0, np.einsum("...i,...i->...", force, z_body))
     thrust_pwm = (np.sqrt(scalar / (4 * quad.kf)) - PWM_TO_RPM_CONST) / PWM_TO_RPM_SCALE

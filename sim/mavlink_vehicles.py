@@ -130,6 +130,8 @@ class MavlinkVehicles:
             "mavlink_failsafes": [[a.robot_id, *f] for a in aps for f in a.failsafes],
             "mavlink_last_setpoint_s": [a.last_setpoint for a in aps],
             "mavlink_modes": [a.mode for a in aps],
+            "mavlink_setpoints_not_finite": sum(a.not_finite for a in aps),
+            "mavlink_setpoint_lead_m_max": [round(a.lead_m_max, 3) for a in aps],
             **({"mavlink_setpoint_hz": self.setpoint_hz()} if not self.sim_time else {}),
         }
 

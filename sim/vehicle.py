@@ -61,6 +61,8 @@ class Autopilot:
     vision_count: int = 0
     setpoint_mask: int = ml.TYPE_MASK["full"]
     refused: ml.Refusals = field(default_factory=ml.Refusals)
+    not_finite: int = 0  # setpoints refused for a NaN or infinite field
+    lead_m_max: float = 0.0  # the farthest a position setpoint was from the vehicle [m]
     failsafes: list = field(default_factory=list)  # (time, from mode, to mode)
     commands: list = field(default_factory=list)  # (command name, result name)
 
@@ -158,8 +160,14 @@ class Autopilots:
             return
         pos_given = not msg.type_mask & 0x7
         vel_given = not msg.type_mask & 0x38
+        given = [msg.x, msg.y, msg.z] * pos_given + [msg.vx, msg.vy, msg.vz] * vel_given
+        if not all(map(math.isfinite, given)):  # refused, counted: a setpoint must be a place
+            ap.not_finite += 1
+            return
         if pos_given:
             self.target_pos[i] = ml.from_ned(np.array([msg.x, msg.y, msg.z]))
+            lead = float(np.linalg.norm(self.target_pos[i] - self.bodies()[0][i]))
+            ap.lead_m_max = max(ap.lead_m_max, lead)
         if vel_given:
             self.target_vel[i] = ml.from_ned(np.array([msg.vx, msg.vy, msg.vz]))
         else:

@@ -105,6 +105,19 @@ def test_a_sharp_turn_stays_inside_the_safe_envelope():
     assert env["lowest_altitude_m"][0] > 0.8 and env["largest_tilt_deg"][0] < 30.0
 
 
+def test_a_setpoint_metres_away_is_flown_to_without_a_fall():
+    """The position stage's thrust held within 45° of vertical (as PX4 holds it): a 3 m jump
+    of the setpoint, which DSL's PID alone answers by leaning past 60° and falling."""
+    p = _params()
+    state = quad.initial(START_2D, None, p)
+    jump = np.concatenate([state.body.pos + [3.0, 0.0, 0.0], np.zeros((1, 4, 3))], axis=-1)
+    for _ in range(100):  # 5 s
+        state = quad.drive(state, jump, p, 0.05)
+    np.testing.assert_allclose(state.body.pos, jump[..., :3], atol=0.2)
+    env = quad.envelope(state)
+    assert env["lowest_altitude_m"][0] > 0.6 and env["largest_tilt_deg"][0] < 60.0
+
+
 @pytest.mark.parametrize(
     ("robot", "needle"),
     [
