@@ -417,6 +417,8 @@ CURRICULA = {
         "settings3d-ratio-input-group-relay",
         "settings3d-r8-finetune",
         "settings3d-expert-damping-big-r8-finetune",
+        "settings3d-odd-finetune",
+        "settings3d-odd-small-r-finetune",
     ),
 }
 # A damping stage (init_from the shipped policy of its dimension): −0.8·v_i added to the linear

@@ -1,9 +1,13 @@
 """The trained policies that ship inside the package load, match the agent, and act."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from agent import policy
+
+TRAINING_RECORD = Path(__file__).parents[2] / "benchmarks" / "results" / "training.jsonl"
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -33,7 +37,17 @@ def test_shipped_policies_come_from_the_documented_recipes():
         for key in (*keys, "group_relay", "hidden", "setting_inputs", "start_beta"):
             assert training[key] == expected[key], key
         if len(stages) > 1:
-            # from the first stage's run, or from its policy as it shipped before the second
-            # stage replaced it (benchmarks.train_experiments --init-from agent/policies/...)
+            # from the stage before: its run directory (zenswarm train names it), its policy as
+            # it shipped before this stage replaced it, or a run of it that
+            # benchmarks/results/training.jsonl records
             start = training["init_from"]
-            assert stages[0] in start or start == f"agent/policies/segregation_{dim}d.pt"
+            recorded = {
+                line["policy"]
+                for line in map(json.loads, TRAINING_RECORD.read_text().splitlines())
+                if line["recipe"] == stages[-2] and "policy" in line
+            }
+            assert (
+                stages[-2] in start
+                or start == f"agent/policies/segregation_{dim}d.pt"
+                or start in recorded
+            ), start
