@@ -40,8 +40,10 @@ class MavlinkDrive:
         altitude_m: float,
         reanchor_m: float,
         sim_time: bool,
+        floor_m: float = 0.0,
     ):
         self.config, self.dt_s, self.a_max = config, dt_s, a_max
+        self.floor_m = floor_m
         self.altitude_m, self.reanchor_m, self.sim_time = altitude_m, reanchor_m, sim_time
         self.autopilot = ml.Autopilot(config, robot_id)
         self.autopilot.wait_heartbeat()
@@ -79,7 +81,7 @@ class MavlinkDrive:
     def command(self, tick: int, accel: np.ndarray) -> None:
         u = np.clip(accel, -self.a_max, self.a_max)
         self.pos, self.vel = point.advance(
-            self.pos, self.vel, self.measured, u, self.dt_s, self.reanchor_m
+            self.pos, self.vel, self.measured, u, self.dt_s, self.reanchor_m, self.floor_m
         )
         self._send(u, tick)
         self.autopilot.drain()

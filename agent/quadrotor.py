@@ -30,14 +30,23 @@ def advance(
     u: np.ndarray,
     dt_s: float,
     reanchor_m: float,
+    floor_m: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The point's next position and velocity (..., D) from its own (pos, vel), the drone's
-    measured position and the policy's acceleration u (already clipped) [m, m/s, m/s²]."""
+    measured position and the policy's acceleration u (already clipped) [m, m/s, m/s²]. In 3D
+    the point stays at floor_m or above (it stops there, as on a floor): the policy does not
+    know the ground, and a swarm that drifts down would fly into it."""
     lost = np.linalg.norm(measured - pos, axis=-1, keepdims=True) > reanchor_m
     if lost.any():
         pos = np.where(lost, measured, pos)
         vel = np.where(lost, 0.0, vel)
-    return as_sent(pos + dt_s * vel + (0.5 * dt_s * dt_s) * u), as_sent(vel + dt_s * u)
+    new_pos, new_vel = pos + dt_s * vel + (0.5 * dt_s * dt_s) * u, vel + dt_s * u
+    if pos.shape[-1] == 3:
+        low = new_pos[..., 2] < floor_m
+        if low.any():
+            new_pos[..., 2] = np.where(low, floor_m, new_pos[..., 2])
+            new_vel[..., 2] = np.where(low, np.maximum(new_vel[..., 2], 0.0), new_vel[..., 2])
+    return as_sent(new_pos), as_sent(new_vel)
 
 
 def setpoint(pos: np.ndarray, vel: np.ndarray, altitude_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -396,6 +396,7 @@ def _drive(spec: RunSpec, robot: int, session):
             flight.altitude_m,
             flight.reanchor_m,
             sim_time=spec.clock == "lockstep",
+            floor_m=flight.floor_m,
         )
     if spec.backend != "ros2":
         return None

@@ -20,7 +20,8 @@ launched from flags can be run again, or changed and shared, as a file.
               "mavlink"), and the model's constants (unicycle: offset_m, wheel_separation_m,
               wheel_speed_mps, cmd_step_mps, cmd_step_radps, motor_period_s; quadrotor:
               mass_kg, arm_m, ixx, iyy, izz, kf, km, thrust_to_weight, rotor_tau_s,
-              altitude_m, physics_hz, pid_hz, climb_mps, settle_s, reanchor_m)
+              altitude_m, physics_hz, pid_hz, climb_mps, settle_s, reanchor_m, floor_m,
+              physics ("numpy" | "pybullet"))
     [ros2]    distro, domain_id, namespace, keys ("rmw_zenoh" | "bridge"), stamped, frame_id
     [mavlink] url (a pymavlink connection string with {id} or {N+id}), autopilot ("px4" |
               "ardupilot"), setpoint ("velocity" | "full"), signing_key_file, on_stop

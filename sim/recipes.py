@@ -589,3 +589,26 @@ RECIPES["settings3d-odd-small-r-finetune"] = replace(
     validation=RECIPES["settings3d-odd-finetune"].validation
     + (ValConfig(50, 5, trials=10, steps=1500, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),),
 )
+# The odd 2D policy again (init_from a settings-odd-finetune policy), with 50 robots at the
+# small distances and radius (2/4 m, R = 4 m), where the first odd stage drops to 80%, beside
+# the big swarms and the edges; validated there too.
+RECIPES["settings-odd-small-r-finetune"] = replace(
+    RECIPES["settings-odd-finetune"],
+    settings=(
+        _SMALL_R_50,
+        _BIG[0],
+        EDGE_SETTINGS[2],
+        Setting(21, 3, 3.0, 5.0, 6.0, goal=False),
+        _SMALL_R_50,
+        _BIG[1],
+        EDGE_SETTINGS[3],
+        EDGE_SETTINGS[0],
+        _SMALL_R_50,
+        _BIG[2],
+        SMALL_R_3D[3],
+        _SMALL[0],
+    ),
+    episodes=400,
+    validation=RECIPES["settings-odd-finetune"].validation
+    + (ValConfig(50, 5, trials=10, steps=2000, radius_m=4.0, d_same_m=2.0, d_diff_m=4.0),),
+)

@@ -60,6 +60,8 @@ class Flight:
     # The setpoint is a point mass the policy drives and the drone follows; it restarts from
     # the drone's own state when the drone falls this far behind it (a gust, a collision) [m].
     reanchor_m: float = 0.5
+    # 3D: the lowest the point a drone follows goes [m] (agent.quadrotor.advance)
+    floor_m: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -228,6 +230,7 @@ def command(state: State, action: np.ndarray, params: Params, dt_s: float) -> np
         u,
         dt_s,
         params.flight.reanchor_m,
+        params.flight.floor_m,
     )
     target = np.concatenate(quad_point.setpoint(pos, vel, params.flight.altitude_m), axis=-1)
     return np.where(np.isfinite(action).all(-1, keepdims=True), target, np.nan)

@@ -93,6 +93,17 @@ def test_3d_flights_lift_a_trial_whose_start_lies_below_the_lowest_height_as_a_w
     np.testing.assert_allclose(quad.observe(quad.initial(high, None, p))[0], high, atol=0.01)
 
 
+def test_a_3d_swarm_told_to_descend_stops_above_the_floor():
+    p = _params(dim=3)
+    start = np.array([[[0.0, 0.0, 1.0], [2.0, 0.0, 1.5], [0.0, 2.0, 2.0], [3.0, 3.0, 1.2]]])
+    state = quad.initial(start, None, p)
+    for _ in range(200):  # 10 s of full downward acceleration
+        state = quad.step(state, np.tile([0.0, 0.0, -1.0], (1, 4, 1)), p, 0.05)
+    env = quad.envelope(state)
+    assert env["lowest_altitude_m"][0] > 0.3  # the floor (0.5 m) less the PID's overshoot
+    np.testing.assert_allclose(state.body.pos[..., 2], 0.5, atol=0.05)
+
+
 def test_a_sharp_turn_stays_inside_the_safe_envelope():
     """The policy's hardest command, full acceleration reversed every second for 6 s: the
     drones stay above 0.2 m below their height and within 30° of level."""
