@@ -412,6 +412,8 @@ CURRICULA = {
         "settings-ratio-input-group-relay",
         "settings-edges-finetune",
         "settings-expert-damping-big-finetune",
+        "settings-odd-finetune",
+        "settings-odd-small-r-finetune",
     ),
     3: (
         "settings3d-ratio-input-group-relay",
