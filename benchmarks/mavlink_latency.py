@@ -10,9 +10,7 @@ VISION_POSITION_ESTIMATE at 50 Hz. Figures, on the host's one clock: each vehicl
 setpoints taken (`mavlink_setpoint_hz`, min and median over the vehicles), and the latency
 from the moment the QTM frame of a control tick leaves the emulator to each setpoint's arrival
 at its autopilot (`mocap_to_setpoint`, each setpoint charged to the newest such frame before
-it; sim.server.answer_latency_ms), and beside it the coordinator-to-agent hop (`pose_arrival`)
-and the agents' own time from the coordinator's stamp to the setpoint (`mocap_to_cmd`). With
-several sizes (and --rt-priority values), every case
+it; sim.server.answer_latency_ms). With several sizes (and --rt-priority values), every case
 runs one right after the other in each round, so that they see the same machine.
 
 Every agent, the coordinator, the radio and the simulated autopilots share this host's two
@@ -48,9 +46,6 @@ FIGURES = (
     "mocap_to_setpoint_count",
     "setpoint_hz_min",
     "setpoint_hz_median",
-    "pose_arrival_ms_p50",
-    "pose_arrival_ms_p99",
-    "mocap_to_cmd_ms_p50",
     "frames_per_step_p50",
     "period_ms_p99",
     "missed_commands",
