@@ -49,7 +49,6 @@ AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1  # 1
 AUTOPILOT_IDS = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
 # SET_POSITION_TARGET_LOCAL_NED type masks (1 = ignore); yaw and yaw rate ignored throughout.
 TYPE_MASK = {"velocity": 0x0DC7, "full": 0x0C00}  # 3527; 3072 = position + velocity + acceleration
-VISION_MIN_HZ = {"px4": 30.0, "ardupilot": 4.0}  # below it the EKF does not fuse vision
 
 
 # The modes each autopilot uses here, as MAV_CMD_DO_SET_MODE's custom mode parameters: PX4's
@@ -73,9 +72,12 @@ def mode_name(autopilot: str, value: int) -> str:
 
 
 FLY_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
-STOP_MODE = {("px4", "hold"): "HOLD", ("px4", "land"): "LAND"}
-STOP_MODE |= {("ardupilot", "hold"): "BRAKE", ("ardupilot", "land"): "LAND"}
-RESULTS = {v.name: k for k, v in mav.enums["MAV_RESULT"].items()}
+STOP_MODE = {
+    ("px4", "hold"): "HOLD",
+    ("px4", "land"): "LAND",
+    ("ardupilot", "hold"): "BRAKE",
+    ("ardupilot", "land"): "LAND",
+}
 
 
 @dataclass(frozen=True)
@@ -257,11 +259,15 @@ class Autopilot:
         """Read whatever has arrived (heartbeats, refused frames) without waiting."""
         self._recv(time.monotonic(), set())
 
-    def wait_heartbeat(self) -> None:
-        """The autopilot's first HEARTBEAT, of the configured autopilot, within timeout_s."""
+    def _say_here(self) -> None:
+        """Our HEARTBEAT: a udpin peer learns our address only from what we send."""
         self.conn.mav.heartbeat_send(
             mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0
         )
+
+    def wait_heartbeat(self) -> None:
+        """The autopilot's first HEARTBEAT, of the configured autopilot, within timeout_s."""
+        self._say_here()
         until = time.monotonic() + self.config.timeout_s
         while True:
             hb = self._recv(min(until, time.monotonic() + 1.0), {"HEARTBEAT"})
@@ -272,10 +278,7 @@ class Autopilot:
                     f"mavlink: no heartbeat from robot {self.robot_id}'s autopilot at"
                     f" {self.config.url_for(self.robot_id)!r} within {self.config.timeout_s:g} s"
                 )
-            # udpout peers learn our address only from what we send: keep saying we are here
-            self.conn.mav.heartbeat_send(
-                mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
+            self._say_here()
         want = AUTOPILOT_IDS[self.config.autopilot]
         if hb.autopilot != want:
             raise AutopilotError(

@@ -59,7 +59,7 @@ class MavlinkDrive:
 
     def _send(self, u: np.ndarray, tick: int | None) -> None:
         pos, vel = point.setpoint(self.pos, self.vel, self.altitude_m)
-        acc = point.setpoint(u, np.zeros_like(u), 0.0)[0]  # 2D: no vertical acceleration
+        acc = point.at_height(u, 0.0)  # 2D: no vertical acceleration
         self.autopilot.setpoint(pos, vel, acc, time_boot_ms=self._stamp(tick))
 
     def observe(self, pos: np.ndarray, heading: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -70,11 +70,12 @@ class MavlinkDrive:
         if now >= self.vision_due_s:  # at most vision_hz on average, from poses as they come
             period = 1.0 / self.config.vision_hz
             self.vision_due_s = max(self.vision_due_s + period, now - period)
-            where = point.setpoint(self.measured, self.measured, self.altitude_m)[0]
-            self.autopilot.vision(where, yaw)
+            self.autopilot.vision(
+                point.at_height(self.measured, point.as_sent(self.altitude_m)), yaw
+            )
         if self.pos is None:
             self.pos, self.vel = point.as_sent(self.measured), np.zeros_like(self.measured)
-            hold = point.setpoint(self.pos, self.vel, self.altitude_m)[0]
+            hold = point.at_height(self.pos, point.as_sent(self.altitude_m))
             self.autopilot.engage(hold, time_boot_ms=self._stamp(None))
         return self.measured, self.vel
 

@@ -49,10 +49,14 @@ def advance(
     return as_sent(new_pos), as_sent(new_vel)
 
 
+def at_height(x: np.ndarray, z: float) -> np.ndarray:
+    """World-frame vectors (..., 3) of x (..., D): in 2D with z as their third coordinate."""
+    if x.shape[-1] == 3:
+        return x
+    return np.concatenate([x, np.full((*x.shape[:-1], 1), z)], axis=-1)
+
+
 def setpoint(pos: np.ndarray, vel: np.ndarray, altitude_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The autopilot's world-frame setpoint (..., 3) for a point (..., D): in 2D at the fixed
     altitude, not climbing."""
-    if pos.shape[-1] == 3:
-        return pos, vel
-    z = np.full((*pos.shape[:-1], 1), as_sent(altitude_m))
-    return np.concatenate([pos, z], axis=-1), np.concatenate([vel, np.zeros_like(z)], axis=-1)
+    return at_height(pos, as_sent(altitude_m)), at_height(vel, 0.0)

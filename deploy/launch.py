@@ -232,10 +232,12 @@ def check_simulated_vehicles(spec: RunSpec) -> None:
     must be a UDP one to a loopback address (the others differ only in the port)."""
     if spec.backend != "mavlink":
         return
+    from sim.mavlink_vehicles import UDP_KINDS
+
     url = spec.mavlink_config.url_for(0)
     kind, _, rest = url.partition(":")
     host = rest.rpartition(":")[0]
-    if kind not in ("udpout", "udp", "udpin") or not host:
+    if kind not in UDP_KINDS or not host:
         raise ConfigError(
             f"mavlink: url {url!r}: a simulated run's autopilots answer UDP on this host"
             " (udpout:127.0.0.1:PORT); a lab's vehicles are reached by `zenswarm agent`"

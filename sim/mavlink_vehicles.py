@@ -32,13 +32,14 @@ from agent import messages as msg
 from sim.vehicle import Autopilots
 
 SERVE_S = 0.01  # the serving thread's wait for a message before its timers run [s]
+UDP_KINDS = ("udpout", "udp", "udpin")  # the connection strings a simulated vehicle answers
 MAX_ARRIVALS = 1_000_000  # setpoint arrival times kept (50 drones at 20 Hz: 16 min)
 
 
 def vehicle_url(agent_url: str) -> str:
     """Where the vehicle listens for an agent that connects to agent_url."""
     kind, _, rest = agent_url.partition(":")
-    if kind not in ("udpout", "udp", "udpin"):
+    if kind not in UDP_KINDS:
         raise ValueError(f"a simulated vehicle answers UDP connection strings, not {agent_url!r}")
     return f"udpin:{rest}"
 
@@ -66,7 +67,7 @@ class MavlinkVehicles:
             config.autopilot,
             bodies,
             key=config.key,
-            failsafe="land" if config.on_stop == "land" else "hold",
+            failsafe=config.on_stop,  # PX4's offboard-loss action: hold or land, as on stop
             hovering=True,
             on_setpoint=self._filed,
         )
@@ -122,10 +123,7 @@ class MavlinkVehicles:
     def stats(self) -> dict:
         aps = self.autopilots.autopilots
         return {
-            "mavlink_refused": {
-                "unsigned": sum(a.refused.unsigned for a in aps),
-                "bad_signature": sum(a.refused.bad_signature for a in aps),
-            },
+            "mavlink_refused": self.autopilots.status()["refused"],
             # [robot, time [s], from mode, to mode], on the autopilots' clock
             "mavlink_failsafes": [[a.robot_id, *f] for a in aps for f in a.failsafes],
             "mavlink_last_setpoint_s": [a.last_setpoint for a in aps],

@@ -18,6 +18,7 @@ import math
 from importlib import resources
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from agent.errors import ConfigError
 from sim import cf2x
@@ -70,7 +71,7 @@ class PybulletBodies:
             drone = p.loadURDF(
                 urdf_path(),
                 pos[i].tolist(),
-                _quaternion(rot[i]),
+                Rotation.from_matrix(rot[i]).as_quat().tolist(),  # (x, y, z, w), as PyBullet
                 flags=p.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=self.client,
             )
@@ -94,10 +95,8 @@ class PybulletBodies:
                 drone, COM_LINK, [0.0, 0.0, float(yaw)], p.LINK_FRAME, physicsClientId=c
             )
         p.stepSimulation(physicsClientId=c)
-        pos, vel, rot, omega = (
-            a.reshape(-1, *a.shape[len(self.shape) :])
-            for a in (body.pos, body.vel, body.rot, body.omega)
-        )
+        pos, vel = body.pos.reshape(-1, 3), body.vel.reshape(-1, 3)  # views: written through
+        rot, omega = body.rot.reshape(-1, 3, 3), body.omega.reshape(-1, 3)
         for i, drone in enumerate(self.ids):
             xyz, quat = p.getBasePositionAndOrientation(drone, physicsClientId=c)
             lin, ang = p.getBaseVelocity(drone, physicsClientId=c)
@@ -110,18 +109,3 @@ class PybulletBodies:
         if self.client is not None and self.p.isConnected(self.client):
             self.p.disconnect(self.client)
         self.client = None
-
-
-def _quaternion(rot: np.ndarray) -> list[float]:
-    """PyBullet's (x, y, z, w) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1.0 + rot[0, 0] + rot[1, 1] + rot[2, 2])) / 2
-    if w > 1e-6:
-        x = (rot[2, 1] - rot[1, 2]) / (4 * w)
-        y = (rot[0, 2] - rot[2, 0]) / (4 * w)
-        z = (rot[1, 0] - rot[0, 1]) / (4 * w)
-        return [x, y, z, w]
-    # a half turn: the largest diagonal entry's axis
-    k = int(np.argmax(np.diag(rot)))
-    axis = np.zeros(3)
-    axis[k] = 1.0
-    return [*axis.tolist(), 0.0]

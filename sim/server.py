@@ -60,22 +60,31 @@ def wait_for_tokens(
 def answer_latency_ms(step_sent_s: np.ndarray, stamped_s: np.ndarray, arrived_s: np.ndarray):
     """Mocap-to-cmd_vel latency: from the moment the frame of a control tick left the mocap
     system to each command's send (its stamp: `mocap_to_cmd_vel_ms`, the command on the wire)
-    and to its arrival at the robot's subscriber (`mocap_to_robot_ms`), all [s] on one clock.
-    Each command is taken as the answer to the newest such frame sent before its stamp; a
-    robot that stepped on a later frame of its period (the first lost) is charged from the
-    first, so the figures err high. The first LATENCY_WARMUP_S (cold routes and caches) are
-    left out."""
+    and to its arrival at the robot's subscriber (`mocap_to_robot_ms`), all [s] on one clock
+    (charged_latency_ms)."""
+    series = {"mocap_to_cmd_vel": stamped_s, "mocap_to_robot": arrived_s}
+    return charged_latency_ms(step_sent_s, stamped_s, series, "mocap_to_cmd_vel_count")
+
+
+def charged_latency_ms(
+    step_sent_s: np.ndarray, stamped_s: np.ndarray, series: dict[str, np.ndarray], count: str
+) -> dict:
+    """p50, p99 and max [ms] of each series {name: times [s]} (one time per command, in the
+    commands' order) from the frame each command answers: the newest frame of a control tick
+    sent before the command's stamp. A robot that stepped on a later frame of its period (the
+    first lost) is charged from the first, so the figures err high. The commands stamped in the
+    first LATENCY_WARMUP_S (cold routes and caches) are left out; `count` names how many
+    were kept."""
     sent = step_sent_s[np.isfinite(step_sent_s)]
     if len(sent) < 2 or len(stamped_s) == 0:
         return {}
     keep = stamped_s >= sent[0] + LATENCY_WARMUP_S
-    stamped_s, arrived_s = stamped_s[keep], arrived_s[keep]
-    if len(stamped_s) == 0:
+    if not keep.any():
         return {}
-    answered = sent[np.searchsorted(sent, stamped_s, side="right") - 1]  # after the first
-    figures = {"mocap_to_cmd_vel_count": len(stamped_s)}
-    for name, until in (("mocap_to_cmd_vel", stamped_s), ("mocap_to_robot", arrived_s)):
-        ms = (until - answered) * 1e3
+    answered = sent[np.searchsorted(sent, stamped_s[keep], side="right") - 1]  # after the first
+    figures = {count: int(keep.sum())}
+    for name, until in series.items():
+        ms = (until[keep] - answered) * 1e3
         figures |= {
             f"{name}_ms_p50": float(np.percentile(ms, 50)),
             f"{name}_ms_p99": float(np.percentile(ms, 99)),
@@ -105,8 +114,8 @@ class SimServer:
         self.twists = spec.backend == "ros2"
         # Quadrotors over MAVLink take their setpoints from their (simulated) autopilots
         # (sim.mavlink_vehicles): six numbers a command, flown with the model's `drive`.
-        self.mavlink_backend = spec.backend == "mavlink"
-        self.cmd_width = 6 if self.mavlink_backend else sc.dim
+        mavlink = spec.backend == "mavlink"
+        self.cmd_width = 6 if mavlink else sc.dim
         self.ros2 = self.mavlink = None
         if self.twists:
             from sim.ros2_robots import Ros2Robots
@@ -116,7 +125,7 @@ class SimServer:
                 session, spec.ros2_config, sc.n_robots, sc.dt_s, filed, sim_time=not realtime
             )
             self.sub = None
-        elif self.mavlink_backend:
+        elif mavlink:
             self.sub = None
         else:
             on_cmd = (
@@ -148,7 +157,7 @@ class SimServer:
         self.params = self.dynamics.params(sc)
         self.state = self._start()  # the robots now (the simulated autopilots read it)
         self.truth_sent_at: list[float] = []  # when each pose's truth went out (monotonic)
-        if self.mavlink_backend:
+        if mavlink:
             from sim.mavlink_vehicles import MavlinkVehicles
 
             filed = self.latest.file if realtime else self.cmds.file
@@ -419,13 +428,12 @@ class SimServer:
         elif self.mavlink is not None:  # from each pose to the setpoints answering it
             arrived = np.array(self.mavlink.arrived)
             posed = self.qtm.sent_at[::frames] if self.qtm is not None else self.truth_sent_at
-            figures = answer_latency_ms(np.array(posed), arrived, arrived)
-            latency = {
-                k.replace("mocap_to_robot", "mocap_to_setpoint"): v
-                for k, v in figures.items()
-                if k.startswith("mocap_to_robot")
-            }
-            latency["mocap_to_setpoint_count"] = figures.get("mocap_to_cmd_vel_count", 0)
+            latency = charged_latency_ms(
+                np.array(posed),
+                arrived,
+                {"mocap_to_setpoint": arrived},
+                "mocap_to_setpoint_count",
+            )
         else:
             latency = {}
         late_ms = np.array(late or [0.0]) * 1e3

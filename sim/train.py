@@ -293,15 +293,12 @@ def _start_from(model, cfg: TrainConfig) -> None:
     from agent.errors import ConfigError
 
     start = policy_mod.load(cfg.init_from, dim=cfg.dim)
-    if (
-        (start.manifest.group_relay, start.manifest.setting_inputs)
-        != (
-            cfg.group_relay,
-            cfg.setting_inputs,
-        )
-        or start.manifest.architecture != cfg.architecture
-        or (start.manifest.odd and not cfg.odd)
-    ):
+    m = start.manifest
+    if (m.group_relay, m.setting_inputs, m.architecture) != (
+        cfg.group_relay,
+        cfg.setting_inputs,
+        cfg.architecture,
+    ) or (m.odd and not cfg.odd):
         raise ConfigError(f"train: init_from {cfg.init_from!r} is another architecture")
     try:
         weights = {k: v.double() for k, v in start.module.state_dict().items()}

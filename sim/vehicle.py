@@ -206,8 +206,7 @@ class Autopilots:
                 return mav.MAV_RESULT_DENIED  # no position estimate
             if ap.kind == "ardupilot" and ap.mode != "GUIDED":
                 return mav.MAV_RESULT_DENIED
-            if not ap.armed:  # from the ground: hold where it stands
-                self.target_pos[i], self.target_vel[i] = self.bodies()[0][i], 0.0
+            self.target_pos[i], self.target_vel[i] = self.bodies()[0][i], 0.0  # hold there
             ap.armed = True
             return mav.MAV_RESULT_ACCEPTED
         if msg.command == mav.MAV_CMD_NAV_TAKEOFF:
@@ -385,9 +384,8 @@ def serve_swarm(spec, robots: list[int], hovering: bool, stop, seconds: float | 
         raise ConfigError(f"mavlink.url: {exc}") from None
     params = quadrotor.params(spec.scenario)
     start = quadrotor.start_points(spec.initial_positions()[None], params)[0][robots]
-    failsafe = "land" if cfg.on_stop == "land" else "hold"
     fleet = Fleet(
-        urls, cfg.autopilot, start, cfg.key, failsafe, hovering=hovering, robot_ids=robots
+        urls, cfg.autopilot, start, cfg.key, cfg.on_stop, hovering=hovering, robot_ids=robots
     )
     status = {}
     try:
@@ -407,12 +405,3 @@ def serve_swarm(spec, robots: list[int], hovering: bool, stop, seconds: float | 
 def _name(enum: str, value: int) -> str:
     entry = mav.enums[enum].get(value)
     return entry.name if entry is not None else str(value)
-
-
-def vision_rate_ok(ap: Autopilot, elapsed_s: float) -> bool:
-    """Whether the vision stream reached the rate the autopilot's EKF needs to fuse it."""
-    return elapsed_s > 0 and ap.vision_count / elapsed_s >= ml.VISION_MIN_HZ[ap.kind] * 0.9
-
-
-def heading_deg(rot: np.ndarray) -> float:
-    return math.degrees(float(cf2x.euler(rot)[2]))

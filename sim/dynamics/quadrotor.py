@@ -255,9 +255,10 @@ def drive(state: State, cmd: np.ndarray, params: Params, dt_s: float) -> State:
     return _fly(held, params, dt_s)
 
 
-def physics_steps(params: Params, dt_s: float) -> int:
-    """How many physics steps dt_s is: a control period, or a whole part of one that holds
-    whole PID periods (a mocap frame of a faster mocap system)."""
+def physics_steps(params: Params, dt_s: float) -> tuple[int, int]:
+    """How many physics steps dt_s is (a control period, or a whole part of one that holds
+    whole PID periods: a mocap frame of a faster mocap system), and how many make a PID
+    period."""
     _, per_pid = substeps(params)
     steps = dt_s * params.flight.physics_hz
     if abs(steps - round(steps)) > 1e-6 or round(steps) < 1 or round(steps) % per_pid:
@@ -265,13 +266,12 @@ def physics_steps(params: Params, dt_s: float) -> int:
             f"dt_s: {dt_s!r} s is not a whole number of the quadrotor's PID periods"
             f" (1/{params.flight.pid_hz:g} s)"
         )
-    return round(steps)
+    return round(steps), per_pid
 
 
 def _fly(state: State, params: Params, dt_s: float | None = None) -> State:
     """dt_s of flight toward the state's setpoint (default: one control period)."""
-    _, per_pid = substeps(params)
-    steps = physics_steps(params, params.dt_s if dt_s is None else dt_s)
+    steps, per_pid = physics_steps(params, params.dt_s if dt_s is None else dt_s)
     body, pid = state.body.copy(), state.pid.copy()
     dt_phys = 1.0 / params.flight.physics_hz
     lowest, tilt = state.lowest_m.copy(), state.most_tilt_rad.copy()
