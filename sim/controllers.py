@@ -1,4 +1,4 @@
-"""The centralized expert (SPEC b) and the local controller (SPEC c), one vectorized code path.
+"""The centralized expert (SPEC b) and the local controller (SPEC c), one compiled code path.
 
 Both are u_i = clip(−Σ_j m_ij (v_i − v_j) − Σ_j m_ij ∇_{r_i}U_ij − v_i + g_i, ±a_max) with the
 Santos potential U_ij(r) = α(½(r − d_ij)² + ln r + d_ij/r). The expert sums over all robots
@@ -7,10 +7,12 @@ Santos potential U_ij(r) = α(½(r − d_ij)² + ln r + d_ij/r). The expert sums
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from enum import StrEnum
 
 import numpy as np
+from numba import njit, types
 
 from sim.scenario import Scenario
 
@@ -22,58 +24,43 @@ class ControllerName(StrEnum):
     LOCAL = "local"
 
 
-# Pairwise work runs on chunks of trials of about this many robot pairs, so that the (b, N, N)
-# temporaries stay in cache, and reuses their buffers from chunk to chunk (fresh 400 kB arrays
-# per chunk page-fault on every call through glibc's heap trimming): together 2× faster than one
-# pass over B = 40, N = 100 (benchmarks/sim_speed.py).
-PAIRS_PER_CHUNK = 50_000
+# The pair sums in one compiled loop (numba): each pair once, its force added to both robots
+# (U_ij = U_ji). At N = 20 a call is one tenth of the numpy array version's time, where some
+# thirty small array operations cost more than their arithmetic; at N = 100 to 200, B = 20 to
+# 40, it is 1.3 to 1.8 times faster. Compiled at first import, then loaded from numba's cache.
+_ARRAY3 = types.Array(types.float64, 3, "C", readonly=True)
+_PAIR_SIGNATURE = types.void(
+    _ARRAY3,  # pos (B, N, D)
+    _ARRAY3,  # vel (B, N, D)
+    types.Array(types.float64, 2, "C", readonly=True),  # α·d_ij (N, N), symmetric
+    types.float64,  # α
+    types.float64,  # R² (inf: every pair)
+    types.Array(types.float64, 3, "C"),  # out (B, N, D)
+)
 
 
-class PairBuffers:
-    """Scratch (b, N, N) arrays for pair_coefficients, reused across chunks of one call."""
-
-    def __init__(self, b: int, n: int, dtype: type = np.float64) -> None:
-        self.dist2 = np.empty((b, n, n), dtype)
-        self.coef = np.empty((b, n, n), dtype)
-        self.tmp = np.empty((b, n, n), dtype)
-
-    def view(self, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.dist2[:b], self.coef[:b], self.tmp[:b]
-
-
-def pair_coefficients(
-    pos: np.ndarray, alpha_d: np.ndarray, alpha: float, buffers: PairBuffers | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient coefficients c_ij with ∇_{r_i}U_ij = c_ij·r_ij, and squared distances.
-
-    c_ij = α(‖r_ij‖ − d_ij)(1 + 1/‖r_ij‖²)/‖r_ij‖ = (α − α·d_ij/‖r_ij‖)(1 + 1/‖r_ij‖²).
-    pos: (B, N, D); alpha_d = α·d_ij: (N, N). Returns two (B, N, N) arrays (views into buffers
-    when given). The diagonal is finite (its distance is set to 1) and cancels in every
-    Σ_j c_ij (x_i − x_j).
-    """
+@njit(_PAIR_SIGNATURE, cache=True, nogil=True)
+def _pair_sums(pos, vel, alpha_d, alpha, radius2, out):  # pragma: no cover (compiled)
+    """out_i = −Σ_j [(v_i − v_j) + c_ij (r_i − r_j)] − v_i over pairs with ‖r_ij‖² < radius2,
+    c_ij = (α − α·d_ij/‖r_ij‖)(1 + 1/‖r_ij‖²), so that c_ij (r_i − r_j) = ∇_{r_i} U_ij."""
     b, n, dim = pos.shape
-    dist2, c, tmp = (buffers or PairBuffers(b, n, pos.dtype)).view(b)
-    dist2.fill(0.0)
-    for k in range(dim):  # per coordinate: temporaries stay (B, N, N), not (B, N, N, D)
-        col = pos[:, :, k]
-        np.subtract(col[:, :, None], col[:, None, :], out=tmp)
-        tmp *= tmp
-        dist2 += tmp
-    idx = np.arange(n)
-    dist2[:, idx, idx] = 1.0
-    np.sqrt(dist2, out=c)
-    np.reciprocal(c, out=c)
-    c *= alpha_d
-    np.subtract(alpha, c, out=c)  # α(1 − d/r)
-    np.reciprocal(dist2, out=tmp)
-    tmp += 1.0
-    c *= tmp
-    return c, dist2
-
-
-def weighted_sum(c: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Σ_j c_ij (x_i − x_j) for c: (B, N, N), x: (B, N, D) -> (B, N, D)."""
-    return c.sum(axis=2)[..., None] * x - c @ x
+    for t in range(b):
+        for i in range(n):
+            for k in range(dim):
+                out[t, i, k] = -vel[t, i, k]
+        for i in range(n):
+            for j in range(i + 1, n):
+                d2 = 0.0
+                for k in range(dim):
+                    dx = pos[t, i, k] - pos[t, j, k]
+                    d2 += dx * dx
+                if d2 >= radius2:
+                    continue
+                c = (alpha - alpha_d[i, j] / math.sqrt(d2)) * (1.0 + 1.0 / d2)
+                for k in range(dim):
+                    f = (vel[t, i, k] - vel[t, j, k]) + c * (pos[t, i, k] - pos[t, j, k])
+                    out[t, i, k] -= f
+                    out[t, j, k] += f
 
 
 def goal_pull(pos: np.ndarray, goal: np.ndarray, alpha: float, a_max: float) -> np.ndarray:
@@ -102,35 +89,33 @@ def potential_control(
 
     radius_m=None sums over all robots (m_ij = 1), else over neighbours closer than radius_m.
     """
-    n = pos.shape[1]
-    alpha_d = scenario.alpha * scenario.d_matrix
-    chunk = min(len(pos), max(1, PAIRS_PER_CHUNK // (n * n)))
-    buffers = PairBuffers(chunk, n, pos.dtype)
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    vel = np.ascontiguousarray(vel, dtype=np.float64)
+    radius2 = math.inf if radius_m is None else float(radius_m) ** 2
     out = np.empty_like(pos)
-    for s in range(0, len(pos), chunk):
-        p, v = pos[s : s + chunk], vel[s : s + chunk]
-        c, dist2 = pair_coefficients(p, alpha_d, scenario.alpha, buffers)
-        if radius_m is None:
-            # Σ_j (v_i − v_j) = N·v_i − Σ_j v_j (the j = i term is zero).
-            consensus = n * v - v.sum(axis=1, keepdims=True)
-        else:
-            near = (dist2 < radius_m * radius_m).astype(p.dtype)  # the diagonal cancels
-            c *= near
-            consensus = weighted_sum(near, v)
-        out[s : s + chunk] = -consensus - weighted_sum(c, p) - v
+    _pair_sums(pos, vel, scenario.alpha_d, float(scenario.alpha), radius2, out)
     return out
+
+
+def clip_in_place(u: np.ndarray, a_max: float) -> np.ndarray:
+    """u with each component held to [−a_max, a_max], in place (np.clip's own dispatch costs
+    several times its arithmetic on a swarm's arrays)."""
+    np.maximum(u, -a_max, out=u)
+    return np.minimum(u, a_max, out=u)
 
 
 def expert(pos: np.ndarray, vel: np.ndarray, scenario: Scenario) -> np.ndarray:
     """Centralized expert u* (SPEC b), clipped. pos, vel: (B, N, D) -> (B, N, D) [m/s²]."""
-    u = potential_control(pos, vel, scenario, radius_m=None) + goal_term(pos, scenario)
-    return np.clip(u, -scenario.a_max, scenario.a_max)
+    u = potential_control(pos, vel, scenario, radius_m=None)
+    if scenario.goal is not None:
+        u += goal_term(pos, scenario)
+    return clip_in_place(u, scenario.a_max)
 
 
 def local(pos: np.ndarray, vel: np.ndarray, scenario: Scenario) -> np.ndarray:
     """Local controller u^loc (SPEC c): neighbours with ‖r_ij‖ < R, no goal term, clipped."""
     u = potential_control(pos, vel, scenario, radius_m=scenario.radius_m)
-    return np.clip(u, -scenario.a_max, scenario.a_max)
+    return clip_in_place(u, scenario.a_max)
 
 
 def pair_potential(r: np.ndarray, d: np.ndarray, alpha: float) -> np.ndarray:

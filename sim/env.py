@@ -34,7 +34,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from sim.controllers import expert, pair_potential
+from sim.controllers import clip_in_place, expert, pair_potential
 from sim.dynamics import model
 from sim.gnn import BatchObserver
 from sim.metrics import evaluate
@@ -118,7 +118,7 @@ class SwarmBatch:
         where not checked this step), truncated (B,), the expert's actions at the new
         observations (B, N, D)."""
         sc = self.scenario
-        u = np.clip(np.asarray(actions, dtype=float), -sc.a_max, sc.a_max)
+        u = clip_in_place(np.array(actions, dtype=float), sc.a_max)  # a copy: not the caller's
         pos = self.dynamics.observe(self.state)[0]
         a_star = self.expert_now
         before = robot_potential(pos, sc) if self.reward == "progress" else None
@@ -165,6 +165,7 @@ class SwarmParallelEnv(_parallel_base()):
         size = self.batch.obs_size
         self._obs_space = spaces.Box(-np.inf, np.inf, (size,), np.float64)
         self._act_space = spaces.Box(-a, a, (d,), np.float64)
+        self._no_action = np.zeros(d)  # a robot not in the step's actions
 
     def observation_space(self, agent):
         return self._obs_space
@@ -173,7 +174,7 @@ class SwarmParallelEnv(_parallel_base()):
         return self._act_space
 
     def _by_agent(self, rows) -> dict:
-        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, rows, strict=True))
 
     def reset(self, seed=None, options=None):
         obs = self.batch.reset(seed)[0]
@@ -182,12 +183,9 @@ class SwarmParallelEnv(_parallel_base()):
         return self._by_agent(obs), infos
 
     def step(self, actions):
-        n, d = self.scenario.n_robots, self.scenario.dim
-        u = np.zeros((1, n, d))
-        for i, a in enumerate(self.possible_agents):
-            if a in actions:
-                u[0, i] = actions[a]
-        obs, rewards, success, truncated, a_star = self.batch.step(u)
+        n = self.scenario.n_robots
+        u = np.array([actions.get(a, self._no_action) for a in self.possible_agents], float)
+        obs, rewards, success, truncated, a_star = self.batch.step(u[None])
         done, cut = bool(success[0]), bool(truncated[0]) and not bool(success[0])
         # every robot is an agent until the episode ends; after it, none answers
         by = self._by_agent if self.agents else (lambda rows: {})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,11 @@ MIN_INIT_SEPARATION_M = 0.1
 MAX_ROBOTS = 5000
 # Distances [m] lie in this range: below it a float's rounding is the scale of the geometry.
 DISTANCE_RANGE_M = (0.01, 1e4)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 @dataclass(frozen=True)
@@ -89,21 +95,29 @@ class Scenario:
         """Short human-readable name, e.g. "segregation 2D, N=50, W=5"."""
         return f"{self.task.value} {self.dim}D, N={self.n_robots}, W={self.n_groups}"
 
-    @property
+    # The arrays below are computed once per scenario (every step of a rollout, the expert and
+    # the environments ask for them) and read-only, since every caller shares them.
+
+    @cached_property
     def groups(self) -> np.ndarray:
         """Group index of every robot, shape (N,)."""
-        return np.arange(self.n_robots) * self.n_groups // self.n_robots
+        return _frozen(np.arange(self.n_robots) * self.n_groups // self.n_robots)
 
-    @property
+    @cached_property
     def same_group(self) -> np.ndarray:
         """(N, N) bool, True where robots i and j share a group (diagonal included)."""
         g = self.groups
-        return g[:, None] == g[None, :]
+        return _frozen(g[:, None] == g[None, :])
 
-    @property
+    @cached_property
     def d_matrix(self) -> np.ndarray:
         """Desired pair distances d_ij [m], shape (N, N)."""
-        return np.where(self.same_group, self.d_same_m, self.d_diff_m)
+        return _frozen(np.where(self.same_group, self.d_same_m, self.d_diff_m))
+
+    @cached_property
+    def alpha_d(self) -> np.ndarray:
+        """α·d_ij [m], shape (N, N): the pair potential's gradient coefficient."""
+        return _frozen(self.alpha * self.d_matrix)
 
     @property
     def spread_m(self) -> float:

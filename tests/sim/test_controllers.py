@@ -30,8 +30,8 @@ def test_two_robots_settle_at_their_desired_distance(n_groups, expected, dim):
 def test_gradient_matches_finite_differences_of_the_potential(dim):
     scenario = Scenario(6, 2, dim=dim)
     pos = draw_initial_positions(scenario, 1, seed=3)
-    c, _ = controllers.pair_coefficients(pos, scenario.alpha * scenario.d_matrix, scenario.alpha)
-    grad = controllers.weighted_sum(c, pos)  # Σ_j ∇_{r_i} U_ij
+    at_rest = np.zeros_like(pos)
+    grad = -controllers.potential_control(pos, at_rest, scenario, None)  # Σ_j ∇_{r_i} U_ij
     h = 1e-6
     numeric = np.zeros_like(pos)
     for i in range(6):
@@ -63,13 +63,21 @@ def naive_control(pos, vel, scenario, radius_m):
 
 
 @pytest.mark.parametrize("radius_m", [None, 4.0])
-def test_batched_kernel_matches_a_per_pair_reference_across_chunks(radius_m):
-    scenario = Scenario(75, 3, dim=2)  # 50 000 / 75² → chunks of 8 trials: 3 chunks for 20
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compiled_kernel_matches_a_per_pair_reference(radius_m, dim):
+    scenario = Scenario(75, 3, dim=dim)
     rng = np.random.default_rng(0)
-    pos = draw_initial_positions(scenario, 20, seed=1)
+    pos = draw_initial_positions(scenario, 4, seed=1)
     vel = rng.normal(size=pos.shape)
     fast = controllers.potential_control(pos, vel, scenario, radius_m)
     np.testing.assert_allclose(fast, naive_control(pos, vel, scenario, radius_m), atol=1e-9)
+    # any layout and dtype of input: a strided float32 view gives its float64 copy's answer
+    view = pos.astype(np.float32).transpose(0, 2, 1).copy().transpose(0, 2, 1)
+    assert not view.flags.c_contiguous
+    np.testing.assert_array_equal(
+        controllers.potential_control(view, vel, scenario, radius_m),
+        controllers.potential_control(view.astype(float), vel, scenario, radius_m),
+    )
 
 
 def test_local_controller_ignores_robots_out_of_range():
