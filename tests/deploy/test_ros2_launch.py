@@ -78,8 +78,8 @@ def test_the_guard_stops_a_turtlebot3_whose_agent_is_killed(tmp_path):
 def test_turtlebot3s_segregate_on_poses_read_over_qualisys_protocol(tmp_path):
     """The lab's whole path in simulation: the sim server serves QTM's RT protocol, the
     coordinator reads it with qtm-rt (mm, rotation matrices, float32), the agents drive their
-    robots over ROS 2."""
-    spec = tb3_spec(10, 2, 900)
+    robots over ROS 2: twenty Turtlebot3s in five groups segregate (seed 3: at step 690)."""
+    spec = tb3_spec(20, 5, 1000)
     from dataclasses import replace
 
     spec = replace(spec, mocap_source="qtm")
