@@ -148,6 +148,12 @@ class Autopilots:
         for c in self.conns:
             if isinstance(c, mavutil.mavudp):
                 c.port = StampedSocket(c.port)
+        # the links serve() waits on, by file descriptor, and those it reads every time
+        self._socketed = {
+            c.port.fileno(): i for i, c in enumerate(self.conns) if hasattr(c, "port")
+        }
+        self._fds = list(self._socketed)
+        self._unsocketed = [i for i, c in enumerate(self.conns) if not hasattr(c, "port")]
         self.arrived = 0.0  # when the message being handled reached its socket
         first = "POSCTL" if kind == "px4" else ("LOITER" if hovering else "STABILIZE")
         # A hovering vehicle holds a position, so its EKF has an origin (here 0°, 0°, 0 m).
@@ -171,11 +177,15 @@ class Autopilots:
 
     # -- messages ---------------------------------------------------------------------------
     def serve(self, wait_s: float) -> None:
-        """Handle every message that has arrived, waiting up to wait_s for the first."""
-        ports = [c.port.fileno() for c in self.conns if hasattr(c, "port")]
-        if ports:
-            select.select(ports, [], [], max(0.0, wait_s))
-        for i, conn in enumerate(self.conns):
+        """Handle every message that has arrived, waiting up to wait_s for the first. Only the
+        links with a datagram waiting are read (each until it is empty, so that no message
+        stays in pymavlink's buffer), and those without a socket to wait on every time."""
+        ready = self._unsocketed
+        if self._socketed:
+            waiting = select.select(self._fds, [], [], max(0.0, wait_s))[0]
+            ready = sorted([self._socketed[fd] for fd in waiting] + self._unsocketed)
+        for i in ready:
+            conn = self.conns[i]
             for _ in range(1000):  # bounded: a flood cannot hold the loop
                 msg = conn.recv_msg()
                 if msg is None:
