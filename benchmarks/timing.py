@@ -96,14 +96,16 @@ def write_result(out: Path, benchmark: str, fields: dict, probe_steps: int = PRO
 
 def rounds_of_cases(cases: dict, rounds: int, run, figures, say) -> tuple[dict, dict]:
     """Every case run once in each round, one right after the other, so that they see the same
-    machine: cases {label: spec}, run(spec) -> {figure: value}, say(round, label, got) prints
-    a line. Returns the runs {label: [figures of each round]} and each figure's median over
-    the rounds {label: {figure: median}}."""
+    machine (every other round in the reverse order, so that a host drifting within a round
+    favours no case): cases {label: spec}, run(spec) -> {figure: value}, say(round, label, got)
+    prints a line. Returns the runs {label: [figures of each round]} and each figure's median
+    over the rounds {label: {figure: median}}."""
     import statistics
 
     runs: dict[str, list[dict]] = {name: [] for name in cases}
     for r in range(rounds):
-        for name, make in cases.items():
+        order = list(cases.items())
+        for name, make in order[::-1] if r % 2 else order:
             got = run(make())
             runs[name].append(got)
             say(r, name, got)

@@ -2,11 +2,14 @@
 view and a viewer that subscribes to every channel and never reads (the slowest viewer there
 is), and with the full recording (`--record all`), side by side.
 
-    python -m benchmarks.view_cost [--robots 20 100] [--ticks 400 200] [--rounds 3]
+    python -m benchmarks.view_cost [--robots 20 100] [--ticks 3000 600] [--rounds 5]
 
-Each round runs the three cases one right after the other on the same machine (hosts drift);
-the figures are the medians over rounds, and the ratios of each case to the unwatched run.
-Target: the view ≥ 0.95 of the unwatched ticks/s at N = 20 and 100.
+Each round runs the three cases one right after the other on the same machine (hosts drift;
+every other round in the reverse order); a round's ratio is each case's ticks/s over the
+unwatched run's of that round, and the figure is the median of the rounds' ratios. Runs of a
+few seconds vary by ±20% from one to the next on a 2-core host, so each run is long (about
+15 s at N = 20, 25 s at N = 100). Target: the view ≥ 0.95 of the unwatched ticks/s at N = 20
+and 100.
 """
 
 from __future__ import annotations
@@ -90,8 +93,8 @@ def run_case(robots: int, ticks: int, case: str) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[20, 100])
-    ap.add_argument("--ticks", type=int, nargs="+", default=[400, 200])
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--ticks", type=int, nargs="+", default=[3000, 600])
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     if len(args.ticks) != len(args.robots):
@@ -131,8 +134,9 @@ def main(argv=None) -> dict:
             "ratio_median_of_rounds": {c: statistics.median(v) for c, v in per_round.items()},
             "runs": runs,
         }
-        view, full = ratios["view"], ratios["record all"]
-        print(f"N={robots}: view {view:.3f}, record all {full:.3f} of unwatched")
+        of_rounds = results[f"N={robots}"]["ratio_median_of_rounds"]
+        view, full = of_rounds["view"], of_rounds["record all"]
+        print(f"N={robots}: view {view:.3f}, record all {full:.3f} of unwatched (rounds' median)")
     return write_result(args.out, "view_cost", {"rounds": args.rounds, "results": results})
 
 
