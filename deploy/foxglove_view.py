@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,10 @@ SCENE_TOPICS = ("/scene", "/metrics", "/health", "/faults")
 SWARM_KINDS = ("truth", "mocap", "tx", "cmd", "status")
 SCENE_HZ = 15.0
 METRICS_HZ = 5.0
+# How long closing waits for the live server to stop. foxglove-sdk's stop waits for every
+# viewer's side of the closing handshake, which a viewer that reads nothing never sends: such a
+# viewer is left to the process's exit, so that it cannot hold up the end of a run.
+SERVER_STOP_S = 2.0
 # group colours (RGBA), cycled for more groups: matplotlib's tab10
 PALETTE = [
     (0.12, 0.47, 0.71),
@@ -294,8 +299,16 @@ class FoxgloveSink:
             self.writer.close()
             self.writer = None
         if self.server is not None:
-            self.server.stop()
-            self.server = None
+            server, self.server = self.server, None
+            stopping = threading.Thread(target=server.stop, name="view-stop", daemon=True)
+            stopping.start()
+            stopping.join(SERVER_STOP_S)
+            if stopping.is_alive():
+                print(
+                    f"view: a viewer did not close its connection within {SERVER_STOP_S:g} s;"
+                    " it is dropped",
+                    flush=True,
+                )
 
 
 def _vector(p):

@@ -75,3 +75,34 @@ def test_launch_refuses_a_view_port_that_is_taken(tmp_path):
     assert out.returncode == 2
     assert f"view: cannot listen on 127.0.0.1:{port}" in out.stderr, out.stderr
     assert not (tmp_path / "run").exists()  # nothing started, nothing written
+
+
+def test_a_viewer_that_reads_nothing_does_not_hold_the_view_s_close(capsys):
+    """foxglove-sdk's server waits at its stop for every viewer's closing handshake; a viewer
+    that subscribed and then stopped reading gets dropped instead."""
+    import time
+
+    from agent import policy as policy_mod
+    from agent.transport import free_tcp_port
+    from deploy.foxglove_view import SERVER_STOP_S, FoxgloveSink
+    from sim.scenario import Scenario
+    from sim.spec import RunSpec
+    from tests.deploy.foxglove_client import FoxgloveClient
+
+    spec = RunSpec(Scenario(20, 4), 100, str(policy_mod.shipped_path(2)), seed=1)
+    sink = FoxgloveSink(spec, port=free_tcp_port(), record="none")
+    client = FoxgloveClient(f"ws://127.0.0.1:{sink.port}", timeout_s=10.0)
+    try:
+        client.wait_for_topics(["/metrics"], timeout_s=10.0)
+        client.subscribe(["/metrics"])
+        time.sleep(0.2)  # the subscription reaches the server
+        blob = "x" * 20_000
+        for k in range(800):  # 16 MB: far more than the client's queue and socket hold
+            sink.json["metrics"].log({"tick": k, "pad": blob}, log_time=k)
+        started = time.monotonic()
+        sink.close()
+        assert time.monotonic() - started < SERVER_STOP_S + 1.0
+    finally:
+        client.ws.close_timeout = 0.5  # its server is gone: no closing handshake to wait for
+        client.close()
+    assert "did not close its connection" in capsys.readouterr().out
