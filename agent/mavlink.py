@@ -25,9 +25,11 @@ signed. pymavlink's allow_unsigned_callback is never set: it would also admit wr
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
+import sys
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -51,6 +53,8 @@ VISION_MESSAGES = ("vision_position_estimate", "odometry")
 COMPANION_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1  # 1
 AUTOPILOT_IDS = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
+# The autopilot's streams the agent sets the rate of (telemetry_hz): it needs neither.
+TELEMETRY = (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE)
 # SET_POSITION_TARGET_LOCAL_NED type masks (1 = ignore); yaw and yaw rate ignored throughout.
 TYPE_MASK = {"velocity": 0x0DC7, "full": 0x0C00}  # 3527; 3072 = position + velocity + acceleration
 
@@ -98,6 +102,9 @@ class MavlinkConfig:
     vision_message: str = "vision_position_estimate"  # or "odometry"
     origin: tuple | None = None  # the EKF origin [latitude °, longitude °, altitude m]
     takeoff_m: float = 1.0  # ArduPilot: the take-off altitude before the setpoints start
+    # The rate [Hz] the agent asks its autopilot to stream position and attitude at on its link
+    # (it reads neither: its pose is the mocap's); 0 leaves the autopilot's own rates.
+    telemetry_hz: float = 2.0
     timeout_s: float = 10.0  # for the autopilot's heartbeat and for each COMMAND_ACK
     key: bytes | None = field(default=None, repr=False, compare=False)
 
@@ -116,6 +123,9 @@ class MavlinkConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"mavlink.{name}: {value!r} must be a number > 0")
+        hz = self.telemetry_hz
+        if not (isinstance(hz, int | float) and math.isfinite(hz) and hz >= 0):
+            raise ConfigError(f"mavlink.telemetry_hz: {hz!r} must be a number >= 0")
         self.url_for(0)  # the template's own check
         if self.origin is not None:
             object.__setattr__(self, "origin", check_origin(self.origin))
@@ -241,7 +251,26 @@ def connect(url: str, system: int, component: int, key: bytes | None, inbound: b
         raise ConfigError(f"mavlink.url: {url!r}: {exc}") from None
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True, link_id=0 if inbound else 1)
+        conn.mav.check_signature = _signature_first(conn.mav, key)
     return conn
+
+
+def _signature_first(link, key: bytes):
+    """pymavlink's check of an incoming signature, with the signature checked first.
+
+    pymavlink records a frame's timestamp as its stream's newest before it checks the frame's
+    signature, so a frame signed with a wrong key and a later timestamp made the key holder's
+    next frames "old" and refused (a sender without the key could silence one with it). Here
+    a frame whose signature is wrong is refused before it is looked at; one whose signature
+    is right goes through pymavlink's own check (its timestamp rules)."""
+    own = link.check_signature
+
+    def check(msgbuf, src_system: int, src_component: int) -> bool:
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return own(msgbuf, src_system, src_component)
+
+    return check
 
 
 class Autopilot:
@@ -346,6 +375,23 @@ class Autopilot:
             if ack.command == command:
                 return ack.result
 
+    def ask_telemetry(self) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for the streams of TELEMETRY at telemetry_hz (0: not
+        asked). A refusal is one line; the autopilot then streams at its own rates."""
+        hz = self.config.telemetry_hz
+        if hz == 0:
+            return
+        for msg_id in TELEMETRY:
+            result = self.command_result(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            if result != mav.MAV_RESULT_ACCEPTED:
+                print(
+                    f"mavlink: robot {self.robot_id}'s autopilot refused"
+                    f" {mav.mavlink_map[msg_id].msgname} at {hz:g} Hz"
+                    f" ({mav.enums['MAV_RESULT'][result].name}); it streams at its own rate",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
     def set_mode(self, name: str, timeout_s: float | None = None) -> None:
         self.command(mav.MAV_CMD_DO_SET_MODE, *self._mode_params(name), timeout_s=timeout_s)
 
@@ -442,6 +488,7 @@ class Autopilot:
         if it stands on the ground. With an origin configured, it goes first."""
         ap = self.config.autopilot
         zero = np.zeros(3)
+        self.ask_telemetry()
         if self.config.origin is not None:
             self.set_origin()
         if ap == "px4":  # PX4 takes OFFBOARD only once setpoints have streamed for > 1 s

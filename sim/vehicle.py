@@ -20,8 +20,9 @@ component 1). What each autopilot does here:
 - The offboard-loss failsafe: PX4 switches to HOLD (or LAND, `failsafe`) when no setpoint came
   for COM_OF_LOSS_T = 1 s; ArduPilot brakes after GUID_TIMEOUT = 3 s without a velocity
   setpoint (a position target does not time out).
-- LOCAL_POSITION_NED and ATTITUDE at `telemetry_hz`, EXTENDED_SYS_STATE (on the ground / in the
-  air) at 1 Hz.
+- LOCAL_POSITION_NED and ATTITUDE at `telemetry_hz`, or at the rate MAV_CMD_SET_MESSAGE_INTERVAL
+  asks for on a vehicle's link (µs, −1 off, 0 the default); EXTENDED_SYS_STATE (on the ground /
+  in the air) at 1 Hz.
 
 With a signing key every frame sent is signed and a frame without a good signature is refused
 and counted (agent.mavlink.Refusals), before anything in it is read.
@@ -50,6 +51,7 @@ COM_OF_LOSS_T_S = 1.0  # PX4's offboard-loss timeout (default)
 GUID_TIMEOUT_S = 3.0  # ArduPilot Copter's guided-command timeout (default)
 VISION_FRESH_S = 0.5  # PX4: a vision estimate this recent counts as fused
 LAND_SPEED_MPS = 0.5
+STREAMS = ml.TELEMETRY  # the streams with a rate: LOCAL_POSITION_NED, ATTITUDE
 ON_GROUND_M = 0.02
 STATUS_S = 2.0  # `zenswarm vehicle`'s status line period [s]
 SO_TIMESTAMPNS = 35  # Linux (asm-generic): stamp each datagram with the kernel's receive time
@@ -164,8 +166,11 @@ class Autopilots:
         pos = bodies()[0]
         self.target_pos, self.target_vel = np.array(pos, dtype=float), np.zeros((len(urls), 3))
         self.telemetry_dt = 1.0 / telemetry_hz
+        # each vehicle's period [s] of each of STREAMS, and when it is next due
+        self.stream_dt = np.full((len(urls), len(STREAMS)), self.telemetry_dt)
+        self._stream_due = np.zeros((len(urls), len(STREAMS)))
         self.started = time.monotonic()
-        self._next_heartbeat = self._next_telemetry = 0.0
+        self._next_heartbeat = 0.0
 
     def now(self) -> float:
         return time.monotonic() - self.started
@@ -288,8 +293,19 @@ class Autopilots:
             self._enter(i, "LAND")
             return mav.MAV_RESULT_ACCEPTED
         if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return mav.MAV_RESULT_ACCEPTED
+            return self._set_interval(i, int(msg.param1), msg.param2)
         return mav.MAV_RESULT_UNSUPPORTED
+
+    def _set_interval(self, i: int, msg_id: int, interval_us: float) -> int:
+        """A stream's period on vehicle i's link, as PX4 and ArduPilot take it: µs, −1 off, 0
+        the default. Only position and attitude are streamed at a rate here; the others are
+        acknowledged and keep theirs."""
+        if not (math.isfinite(interval_us) and interval_us >= -1):
+            return mav.MAV_RESULT_DENIED
+        if msg_id in STREAMS:
+            dt = {-1: math.inf, 0: self.telemetry_dt}.get(interval_us, interval_us * 1e-6)
+            self.stream_dt[i, STREAMS.index(msg_id)] = dt
+        return mav.MAV_RESULT_ACCEPTED
 
     def _enter(self, i: int, mode: str) -> None:
         """Mode change; holding and landing start from where the vehicle is."""
@@ -319,7 +335,8 @@ class Autopilots:
             self._enter(i, to)
 
     def telemetry(self) -> None:
-        """HEARTBEAT and EXTENDED_SYS_STATE at 1 Hz, position and attitude at telemetry_hz."""
+        """HEARTBEAT and EXTENDED_SYS_STATE at 1 Hz, position and attitude at each vehicle's
+        rate of them (telemetry_hz unless its companion asked for another)."""
         t = self.now()
         stamp = int(t * 1000) & 0xFFFFFFFF
         if t >= self._next_heartbeat:
@@ -339,14 +356,18 @@ class Autopilots:
                 conn.mav.extended_sys_state_send(
                     0, mav.MAV_LANDED_STATE_ON_GROUND if landed else mav.MAV_LANDED_STATE_IN_AIR
                 )
-        if t >= self._next_telemetry:
-            self._next_telemetry = t + self.telemetry_dt
+        due = t >= self._stream_due
+        if due.any():
+            self._stream_due[due] = t + self.stream_dt[due]
             body_pos, body_vel, rot = self.bodies()
             pos, vel, rpy = ml.to_ned(body_pos), ml.to_ned(body_vel), cf2x.euler(rot)
             for i, conn in enumerate(self.conns):
-                conn.mav.local_position_ned_send(stamp, *map(float, pos[i]), *map(float, vel[i]))
-                roll, pitch, yaw = (float(a) for a in rpy[i])
-                conn.mav.attitude_send(stamp, roll, -pitch, ml.yaw_to_ned(yaw), 0.0, 0.0, 0.0)
+                if due[i, 0]:
+                    p, v = map(float, pos[i]), map(float, vel[i])
+                    conn.mav.local_position_ned_send(stamp, *p, *v)
+                if due[i, 1]:
+                    roll, pitch, yaw = (float(a) for a in rpy[i])
+                    conn.mav.attitude_send(stamp, roll, -pitch, ml.yaw_to_ned(yaw), 0.0, 0.0, 0.0)
 
     def status(self) -> dict:
         """How many are armed, how many in each mode, what was refused."""

@@ -108,6 +108,39 @@ def test_a_px4_is_engaged_by_its_rules_and_flies_the_setpoints(running):
         ap.close()
 
 
+def _count_for(ap, kind: str, seconds: float) -> int:
+    """How many `kind` messages the agent's link receives in the next `seconds`."""
+    n, until = 0, time.monotonic() + seconds
+    while ap._recv(until, {kind}) is not None:
+        n += 1
+    return n
+
+
+@pytest.mark.parametrize(("kind", "hz"), [("px4", 2.0), ("ardupilot", 5.0), ("px4", 0.0)])
+def test_the_agent_asks_its_autopilot_to_stream_position_and_attitude_at_telemetry_hz(
+    running, kind, hz
+):
+    r = running(kind=kind)
+    ap = ml.Autopilot(r.config(autopilot=kind, telemetry_hz=hz, origin=[47.0, 8.0, 400.0]), 0)
+    try:
+        ap.wait_heartbeat()
+        assert _count_for(ap, "LOCAL_POSITION_NED", 1.0) >= 15  # the emulator's own 30 Hz
+        vision = Vision(ap, r.fleet)
+        ap.engage(np.array([0.0, 0.0, 1.0]))
+        expect = 1.0 / hz if hz else 1.0 / 30.0  # 0: the autopilot's own rate, not asked
+        np.testing.assert_allclose(r.fleet.stream_dt[0], [expect, expect])
+        if hz:
+            assert ("MAV_CMD_SET_MESSAGE_INTERVAL", "MAV_RESULT_ACCEPTED") in r.fleet.autopilots[
+                0
+            ].commands
+        _count_for(ap, "ATTITUDE", 0.3)  # what was sent before the new rate
+        got = _count_for(ap, "ATTITUDE", 2.0)
+        assert abs(got - 2.0 * hz) <= 2 if hz else got >= 30
+        vision.close()
+    finally:
+        ap.close()
+
+
 def test_a_px4_whose_setpoints_stop_holds_within_its_offboard_loss_timeout(running):
     r = running(kind="px4", failsafe="land")
     ap = ml.Autopilot(r.config(), 0)
@@ -219,6 +252,10 @@ def test_signed_swarms_refuse_and_count_unsigned_and_wrongly_signed_commands(run
         vehicle = r.fleet.autopilots[0]
         assert not vehicle.armed and vehicle.commands == [] and vehicle.vision_count == 0
         assert vehicle.refused.as_dict() == {"unsigned": 4, "bad_signature": 4}
+        # the rogue's frames carried later timestamps than the key holder's next one: being
+        # refused, they do not make it "old" (pymavlink alone would refuse it)
+        good.command(ml.mav.MAV_CMD_SET_MESSAGE_INTERVAL, ml.mav.MAVLINK_MSG_ID_ATTITUDE, 1e6)
+        assert vehicle.refused.as_dict() == {"unsigned": 4, "bad_signature": 4}
         # one with another key cannot read the vehicle either: its heartbeats are refused there
         assert _wait(lambda: (rogue.drain(), rogue.refused.bad_signature)[1] > 0, 3.0)
         vision = Vision(good, r.fleet)
@@ -256,6 +293,7 @@ def test_the_connection_string_template_names_each_robot_s_autopilot():
         ({"setpoint": "attitude"}, "mavlink.setpoint"),
         ({"on_stop": "crash"}, "mavlink.on_stop"),
         ({"vision_hz": 0}, "mavlink.vision_hz: 0 must be a number > 0"),
+        ({"telemetry_hz": -1}, "mavlink.telemetry_hz: -1 must be a number >= 0"),
         ({"baud": 57600}, "mavlink.baud: not a MAVLink setting"),
         ({"signing_key_file": "/nonexistent/key"}, "mavlink.signing_key_file: '/nonexistent/key'"),
     ],
