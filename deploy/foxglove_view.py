@@ -187,11 +187,14 @@ class FoxgloveSink:
         channel.log(m.cdr, log_time=stamp_ns)
 
     def on_tick(self, state, stamp_ns: int) -> None:
+        """The scene at SCENE_HZ and the metrics and health at METRICS_HZ (wall clock), and
+        all three at the run's last ticks, so that a recording ends with the swarm's end."""
         now_s = stamp_ns * 1e-9
-        if now_s - self._scene_at >= 1.0 / SCENE_HZ:
+        last = state.tick >= self.spec.ticks - 1
+        if last or now_s - self._scene_at >= 1.0 / SCENE_HZ:
             self._scene_at = now_s
             self.scene.log(self.scene_update(state, stamp_ns), log_time=stamp_ns)
-        if now_s - self._metrics_at >= 1.0 / METRICS_HZ:
+        if last or now_s - self._metrics_at >= 1.0 / METRICS_HZ:
             self._metrics_at = now_s
             metrics = {k: _finite(v) for k, v in state.metrics().items()}
             self.json["metrics"].log({"tick": state.tick, **metrics}, log_time=stamp_ns)

@@ -94,6 +94,8 @@ def test_run_mcap_holds_every_tick_s_positions_and_every_command(recorded):
     assert times == sorted(times)  # logged as they arrived
     for topic in ("/zenswarm/mocap", "/zenswarm/tx", "/zenswarm/status", "/health"):
         assert read_json_channel(out / "run.mcap", topic), topic
+    # the metrics, sampled at 5 Hz of wall time, end with the run's last tick
+    assert read_json_channel(out / "run.mcap", "/metrics")[-1][1]["tick"] == TICKS - 1
 
 
 def test_replay_serves_the_recording_on_the_same_websocket(recorded, tmp_path):
@@ -112,7 +114,7 @@ def test_replay_serves_the_recording_on_the_same_websocket(recorded, tmp_path):
     assert [t for t, _ in scenes] == sorted(t for t, _ in scenes)
     for tick, pos in scenes:
         np.testing.assert_allclose(pos, traj[tick], atol=1e-6)
-    assert got["/metrics"][-1]["tick"] >= TICKS - 30
+    assert got["/metrics"][-1]["tick"] >= TICKS - 1  # the recording ends with the run's end
 
 
 def test_a_ros2_swarm_s_cmd_vel_is_recorded_as_ros2_messages(tmp_path):
