@@ -190,7 +190,7 @@ class FoxgloveSink:
         """The scene at SCENE_HZ and the metrics and health at METRICS_HZ (wall clock), and
         all three at the run's last ticks, so that a recording ends with the swarm's end."""
         now_s = stamp_ns * 1e-9
-        last = state.tick >= self.spec.ticks - 1
+        last = state.at_last_tick
         if last or now_s - self._scene_at >= 1.0 / SCENE_HZ:
             self._scene_at = now_s
             self.scene.log(self.scene_update(state, stamp_ns), log_time=stamp_ns)

@@ -106,7 +106,7 @@ class SwarmState:
         self.first_pose_s: float | None = None
         self.robots = [RobotHealth() for _ in range(self.n)]
         self.trails = [collections.deque(maxlen=TRAIL_POINTS) for _ in range(self.n)]
-        self.faults: list = []
+        self.faults = []  # the live faults (parsed once, on each change: the setter)
         self.dropped = collections.Counter()  # why -> count
         self.hears_commands = True  # the observer subscribes to the commands
 
@@ -121,19 +121,33 @@ class SwarmState:
             return 0
         return max(0, self.tick - self.first_tick - h.cmds)
 
+    @property
+    def faults(self) -> list:
+        """The faults injected live (`zenswarm fault`), as the sim server lists them."""
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: list) -> None:
+        from sim.faults import parse
+
+        self._faults = faults
+        try:
+            self._live = parse(
+                [{k: v for k, v in r.items() if v is not None} for r in faults], self.n
+            )
+        except Exception:  # a live list this observer cannot read: the plan alone
+            self._live = ()
+
+    @property
+    def at_last_tick(self) -> bool:
+        """The swarm has reached the run's last tick (of the steps the run has)."""
+        return self.tick >= self.spec.ticks - 1
+
     def fault_kinds(self) -> list[list[str]]:
         """Per robot, the kinds of the faults whose window holds the current tick and that hit
         it: the swarm file's plan and the faults injected live (`zenswarm fault`)."""
-        from sim.faults import parse
-
         out: list[list[str]] = [[] for _ in range(self.n)]
-        try:
-            live = parse(
-                [{k: v for k, v in r.items() if v is not None} for r in self.faults], self.n
-            )
-        except Exception:  # a live list this observer cannot read: the plan alone
-            live = ()
-        for f in (*self.spec.plan.faults, *live):
+        for f in (*self.spec.plan.faults, *self._live):
             if f.active(self.tick):
                 for i in range(self.n):
                     if f.hits(i):
@@ -379,7 +393,7 @@ class Observer:
         if new_tick:
             with self.lock:
                 self._tell("on_tick", st, stamp_ns)
-            if st.tick >= self.spec.ticks - 1:
+            if st.at_last_tick:
                 self.ended.set()
 
     def _cmd_vel(self, key: str, payload: bytes, stamp_ns: int) -> None:
