@@ -119,13 +119,18 @@ class MavlinkConfig:
                 raise ConfigError(
                     f"mavlink.{name}: {getattr(self, name)!r} (choose from {', '.join(choices)})"
                 )
-        for name in ("vision_hz", "takeoff_m", "timeout_s"):
+        # each number must exceed 0, or with zero_ok be at least 0
+        for name, zero_ok in (
+            ("vision_hz", False),
+            ("takeoff_m", False),
+            ("timeout_s", False),
+            ("telemetry_hz", True),  # 0: the autopilot's own rates
+        ):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"mavlink.{name}: {value!r} must be a number > 0")
-        hz = self.telemetry_hz
-        if not (isinstance(hz, int | float) and math.isfinite(hz) and hz >= 0):
-            raise ConfigError(f"mavlink.telemetry_hz: {hz!r} must be a number >= 0")
+            number = isinstance(value, int | float) and math.isfinite(value)
+            if not (number and (value >= 0 if zero_ok else value > 0)):
+                bound = ">= 0" if zero_ok else "> 0"
+                raise ConfigError(f"mavlink.{name}: {value!r} must be a number {bound}")
         self.url_for(0)  # the template's own check
         if self.origin is not None:
             object.__setattr__(self, "origin", check_origin(self.origin))
