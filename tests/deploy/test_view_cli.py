@@ -95,9 +95,15 @@ def test_a_viewer_that_reads_nothing_does_not_hold_the_view_s_close(capsys):
     try:
         client.wait_for_topics(["/metrics"], timeout_s=10.0)
         client.subscribe(["/metrics"])
-        time.sleep(0.2)  # the subscription reaches the server
-        blob = "x" * 20_000
-        for k in range(800):  # 16 MB: far more than the client's queue and socket hold
+        got: dict = {}
+        for k in range(100):  # until the server sends: the subscription has reached it
+            sink.json["metrics"].log({"tick": -1}, log_time=k)
+            got = client.collect(lambda g: "/metrics" in g, timeout_s=0.1)
+            if got:
+                break
+        assert got, "the view never sent the subscribed channel"
+        blob = "x" * 60_000
+        for k in range(800):  # 48 MB: more than the client's queue and loopback buffers hold
             sink.json["metrics"].log({"tick": k, "pad": blob}, log_time=k)
         started = time.monotonic()
         sink.close()
