@@ -36,6 +36,7 @@ from sim.recipes import (  # noqa: F401 (the recipes are sim.train's too)
 )
 from sim.rollout import rollout, segregated_state
 from sim.scenario import Scenario, Task, draw_initial_positions
+from sim.validator import Validator, background_workers
 
 
 def build_model(cfg: TrainConfig):
@@ -369,8 +370,17 @@ def _comparable(config: dict) -> dict:
     return {k: v for k, v in config.items() if k != "episodes"}
 
 
-def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool = True) -> Path:
-    """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt."""
+def train(
+    cfg: TrainConfig,
+    out_dir: Path,
+    resume: bool = False,
+    progress: bool = True,
+    validation_workers: int | None = None,
+) -> Path:
+    """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt.
+    Validations run in a child process beside the training where a second core is free
+    (`validation_workers` None: sim.validator.background_workers(); 0: in line); either way
+    the run's result is the same."""
     out_dir.mkdir(parents=True, exist_ok=True)
     # The network is tiny: a second thread only adds synchronization to each Adam step.
     torch.set_num_threads(1)
@@ -379,7 +389,6 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, betas=(0.9, 0.999))
     rng = np.random.default_rng(cfg.seed)
-    episode, beta, round_index, earlier_s = 0, cfg.start_beta, 0, 0.0
     if cfg.episodes == 0 and cfg.init_from is None:
         from agent.errors import ConfigError
 
@@ -388,6 +397,17 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         _start_from(model, cfg)
     if cfg.expert_damping:
         fix_expert_damping(model, cfg.dim, cfg.exchanges)
+    if validation_workers is None:
+        validation_workers = background_workers()
+    validator = Validator(cfg, validation_workers)
+    try:
+        return _train(cfg, out_dir, model, opt, rng, validator, resume, progress)
+    finally:
+        validator.close()
+
+
+def _train(cfg, out_dir, model, opt, rng, validator: Validator, resume, progress) -> Path:
+    episode, beta, round_index, earlier_s = 0, cfg.start_beta, 0, 0.0
     best: dict = {"score": None, "state": None, "metrics": None, "episode": 0}
     history: list[dict] = []
     ckpt = out_dir / "checkpoint.pt"
@@ -408,6 +428,41 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         rng.bit_generator.state = saved["rng"]
         round_index = saved.get("round", 0)  # the mixture carries on where it stopped
         earlier_s = saved.get("wall_s", 0.0)  # training time before the resume
+        for at, state in saved.get("unvalidated", []):  # still running when it was saved
+            validator.submit(at, state)
+    entries = {e["episode"]: e for e in history}
+
+    def take(results) -> bool:
+        """Each finished validation into its history entry and the best checkpoint."""
+        nonlocal best
+        for at, state, metrics in results:
+            entries[at]["validation"] = metrics
+            s = score(metrics)
+            if best["score"] is None or s > tuple(best["score"]):
+                best = {"score": list(s), "state": state, "metrics": metrics, "episode": at}
+            val = " ".join(f"{k}:{m['success_rate']:.0%}" for k, m in metrics.items())
+            bar.set_postfix(val=val, refresh=False)
+            tqdm.write(f"episode {at}: validation {val}, loss {entries[at]['loss']:.4f}")
+        return bool(results)
+
+    def save() -> None:
+        torch.save(
+            {
+                "config": asdict(cfg),
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "episode": episode,
+                "beta": beta,
+                "best": best,
+                "history": history,
+                "unvalidated": validator.unfinished(),
+                "rng": rng.bit_generator.state,
+                "round": round_index,
+                "wall_s": earlier_s + time.perf_counter() - started,
+            },
+            ckpt,
+        )
+
     buffer: list[tuple[np.ndarray, np.ndarray]] = []
     # The buffer keeps the latest rounds of every setting: with only the last round, a mixture
     # forgets the other settings each round (validation followed whichever ran last).
@@ -457,36 +512,14 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
             "setting": f"{sc.n_robots}/{sc.n_groups} R={sc.radius_m:g}",
             "loss": float(np.mean(losses[-100:])),
         }
-        if episode % cfg.validate_every < n or episode >= cfg.episodes:
-            metrics = validate(cfg, policy_mod.from_module(model, manifest_for(cfg, {})))
-            entry["validation"] = metrics
-            s = score(metrics)
-            if best["score"] is None or s > tuple(best["score"]):
-                best = {
-                    "score": list(s),
-                    "state": copy.deepcopy(model.state_dict()),
-                    "metrics": metrics,
-                    "episode": episode,
-                }
-            val = " ".join(f"{k}:{m['success_rate']:.0%}" for k, m in metrics.items())
-            bar.set_postfix(val=val, refresh=False)
-            tqdm.write(f"episode {episode}: validation {val}, loss {entry['loss']:.4f}")
-            torch.save(
-                {
-                    "config": asdict(cfg),
-                    "model": model.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "episode": episode,
-                    "beta": beta,
-                    "best": best,
-                    "history": history + [entry],
-                    "rng": rng.bit_generator.state,
-                    "round": round_index,
-                    "wall_s": earlier_s + time.perf_counter() - started,
-                },
-                ckpt,
-            )
         history.append(entry)
+        entries[episode] = entry
+        if episode % cfg.validate_every < n or episode >= cfg.episodes:
+            validator.submit(episode, model.state_dict())
+            take(validator.done(keep_pending=1))
+            save()
+    if take(validator.done()):
+        save()  # with the last validation in it
     bar.close()
     wall_s = earlier_s + time.perf_counter() - started  # over all resumed parts
     if best["state"] is None:  # no episode (a stage that only edits its start): validate that

@@ -239,3 +239,56 @@ def test_an_odd_stage_trains_a_plain_start_into_a_policy_that_flips_with_its_inp
     assert np.abs(pol.act(z)).max() > 1e-3
     with pytest.raises(ConfigError, match="another architecture"):  # an odd start stays odd
         trainer.train(replace(cfg, init_from=str(tmp_path / "odd" / "policy.pt")), tmp_path / "x")
+
+
+def test_validation_beside_the_training_gives_the_run_that_validating_in_line_gives(tmp_path):
+    """The validations in a child process (the second core) while DAgger goes on: the same
+    history, the same chosen checkpoint and weights, and no child left after the run."""
+    import multiprocessing
+
+    cfg = replace(tiny_config(), episodes=6)
+    runs = {}
+    for workers in (0, 1):
+        out = tmp_path / f"workers{workers}"
+        pol = policy_mod.load(
+            trainer.train(cfg, out, progress=False, validation_workers=workers), dim=2
+        )
+        history = (out / "history.json").read_text()
+        runs[workers] = (pol, history)
+        assert multiprocessing.active_children() == []
+    (inline, inline_history), (beside, beside_history) = runs[0], runs[1]
+    assert beside_history == inline_history
+    assert inline_history.count('"validation"') == 3
+    assert beside.manifest.metrics == {
+        **inline.manifest.metrics,
+        "wall_s": beside.manifest.metrics["wall_s"],
+    }
+    np.testing.assert_array_equal(beside.w1, inline.w1)
+
+
+def test_a_resumed_run_validates_what_its_checkpoint_left_unvalidated(tmp_path):
+    cfg = tiny_config()
+    trainer.train(cfg, tmp_path, progress=False, validation_workers=0)
+    ckpt = tmp_path / "checkpoint.pt"
+    saved = torch.load(ckpt, weights_only=False)
+    last = saved["history"][-1]
+    metrics = last.pop("validation")  # as if stopped while the last validation still ran
+    saved["unvalidated"] = [(last["episode"], saved["model"])]
+    torch.save(saved, ckpt)
+    trainer.train(cfg, tmp_path, resume=True, progress=False, validation_workers=1)
+    resumed = torch.load(ckpt, weights_only=False)
+    assert resumed["history"][-1]["validation"] == metrics
+    assert resumed["unvalidated"] == []
+
+
+def test_a_validation_that_fails_in_its_process_stops_the_training_with_its_error():
+    from sim.validator import Validator
+
+    validator = Validator(tiny_config(), workers=1)
+    try:
+        validator.submit(2, {"not_a_weight": torch.zeros(1)})
+        with pytest.raises(RuntimeError, match=r"validating episode 2 failed:(.|\n)*not_a_weight"):
+            validator.done()
+    finally:
+        validator.close()
+    assert validator.child is None
