@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
 from agent.errors import ConfigError
 
@@ -145,62 +146,233 @@ def tilt(rot: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(rot[..., 2, 2], -1.0, 1.0))
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: exp([w]×) (..., 3, 3) of rotation vectors w (..., 3) [rad]."""
-    angle = np.linalg.norm(w, axis=-1)[..., None, None]
-    k = np.zeros((*w.shape[:-1], 3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    small = angle < 1e-12
-    safe = np.where(small, 1.0, angle)
-    a = np.where(small, 1.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / (safe * safe))
-    return np.eye(3) + a * k + b * (k @ k)
+# The physics step and the PID as compiled loops over the drones (numba): at a swarm's sizes
+# (20-100 drones) the numpy array form's ~60 small operations a step cost twenty times their
+# arithmetic. `fly` runs a whole control period (its PID and physics steps) in one call.
+# tests/sim/cf2x_reference.py holds the array form they are tested against.
+
+
+def _contiguous(obj, names: tuple[str, ...]) -> None:
+    """obj's arrays C-contiguous float64, in place (the kernels update them through views)."""
+    for name in names:
+        value = getattr(obj, name)
+        if not (
+            isinstance(value, np.ndarray)
+            and value.dtype == np.float64
+            and value.flags.c_contiguous
+            and value.flags.writeable
+        ):
+            setattr(obj, name, np.array(value, dtype=np.float64, order="C"))
+
+
+def _flat(body: Body, pid: Pid | None) -> tuple[np.ndarray, ...]:
+    _contiguous(body, ("pos", "vel", "rot", "omega", "rpm"))
+    arrays = [
+        body.pos.reshape(-1, 3),
+        body.vel.reshape(-1, 3),
+        body.rot.reshape(-1, 3, 3),
+        body.omega.reshape(-1, 3),
+        body.rpm.reshape(-1, 4),
+    ]
+    if pid is not None:
+        _contiguous(pid, ("int_pos", "int_rot", "last_rpy"))
+        arrays += [
+            pid.int_pos.reshape(-1, 3),
+            pid.int_rot.reshape(-1, 3),
+            pid.last_rpy.reshape(-1, 3),
+        ]
+    return tuple(arrays)
+
+
+def _constants(quad: Quad) -> np.ndarray:
+    """The quad's numbers in the order the kernels read them."""
+    return np.array(
+        [quad.kf, quad.km, quad.arm_m / math.sqrt(2.0), quad.mass_kg, quad.ixx, quad.iyy]
+        + [quad.izz, quad.max_rpm, quad.rotor_tau_s, quad.weight_n]
+    )
+
+
+@njit(cache=True, nogil=True)
+def _physics_one(i, pos, vel, rot, omega, rpm, rpm_cmd, c, dt):  # pragma: no cover (compiled)
+    """Drone i, one physics step of dt: rotor lag, forces and torques, semi-implicit Euler, the
+    rates' exact rotation (Rodrigues), the ground (z = 0) stopping a fall."""
+    kf, km, arm, mass, max_rpm, tau = c[0], c[1], c[2], c[3], c[7], c[8]
+    inertia = (c[4], c[5], c[6])
+    lag = 1.0 - math.exp(-dt / tau)
+    f = np.empty(4)
+    sq = np.empty(4)
+    for k in range(4):
+        target = min(max(rpm_cmd[i, k], 0.0), max_rpm)
+        rpm[i, k] += (target - rpm[i, k]) * lag
+        sq[k] = rpm[i, k] * rpm[i, k]
+        f[k] = kf * sq[k]
+    thrust = f[0] + f[1] + f[2] + f[3]
+    w0, w1, w2 = omega[i, 0], omega[i, 1], omega[i, 2]
+    h0, h1, h2 = inertia[0] * w0, inertia[1] * w1, inertia[2] * w2
+    torque = (
+        arm * (f[0] + f[1] - f[2] - f[3]) - (w1 * h2 - w2 * h1),
+        arm * (-f[0] + f[1] + f[2] - f[3]) - (w2 * h0 - w0 * h2),
+        km * (-sq[0] + sq[1] - sq[2] + sq[3]) - (w0 * h1 - w1 * h0),
+    )
+    for k in range(3):
+        vel[i, k] += dt * (rot[i, k, 2] * (thrust / mass))
+    vel[i, 2] -= dt * GRAVITY_MPS2
+    for k in range(3):
+        pos[i, k] += dt * vel[i, k]
+        omega[i, k] += dt * torque[k] / inertia[k]
+    # rot <- rot @ exp([dt·ω]×)
+    x, y, z = dt * omega[i, 0], dt * omega[i, 1], dt * omega[i, 2]
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / (angle * angle)
+    # exp = I + a·[w]× + b·[w]×², and [w]×² = w·wᵀ − |w|²·I
+    diag = 1.0 - b * angle * angle
+    step = (
+        (diag + b * x * x, -a * z + b * x * y, a * y + b * x * z),
+        (a * z + b * y * x, diag + b * y * y, -a * x + b * y * z),
+        (-a * y + b * z * x, a * x + b * z * y, diag + b * z * z),
+    )
+    for r in range(3):
+        row = (rot[i, r, 0], rot[i, r, 1], rot[i, r, 2])
+        for k in range(3):
+            rot[i, r, k] = row[0] * step[0][k] + row[1] * step[1][k] + row[2] * step[2][k]
+    if pos[i, 2] < 0.0:  # on the ground: no further down, no sliding, no spinning
+        pos[i, 2] = 0.0
+        for k in range(3):
+            vel[i, k] = 0.0
+            omega[i, k] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _euler_one(r):  # pragma: no cover (compiled)
+    return (
+        math.atan2(r[2, 1], r[2, 2]),
+        -math.asin(min(max(r[2, 0], -1.0), 1.0)),
+        math.atan2(r[1, 0], r[0, 0]),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _pid_one(
+    i, pos, vel, rot, int_pos, int_rot, last_rpy, target_pos, target_vel, yaw, c, dt, out
+):  # pragma: no cover (compiled)
+    """DSLPIDControl.computeControl for drone i: its rotor speeds [rpm] into out[i]."""
+    kf, weight = c[0], c[9]
+    force = np.empty(3)
+    for k in range(3):
+        pos_e = target_pos[i, k] - pos[i, k]
+        vel_e = target_vel[i, k] - vel[i, k]
+        lim = POS_INTEGRAL_LIMIT[k]
+        int_pos[i, k] = min(max(int_pos[i, k] + pos_e * dt, -lim), lim)
+        force[k] = KP_FORCE[k] * pos_e + KI_FORCE[k] * int_pos[i, k] + KD_FORCE[k] * vel_e
+    force[2] += weight
+    # limit_tilt: within MAX_TILT_RAD of vertical, at least MIN_LIFT of the weight upward
+    force[2] = max(force[2], MIN_LIFT * weight)
+    horizontal = math.sqrt(force[0] * force[0] + force[1] * force[1])
+    most = force[2] * math.tan(MAX_TILT_RAD)
+    if horizontal > most:
+        scale = most / max(horizontal, 1e-12)
+        force[0] *= scale
+        force[1] *= scale
+    r = rot[i]
+    scalar = max(0.0, force[0] * r[0, 2] + force[1] * r[1, 2] + force[2] * r[2, 2])
+    thrust_pwm = (math.sqrt(scalar / (4 * kf)) - PWM_TO_RPM_CONST) / PWM_TO_RPM_SCALE
+    # The attitude that points the body's z axis along the force, at the target yaw.
+    norm = math.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
+    if norm > 1e-9:
+        zx, zy, zz = force[0] / norm, force[1] / norm, force[2] / norm
+    else:
+        zx, zy, zz = 0.0, 0.0, 1.0
+    cx, cy = math.cos(yaw[i]), math.sin(yaw[i])
+    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx  # z_ax × (cos ψ, sin ψ, 0)
+    size = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / size, yy / size, yz / size
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # y_ax × z_ax
+    # The rotation error e = Tᵀ·R − Rᵀ·T (T's columns x, y, z_ax): its (2,1), (0,2), (1,0).
+    rot_e = (
+        (zx * r[0, 1] + zy * r[1, 1] + zz * r[2, 1]) - (r[0, 2] * yx + r[1, 2] * yy + r[2, 2] * yz),
+        (xx * r[0, 2] + xy * r[1, 2] + xz * r[2, 2]) - (r[0, 0] * zx + r[1, 0] * zy + r[2, 0] * zz),
+        (yx * r[0, 0] + yy * r[1, 0] + yz * r[2, 0]) - (r[0, 1] * xx + r[1, 1] * xy + r[2, 1] * xz),
+    )
+    rpy = _euler_one(r)
+    torque = np.empty(3)
+    for k in range(3):
+        change = rpy[k] - last_rpy[i, k]
+        rate = math.atan2(math.sin(change), math.cos(change)) / dt  # through ±π: a small turn
+        last_rpy[i, k] = rpy[k]
+        lim = ROT_INTEGRAL_LIMIT[k]
+        int_rot[i, k] = min(max(int_rot[i, k] - rot_e[k] * dt, -lim), lim)
+        t = -KP_TORQUE[k] * rot_e[k] - KD_TORQUE[k] * rate + KI_TORQUE[k] * int_rot[i, k]
+        torque[k] = min(max(t, -TORQUE_LIMIT_PWM), TORQUE_LIMIT_PWM)
+    for m in range(4):
+        pwm = (
+            thrust_pwm + MIXER[m, 0] * torque[0] + MIXER[m, 1] * torque[1] + MIXER[m, 2] * torque[2]
+        )
+        pwm = min(max(pwm, PWM_MIN), PWM_MAX)
+        out[i, m] = PWM_TO_RPM_SCALE * pwm + PWM_TO_RPM_CONST
+
+
+@njit(cache=True, nogil=True)
+def _pid_all(
+    pos, vel, rot, int_pos, int_rot, last_rpy, tp, tv, yaw, c, dt, out
+):  # pragma: no cover
+    for i in range(len(pos)):
+        _pid_one(i, pos, vel, rot, int_pos, int_rot, last_rpy, tp, tv, yaw, c, dt, out)
+
+
+@njit(cache=True, nogil=True)
+def _physics_all(pos, vel, rot, omega, rpm, rpm_cmd, c, dt):  # pragma: no cover (compiled)
+    for i in range(len(pos)):
+        _physics_one(i, pos, vel, rot, omega, rpm, rpm_cmd, c, dt)
+
+
+@njit(cache=True, nogil=True)
+def _fly_all(
+    pos,
+    vel,
+    rot,
+    omega,
+    rpm,
+    int_pos,
+    int_rot,
+    last_rpy,
+    tp,
+    tv,
+    yaw,
+    armed,
+    c,
+    steps,
+    per_pid,
+    dt,
+    lowest,
+    most_tilt,
+):  # pragma: no cover (compiled)
+    cmd = np.empty(4)
+    one = np.empty((len(pos), 4))
+    for i in range(len(pos)):
+        for k in range(steps):
+            if k % per_pid == 0:
+                _pid_one(
+                    i, pos, vel, rot, int_pos, int_rot, last_rpy, tp, tv, yaw, c, per_pid * dt, one
+                )
+                for m in range(4):
+                    cmd[m] = one[i, m] if armed[i] else 0.0
+                    one[i, m] = cmd[m]
+            _physics_one(i, pos, vel, rot, omega, rpm, one, c, dt)
+            lowest[i] = min(lowest[i], pos[i, 2])
+            most_tilt[i] = max(most_tilt[i], math.acos(min(max(rot[i, 2, 2], -1.0), 1.0)))
 
 
 def physics_step(body: Body, rpm_cmd: np.ndarray, quad: Quad, dt_s: float) -> Body:
     """One physics step of dt_s (in place): the rotors lag toward rpm_cmd (clipped to
     [0, max_rpm]), then forces and torques, semi-implicit Euler for the translation and the body
     rates, the exact rotation of the rates for the attitude. The ground (z = 0) stops a fall."""
-    target = np.clip(rpm_cmd, 0.0, quad.max_rpm)
-    body.rpm += (target - body.rpm) * (1.0 - math.exp(-dt_s / quad.rotor_tau_s))
-    sq = body.rpm * body.rpm
-    f = quad.kf * sq
-    thrust = f.sum(axis=-1)
-    arm = quad.arm_m / math.sqrt(2.0)
-    torque = np.stack(
-        [
-            arm * (f[..., 0] + f[..., 1] - f[..., 2] - f[..., 3]),
-            arm * (-f[..., 0] + f[..., 1] + f[..., 2] - f[..., 3]),
-            quad.km * (-sq[..., 0] + sq[..., 1] - sq[..., 2] + sq[..., 3]),
-        ],
-        axis=-1,
-    )
-    j = quad.inertia
-    torque -= np.cross(body.omega, j * body.omega)
-    body.vel += dt_s * (body.rot[..., :, 2] * (thrust / quad.mass_kg)[..., None])
-    body.vel[..., 2] -= dt_s * GRAVITY_MPS2
-    body.pos += dt_s * body.vel
-    body.omega += dt_s * torque / j
-    body.rot = body.rot @ _exp_so3(dt_s * body.omega)
-    below = body.pos[..., 2] < 0.0
-    if below.any():  # on the ground: no further down, no sliding, no spinning
-        body.pos[..., 2] = np.where(below, 0.0, body.pos[..., 2])
-        body.vel[below] = 0.0
-        body.omega[below] = 0.0
+    arrays = _flat(body, None)
+    cmd = np.ascontiguousarray(np.broadcast_to(rpm_cmd, body.rpm.shape), np.float64).reshape(-1, 4)
+    _physics_all(*arrays, cmd, _constants(quad), float(dt_s))
     return body
-
-
-def limit_tilt(force: np.ndarray, weight_n: float) -> None:
-    """The position stage's force (..., 3) [N] held, in place, to a thrust direction within
-    MAX_TILT_RAD of vertical and a vertical part of at least MIN_LIFT of the weight, as PX4's
-    position controller holds it (MPC_TILTMAX_AIR, MPC_THR_MIN). DSLPIDControl has no such
-    limit: a setpoint a metre or more away would have it lean past 60° and fall."""
-    np.maximum(force[..., 2], MIN_LIFT * weight_n, out=force[..., 2])
-    horizontal = np.linalg.norm(force[..., :2], axis=-1)
-    most = force[..., 2] * math.tan(MAX_TILT_RAD)
-    scale = np.where(horizontal > most, most / np.maximum(horizontal, 1e-12), 1.0)
-    force[..., :2] *= scale[..., None]
 
 
 def pid_rpm(
@@ -213,32 +385,71 @@ def pid_rpm(
     dt_s: float,
 ) -> np.ndarray:
     """DSLPIDControl.computeControl for every drone (its memory `pid` updated in place): the
-    rotor speeds [rpm] (..., 4) that track target_pos, target_vel (..., 3) at target_yaw (...)."""
-    pos_e = target_pos - body.pos
-    vel_e = target_vel - body.vel
-    pid.int_pos = np.clip(pid.int_pos + pos_e * dt_s, -POS_INTEGRAL_LIMIT, POS_INTEGRAL_LIMIT)
-    force = KP_FORCE * pos_e + KI_FORCE * pid.int_pos + KD_FORCE * vel_e
-    force[..., 2] += quad.weight_n
-    limit_tilt(force, quad.weight_n)
-    z_body = body.rot[..., :, 2]
-    scalar = np.maximum(0.0, np.einsum("...i,...i->...", force, z_body))
-    thrust_pwm = (np.sqrt(scalar / (4 * quad.kf)) - PWM_TO_RPM_CONST) / PWM_TO_RPM_SCALE
-    # The attitude that points the body's z axis along the force, at the target yaw.
-    norm = np.linalg.norm(force, axis=-1, keepdims=True)
-    z_ax = np.where(norm > 1e-9, force / np.maximum(norm, 1e-9), [0.0, 0.0, 1.0])
-    x_c = np.stack([np.cos(target_yaw), np.sin(target_yaw), np.zeros_like(target_yaw)], -1)
-    y_ax = np.cross(z_ax, x_c)
-    y_ax /= np.linalg.norm(y_ax, axis=-1, keepdims=True)
-    x_ax = np.cross(y_ax, z_ax)
-    target_rot = np.stack([x_ax, y_ax, z_ax], axis=-1)  # columns
-    e = np.swapaxes(target_rot, -1, -2) @ body.rot - np.swapaxes(body.rot, -1, -2) @ target_rot
-    rot_e = np.stack([e[..., 2, 1], e[..., 0, 2], e[..., 1, 0]], axis=-1)
-    rpy = euler(body.rot)
-    # The Euler angles' change, wrapped: a yaw through ±π is a small turn, not a spin.
-    rates = np.angle(np.exp(1j * (rpy - pid.last_rpy))) / dt_s
-    pid.last_rpy = rpy
-    pid.int_rot = np.clip(pid.int_rot - rot_e * dt_s, -ROT_INTEGRAL_LIMIT, ROT_INTEGRAL_LIMIT)
-    torque = -KP_TORQUE * rot_e - KD_TORQUE * rates + KI_TORQUE * pid.int_rot
-    torque = np.clip(torque, -TORQUE_LIMIT_PWM, TORQUE_LIMIT_PWM)
-    pwm = np.clip(thrust_pwm[..., None] + torque @ MIXER.T, PWM_MIN, PWM_MAX)
-    return PWM_TO_RPM_SCALE * pwm + PWM_TO_RPM_CONST
+    rotor speeds [rpm] (..., 4) that track target_pos, target_vel (..., 3) at target_yaw (...).
+    The position stage's force is held to a thrust direction within MAX_TILT_RAD of vertical
+    and a vertical part of at least MIN_LIFT of the weight, as PX4's position controller holds
+    it (MPC_TILTMAX_AIR, MPC_THR_MIN); DSLPIDControl has no such limit, and a setpoint a metre
+    or more away would have it lean past 60° and fall."""
+    pos, vel, rot, _, _, int_pos, int_rot, last_rpy = _flat(body, pid)
+    shape = body.pos.shape[:-1]
+    out = np.empty((len(pos), 4))
+    _pid_all(
+        pos,
+        vel,
+        rot,
+        int_pos,
+        int_rot,
+        last_rpy,
+        *_targets(target_pos, target_vel, target_yaw, shape),
+        _constants(quad),
+        float(dt_s),
+        out,
+    )
+    return out.reshape(*shape, 4)
+
+
+def _targets(target_pos, target_vel, target_yaw, shape) -> tuple[np.ndarray, ...]:
+    return (
+        np.ascontiguousarray(np.broadcast_to(target_pos, (*shape, 3)), np.float64).reshape(-1, 3),
+        np.ascontiguousarray(np.broadcast_to(target_vel, (*shape, 3)), np.float64).reshape(-1, 3),
+        np.ascontiguousarray(np.broadcast_to(target_yaw, shape), np.float64).reshape(-1),
+    )
+
+
+def fly(
+    body: Body,
+    pid: Pid,
+    target: tuple[np.ndarray, np.ndarray, np.ndarray],
+    quad: Quad,
+    steps: int,
+    per_pid: int,
+    dt_s: float,
+    armed: np.ndarray | None = None,
+    lowest_m: np.ndarray | None = None,
+    most_tilt_rad: np.ndarray | None = None,
+) -> None:
+    """`steps` physics steps of dt_s, the PID (pid_rpm) every `per_pid` of them from the first,
+    all in place: what pid_rpm and physics_step in a loop do. target: (position, velocity,
+    yaw) the PID tracks. A drone not `armed` (...) gets its rotors commanded to 0. lowest_m and
+    most_tilt_rad (...), if given, keep the lowest altitude [m] and the largest tilt [rad]."""
+    arrays = _flat(body, pid)
+    shape = body.pos.shape[:-1]
+    m = len(arrays[0])
+    lowest = np.full(m, np.inf) if lowest_m is None else lowest_m.reshape(-1).copy()
+    most = np.zeros(m) if most_tilt_rad is None else most_tilt_rad.reshape(-1).copy()
+    on = np.ones(m, dtype=np.bool_) if armed is None else np.broadcast_to(armed, shape).reshape(-1)
+    _fly_all(
+        *arrays,
+        *_targets(*target, shape),
+        np.ascontiguousarray(on),
+        _constants(quad),
+        int(steps),
+        int(per_pid),
+        float(dt_s),
+        lowest,
+        most,
+    )
+    if lowest_m is not None:
+        lowest_m[...] = lowest.reshape(shape)
+    if most_tilt_rad is not None:
+        most_tilt_rad[...] = most.reshape(shape)

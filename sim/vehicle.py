@@ -432,18 +432,9 @@ class Fleet(Autopilots):
     def _fly(self) -> None:
         """One PID period of every vehicle; disarmed ones stand with their rotors still."""
         armed = np.array([a.armed for a in self.autopilots])
-        rpm = cf2x.pid_rpm(
-            self.body,
-            self.pid,
-            self.target_pos,
-            self.target_vel,
-            np.zeros(len(armed)),
-            self.quad,
-            self.pid_dt,
-        )
-        rpm[~armed] = 0.0
-        for _ in range(self.substeps):
-            cf2x.physics_step(self.body, rpm, self.quad, self.pid_dt / self.substeps)
+        target = (self.target_pos, self.target_vel, np.zeros(len(armed)))
+        dt_s = self.pid_dt / self.substeps
+        cf2x.fly(self.body, self.pid, target, self.quad, self.substeps, self.substeps, dt_s, armed)
 
     def step(self, until: float) -> None:
         """Serve and fly until the fleet's clock reads `until` [s]."""

@@ -275,24 +275,25 @@ def _fly(state: State, params: Params, dt_s: float | None = None) -> State:
     body, pid = state.body.copy(), state.pid.copy()
     dt_phys = 1.0 / params.flight.physics_hz
     lowest, tilt = state.lowest_m.copy(), state.most_tilt_rad.copy()
-    rpm_cmd = body.rpm
-    for k in range(steps):
-        if k % per_pid == 0:
-            rpm_cmd = cf2x.pid_rpm(
-                body,
-                pid,
-                state.target_pos,
-                state.target_vel,
-                state.yaw,
-                params.quad,
-                per_pid * dt_phys,
-            )
-        if state.engine is None:
-            cf2x.physics_step(body, rpm_cmd, params.quad, dt_phys)
-        else:
+    if state.engine is None:  # the numpy model: the whole period in one compiled call
+        target = (state.target_pos, state.target_vel, state.yaw)
+        cf2x.fly(body, pid, target, params.quad, steps, per_pid, dt_phys, None, lowest, tilt)
+    else:  # PyBullet's physics, one of its steps at a time
+        rpm_cmd = body.rpm
+        for k in range(steps):
+            if k % per_pid == 0:
+                rpm_cmd = cf2x.pid_rpm(
+                    body,
+                    pid,
+                    state.target_pos,
+                    state.target_vel,
+                    state.yaw,
+                    params.quad,
+                    per_pid * dt_phys,
+                )
             state.engine.step(body, rpm_cmd, params.quad)
-        np.minimum(lowest, body.pos[..., 2], out=lowest)
-        np.maximum(tilt, cf2x.tilt(body.rot), out=tilt)
+            np.minimum(lowest, body.pos[..., 2], out=lowest)
+            np.maximum(tilt, cf2x.tilt(body.rot), out=tilt)
     return State(
         body,
         pid,
