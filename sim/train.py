@@ -378,9 +378,10 @@ def train(
     validation_workers: int | None = None,
 ) -> Path:
     """Run DAgger, keep the best validated checkpoint, export it to out_dir/policy.pt.
-    Validations run in a child process beside the training where a second core is free
-    (`validation_workers` None: sim.validator.background_workers(); 0: in line); either way
-    the run's result is the same."""
+    Validations run in a child process beside the training where a second core is free and
+    they are long enough to be worth one (`validation_workers` None:
+    sim.validator.background_workers; 0: in line, 1: beside); either way the run's result is
+    the same."""
     out_dir.mkdir(parents=True, exist_ok=True)
     # The network is tiny: a second thread only adds synchronization to each Adam step.
     torch.set_num_threads(1)
@@ -398,7 +399,7 @@ def train(
     if cfg.expert_damping:
         fix_expert_damping(model, cfg.dim, cfg.exchanges)
     if validation_workers is None:
-        validation_workers = background_workers()
+        validation_workers = background_workers(cfg)
     validator = Validator(cfg, validation_workers)
     try:
         return _train(cfg, out_dir, model, opt, rng, validator, resume, progress)

@@ -31,13 +31,20 @@ VALIDATION_TIMEOUT_S = 3600.0
 STOP_S = 5.0
 
 
-def background_workers() -> int:
-    """1 where this process may use a second core (validation beside the training), else 0."""
+# A child takes a few seconds to start (spawn, torch, numba's cache); validations of fewer
+# robot-steps than this (a second or two of rollouts) run in line.
+MIN_BACKGROUND_ROBOT_STEPS = 1_000_000
+
+
+def background_workers(cfg) -> int:
+    """1 where this process may use a second core and cfg's validations are worth a child
+    (validation beside the training), else 0 (in line)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
-    return 1 if cores >= 2 else 0
+    work = sum(v.trials * v.steps * v.n_robots for v in cfg.validation)
+    return 1 if cores >= 2 and work >= MIN_BACKGROUND_ROBOT_STEPS else 0
 
 
 def validate_state(cfg, state: dict) -> dict:

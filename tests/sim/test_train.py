@@ -245,8 +245,14 @@ def test_validation_beside_the_training_gives_the_run_that_validating_in_line_gi
     """The validations in a child process (the second core) while DAgger goes on: the same
     history, the same chosen checkpoint and weights, and no child left after the run."""
     import multiprocessing
+    import os
+
+    from sim.validator import background_workers
 
     cfg = replace(tiny_config(), episodes=6)
+    assert background_workers(cfg) == 0  # validations of a second: in line, no child to start
+    if len(os.sched_getaffinity(0)) >= 2:  # a curriculum's: beside the training
+        assert background_workers(trainer.RECIPES["settings-ratio-input-group-relay"]) == 1
     runs = {}
     for workers in (0, 1):
         out = tmp_path / f"workers{workers}"
