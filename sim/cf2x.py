@@ -323,12 +323,6 @@ def _pid_all(
 
 
 @njit(cache=True, nogil=True)
-def _physics_all(pos, vel, rot, omega, rpm, rpm_cmd, c, dt):  # pragma: no cover (compiled)
-    for i in range(len(pos)):
-        _physics_one(i, pos, vel, rot, omega, rpm, rpm_cmd, c, dt)
-
-
-@njit(cache=True, nogil=True)
 def _fly_all(
     pos,
     vel,
@@ -349,30 +343,30 @@ def _fly_all(
     lowest,
     most_tilt,
 ):  # pragma: no cover (compiled)
-    cmd = np.empty(4)
-    one = np.empty((len(pos), 4))
+    rpm_cmd = np.empty((len(pos), 4))  # row i: drone i's, held between its PID steps
     for i in range(len(pos)):
         for k in range(steps):
             if k % per_pid == 0:
                 _pid_one(
-                    i, pos, vel, rot, int_pos, int_rot, last_rpy, tp, tv, yaw, c, per_pid * dt, one
+                    i,
+                    pos,
+                    vel,
+                    rot,
+                    int_pos,
+                    int_rot,
+                    last_rpy,
+                    tp,
+                    tv,
+                    yaw,
+                    c,
+                    per_pid * dt,
+                    rpm_cmd,
                 )
-                for m in range(4):
-                    cmd[m] = one[i, m] if armed[i] else 0.0
-                    one[i, m] = cmd[m]
-            _physics_one(i, pos, vel, rot, omega, rpm, one, c, dt)
+                if not armed[i]:
+                    rpm_cmd[i, :] = 0.0
+            _physics_one(i, pos, vel, rot, omega, rpm, rpm_cmd, c, dt)
             lowest[i] = min(lowest[i], pos[i, 2])
             most_tilt[i] = max(most_tilt[i], math.acos(min(max(rot[i, 2, 2], -1.0), 1.0)))
-
-
-def physics_step(body: Body, rpm_cmd: np.ndarray, quad: Quad, dt_s: float) -> Body:
-    """One physics step of dt_s (in place): the rotors lag toward rpm_cmd (clipped to
-    [0, max_rpm]), then forces and torques, semi-implicit Euler for the translation and the body
-    rates, the exact rotation of the rates for the attitude. The ground (z = 0) stops a fall."""
-    arrays = _flat(body, None)
-    cmd = np.ascontiguousarray(np.broadcast_to(rpm_cmd, body.rpm.shape), np.float64).reshape(-1, 4)
-    _physics_all(*arrays, cmd, _constants(quad), float(dt_s))
-    return body
 
 
 def pid_rpm(
@@ -429,7 +423,10 @@ def fly(
     most_tilt_rad: np.ndarray | None = None,
 ) -> None:
     """`steps` physics steps of dt_s, the PID (pid_rpm) every `per_pid` of them from the first,
-    all in place: what pid_rpm and physics_step in a loop do. target: (position, velocity,
+    all in place. A physics step: the rotors lag toward their command (clipped to [0,
+    max_rpm]), then forces and torques, semi-implicit Euler for the translation and the body
+    rates, the exact rotation of the rates for the attitude; the ground (z = 0) stops a fall.
+    target: (position, velocity,
     yaw) the PID tracks. A drone not `armed` (...) gets its rotors commanded to 0. lowest_m and
     most_tilt_rad (...), if given, keep the lowest altitude [m] and the largest tilt [rad]."""
     arrays = _flat(body, pid)

@@ -5,7 +5,7 @@ cross-check of the numpy model, and what a user picks who wants PyBullet's rigid
 One DIRECT-mode world holds every drone of a batch, loaded from the URDF the project ships
 (sim/data/cf2x.urdf) with its inertia; drones do not collide with each other (trials share the
 world, and the numpy model has no collisions), only with the ground plane. Each physics step:
-the rotors' speeds lag toward their command exactly as in sim.cf2x.physics_step, each rotor's
+the rotors' speeds lag toward their command exactly as in sim.cf2x.fly's physics step, each rotor's
 thrust kf·ω² goes on its rotor link and the yaw torque km·(−ω0² + ω1² − ω2² + ω3²) on the
 centre-of-mass link, both in the link frame (re-applied every step: PyBullet clears external
 forces after each stepSimulation; a child link, since some PyBullet versions mix up the
@@ -81,7 +81,7 @@ class PybulletBodies:
         self.dt_s = dt_s
 
     def step(self, body: cf2x.Body, rpm_cmd: np.ndarray, quad: cf2x.Quad) -> cf2x.Body:
-        """One physics step (body updated in place, as sim.cf2x.physics_step does)."""
+        """One physics step (body updated in place, as each of sim.cf2x.fly's physics steps is)."""
         p, c = self.p, self.client
         target = np.clip(rpm_cmd, 0.0, quad.max_rpm)
         body.rpm += (target - body.rpm) * (1.0 - math.exp(-self.dt_s / quad.rotor_tau_s))

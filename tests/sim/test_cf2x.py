@@ -61,15 +61,16 @@ def test_one_pid_call_and_one_physics_step_are_the_reference_s():
     for shape in ((5,), (2, 3)):
         body, pid, target = _flying(shape, seed=2)
         body_ref, pid_ref = body.copy(), pid.copy()
-        rpm = cf2x.pid_rpm(body, pid, *target, quad, 1 / 60)
-        np.testing.assert_allclose(rpm, ref.pid_rpm(body_ref, pid_ref, *target, quad, 1 / 60))
+        rpm = cf2x.pid_rpm(body.copy(), pid.copy(), *target, quad, 1 / 240)
         assert rpm.shape == (*shape, 4)
-        cf2x.physics_step(body, rpm, quad, 1 / 240)
-        ref.physics_step(body_ref, rpm, quad, 1 / 240)
+        cf2x.fly(body, pid, target, quad, 1, 1, 1 / 240)  # one PID step, one physics step
+        ref_rpm = ref.pid_rpm(body_ref, pid_ref, *target, quad, 1 / 240)
+        np.testing.assert_allclose(rpm, ref_rpm)
+        ref.physics_step(body_ref, ref_rpm, quad, 1 / 240)
         _assert_same(body, body_ref, pid, pid_ref, tol=1e-12)
-    # a body whose arrays are views of something else still steps (copied in, in place after)
-    body, _, _ = _flying((4,), seed=3)
+    # a body whose arrays are views of something else still flies (copied in, in place after)
+    body, pid, target = _flying((4,), seed=3)
     body.pos = np.asfortranarray(np.broadcast_to(body.pos, (4, 3)))
     before = body.pos.copy()
-    cf2x.physics_step(body, np.full((4, 4), 15_000.0), quad, 1 / 240)
+    cf2x.fly(body, pid, target, cf2x.Quad(), 1, 1, 1 / 240)
     assert not np.array_equal(body.pos, before) and body.pos.flags.c_contiguous
